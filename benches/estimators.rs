@@ -1,0 +1,100 @@
+//! Criterion benchmarks: one estimate of each method, and `estimate`
+//! throughput on a generated 10-minute recording.
+//!
+//! `cargo bench --bench estimators`
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use flowshadow::calibration::Calibration;
+use flowshadow::config::Config;
+use flowshadow::estimator::{self, Flow1, Method, Reading};
+use flowshadow::geometry::Geometry;
+use flowshadow::pipeline::Pipeline;
+use flowshadow::recording::{ArrayReader, ArrayWriter, EstimateWriter, Phi1Track};
+use flowshadow::synth::{Segment, Synth};
+use std::hint::black_box;
+
+fn one_estimate(c: &mut Criterion) {
+    let config = Config::default_config();
+    let cal = Calibration::identity(&config.geometry, 5.5);
+    let model = Pipeline::model(&config, &cal);
+    let a = |v: f64| model.speed_law.magnitude(v);
+    let resp = model
+        .shadow
+        .array_response(&model.geometry, &[(0.0, a(6.5)), (90f64.to_radians(), a(8.3))]);
+    let readings: Vec<Reading> = resp
+        .into_iter()
+        .enumerate()
+        .map(|(index, b)| Reading { index, b })
+        .collect();
+    let flow1 = Some(Flow1 {
+        phi1_rad: 0.0,
+        v1_mps: Some(6.5),
+    });
+    let mut g = c.benchmark_group("estimate");
+    for (name, method, f1) in [
+        ("single", Method::Single, None),
+        ("method1", Method::Method1, flow1),
+        (
+            "method1_no_v1",
+            Method::Method1,
+            Some(Flow1 {
+                phi1_rad: 0.0,
+                v1_mps: None,
+            }),
+        ),
+        ("method2", Method::Method2, None),
+    ] {
+        let mut est = estimator::build(method, model.clone(), config.file.estimator.options());
+        g.bench_function(name, |b| {
+            b.iter(|| black_box(est.estimate(black_box(&readings), f1)))
+        });
+    }
+    g.finish();
+}
+
+fn throughput(c: &mut Criterion) {
+    let geometry = Geometry::default_2x2();
+    let synth = Synth::new(geometry.clone(), 3, 100.0, 0.05);
+    let mut segments = vec![];
+    for k in 0..60 {
+        let phi1 = (k * 37 % 360) as f64;
+        segments.push(Segment {
+            phi1_deg: phi1,
+            v1_mps: 6.5,
+            phi2_deg: Some(phi1 + 90.0),
+            v2_mps: 8.3,
+            seconds: 10.0,
+        });
+    }
+    let mut w = ArrayWriter::new(Vec::new(), &geometry).unwrap();
+    let rows = synth.generate(&segments, 3, |f| w.write(f).unwrap());
+    let csv = w.into_inner();
+    let frames = csv.iter().filter(|&&b| b == b'\n').count() as u64 - 1;
+    let config = Config::default_config();
+    let cal = Calibration::from_file(&synth.calibration(), &geometry).unwrap();
+    let mut g = c.benchmark_group("throughput");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(frames));
+    for (name, method) in [
+        ("estimate_10min_auto_method1", Method::Auto),
+        ("estimate_10min_method2", Method::Method2),
+    ] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut reader = ArrayReader::new(&csv[..], "bench", &geometry, false).unwrap();
+                let mut pipeline = Pipeline::new(&config, cal.clone(), method);
+                let mut phi1 = Phi1Track::from_rows(rows.clone());
+                let track = (method == Method::Auto).then_some(&mut phi1);
+                let mut out = EstimateWriter::new(std::io::sink(), false).unwrap();
+                let s = flowshadow::offline::estimate(&mut reader, &mut pipeline, track, &mut out, &geometry)
+                    .unwrap();
+                assert_eq!(s.frames, frames);
+                s
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, one_estimate, throughput);
+criterion_main!(benches);

@@ -1,0 +1,361 @@
+//! Per-whisker calibration: raw Hall readings (mT) to calibrated whisker units.
+//!
+//! ## File format (TOML)
+//! ```toml
+//! speed_mps = 5.5            # flow speed of the directional readings
+//! [[whisker]]
+//! id = 1
+//! zero    = [bx, by, bz]     # mean raw reading (mT) with no flow
+//! plus_x  = [bx, by, bz]     # flow moving toward +x at speed_mps
+//! minus_x = [bx, by, bz]
+//! plus_y  = [bx, by, bz]
+//! minus_y = [bx, by, bz]
+//! ```
+//!
+//! ## What is derived
+//! The offset is the `zero` reading's (bx, by). With `r_d = reading_d - zero`,
+//! the raw response to a unit flow along +x is taken as `c_x = (r_px - r_mx)/2`
+//! and along +y as `c_y = (r_py - r_my)/2` (the least-squares fit of a linear
+//! map to the four directional points). The 2x2 matrix is `M = [c_x c_y]^-1`,
+//! so a calibrated reading is `b = M (raw_xy - offset)`: 1.0 along the flow
+//! for an unshadowed whisker at `speed_mps`. `M` absorbs axis misalignment,
+//! gain and cross-talk between the Hall axes.
+//!
+//! ## Checks (each error names the whisker)
+//! - every number finite, `speed_mps` positive;
+//! - each direction moved the reading by more than [`MIN_RESPONSE_MT`];
+//! - opposite directions oppose: `|r_p + r_m| <= 0.5 * (|r_p| + |r_m|)`;
+//! - the x and y responses are not near-parallel: `|sin(angle)| >= 0.2`.
+
+use nalgebra::{Matrix2, Vector2};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use crate::geometry::Geometry;
+
+/// Smallest raw response (mT) a directional reading must show: about 4 LSB
+/// of the TLE493D's full range.
+pub const MIN_RESPONSE_MT: f64 = 0.5;
+
+/// One whisker's readings, as stored in the calibration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WhiskerReadings {
+    /// Whisker id.
+    pub id: u32,
+    /// Mean raw reading with no flow, mT.
+    pub zero: [f64; 3],
+    /// Flow toward +x at `speed_mps`.
+    pub plus_x: [f64; 3],
+    /// Flow toward -x.
+    pub minus_x: [f64; 3],
+    /// Flow toward +y.
+    pub plus_y: [f64; 3],
+    /// Flow toward -y.
+    pub minus_y: [f64; 3],
+}
+
+/// The calibration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationFile {
+    /// Flow speed of the directional readings, m/s.
+    pub speed_mps: f64,
+    /// One entry per whisker.
+    pub whisker: Vec<WhiskerReadings>,
+}
+
+/// One whisker's derived calibration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WhiskerCal {
+    /// Whisker id.
+    pub id: u32,
+    /// Raw (bx, by) offset, mT.
+    pub offset: Vector2<f64>,
+    /// Maps `raw_xy - offset` to calibrated units.
+    pub matrix: Matrix2<f64>,
+}
+
+impl WhiskerCal {
+    /// Calibrated in-plane reading from a raw (bx, by, bz) in mT.
+    pub fn apply(&self, raw: &[f64; 3]) -> Vector2<f64> {
+        self.matrix * (Vector2::new(raw[0], raw[1]) - self.offset)
+    }
+}
+
+/// A calibration for a whole array, in the geometry's whisker order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibration {
+    /// Calibration flow speed, m/s.
+    pub speed_mps: f64,
+    /// Per whisker, in geometry order.
+    pub whiskers: Vec<WhiskerCal>,
+}
+
+/// Why a calibration is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not valid calibration TOML.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// What the parser said.
+        message: String,
+    },
+    /// `speed_mps` is not positive and finite.
+    #[error("speed_mps must be positive and finite, got {0}")]
+    Speed(f64),
+    /// A value is NaN or infinite.
+    #[error("whisker {0}: a reading is not finite")]
+    NonFinite(u32),
+    /// A direction did not move the reading.
+    #[error("whisker {id}: the {direction} reading differs from zero by only {moved_mt:.3} mT (need {MIN_RESPONSE_MT} mT): no response")]
+    NoResponse {
+        /// Whisker id.
+        id: u32,
+        /// `plus_x`, ...
+        direction: &'static str,
+        /// How far it moved.
+        moved_mt: f64,
+    },
+    /// Opposite directions do not oppose.
+    #[error("whisker {id}: the plus_{axis} and minus_{axis} readings do not point opposite ways: inconsistent calibration")]
+    Inconsistent {
+        /// Whisker id.
+        id: u32,
+        /// `x` or `y`.
+        axis: char,
+    },
+    /// The x and y responses are (nearly) parallel.
+    #[error("whisker {id}: the x and y responses are {angle_deg:.1} deg apart: singular calibration")]
+    Singular {
+        /// Whisker id.
+        id: u32,
+        /// Angle between them.
+        angle_deg: f64,
+    },
+    /// Two entries for one whisker.
+    #[error("whisker {0} is calibrated twice")]
+    Duplicate(u32),
+    /// A whisker of the geometry has no entry.
+    #[error("whisker {0} of the array has no calibration")]
+    Missing(u32),
+    /// An entry for a whisker the geometry does not have.
+    #[error("whisker {0} is calibrated but not in the array config")]
+    Unknown(u32),
+}
+
+fn xy(v: &[f64; 3]) -> Vector2<f64> {
+    Vector2::new(v[0], v[1])
+}
+
+/// Derive one whisker's calibration from its readings.
+pub fn derive(r: &WhiskerReadings) -> Result<WhiskerCal, CalibrationError> {
+    let all = [r.zero, r.plus_x, r.minus_x, r.plus_y, r.minus_y];
+    if all.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(CalibrationError::NonFinite(r.id));
+    }
+    let zero = xy(&r.zero);
+    let d = |v: &[f64; 3]| xy(v) - zero;
+    let (px, mx, py, my) = (d(&r.plus_x), d(&r.minus_x), d(&r.plus_y), d(&r.minus_y));
+    for (name, v) in [("plus_x", px), ("minus_x", mx), ("plus_y", py), ("minus_y", my)] {
+        if v.norm() < MIN_RESPONSE_MT {
+            return Err(CalibrationError::NoResponse {
+                id: r.id,
+                direction: name,
+                moved_mt: v.norm(),
+            });
+        }
+    }
+    for (axis, p, m) in [('x', px, mx), ('y', py, my)] {
+        if (p + m).norm() > 0.5 * (p.norm() + m.norm()) {
+            return Err(CalibrationError::Inconsistent { id: r.id, axis });
+        }
+    }
+    let cx = (px - mx) / 2.0;
+    let cy = (py - my) / 2.0;
+    let sin = (cx.x * cy.y - cx.y * cy.x) / (cx.norm() * cy.norm());
+    if sin.abs() < 0.2 {
+        let angle_deg = sin.asin().to_degrees().abs();
+        return Err(CalibrationError::Singular { id: r.id, angle_deg });
+    }
+    let a = Matrix2::from_columns(&[cx, cy]);
+    let matrix = a.try_inverse().ok_or(CalibrationError::Singular {
+        id: r.id,
+        angle_deg: 0.0,
+    })?;
+    Ok(WhiskerCal {
+        id: r.id,
+        offset: zero,
+        matrix,
+    })
+}
+
+impl Calibration {
+    /// Derive the calibration of every whisker of `geometry`.
+    pub fn from_file(file: &CalibrationFile, geometry: &Geometry) -> Result<Self, CalibrationError> {
+        if !(file.speed_mps.is_finite() && file.speed_mps > 0.0) {
+            return Err(CalibrationError::Speed(file.speed_mps));
+        }
+        let mut slots: Vec<Option<WhiskerCal>> = vec![None; geometry.len()];
+        for r in &file.whisker {
+            let i = geometry.index_of(r.id).ok_or(CalibrationError::Unknown(r.id))?;
+            if slots[i].is_some() {
+                return Err(CalibrationError::Duplicate(r.id));
+            }
+            slots[i] = Some(derive(r)?);
+        }
+        let whiskers = slots
+            .into_iter()
+            .enumerate()
+            .map(|(i, s)| s.ok_or(CalibrationError::Missing(geometry.id(i))))
+            .collect::<Result<_, _>>()?;
+        Ok(Self {
+            speed_mps: file.speed_mps,
+            whiskers,
+        })
+    }
+
+    /// Read, parse and derive a calibration file.
+    pub fn load(path: &Path, geometry: &Geometry) -> Result<Self, CalibrationError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| CalibrationError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        let file: CalibrationFile = toml::from_str(&text).map_err(|e| CalibrationError::Parse {
+            path: p,
+            message: e.to_string(),
+        })?;
+        Self::from_file(&file, geometry)
+    }
+
+    /// The identity calibration: raw (bx, by) are already whisker units.
+    pub fn identity(geometry: &Geometry, speed_mps: f64) -> Self {
+        Self {
+            speed_mps,
+            whiskers: geometry
+                .whiskers()
+                .iter()
+                .map(|w| WhiskerCal {
+                    id: w.id,
+                    offset: Vector2::zeros(),
+                    matrix: Matrix2::identity(),
+                })
+                .collect(),
+        }
+    }
+}
+
+impl CalibrationFile {
+    /// Serialise to the TOML format above.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("calibration serialises")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Readings a sensor with raw = offset + A * b would give.
+    fn readings(id: u32, offset: [f64; 3], a: Matrix2<f64>) -> WhiskerReadings {
+        let at = |b: Vector2<f64>| {
+            let r = a * b;
+            [offset[0] + r.x, offset[1] + r.y, offset[2] + 0.1 * b.norm()]
+        };
+        WhiskerReadings {
+            id,
+            zero: offset,
+            plus_x: at(Vector2::new(1.0, 0.0)),
+            minus_x: at(Vector2::new(-1.0, 0.0)),
+            plus_y: at(Vector2::new(0.0, 1.0)),
+            minus_y: at(Vector2::new(0.0, -1.0)),
+        }
+    }
+
+    #[test]
+    fn recovers_a_known_offset_and_matrix() {
+        // Gain 3.1/2.7 mT, axes 8 deg misaligned, 12 % cross-talk.
+        let a = Matrix2::new(3.1, -0.45, 0.37, 2.7);
+        let off = [1.25, -0.8, 12.0];
+        let cal = derive(&readings(7, off, a)).unwrap();
+        assert!((cal.offset - Vector2::new(1.25, -0.8)).norm() < 1e-12);
+        let expect = a.try_inverse().unwrap();
+        assert!((cal.matrix - expect).norm() < 1e-12);
+        // A raw reading for calibrated (0.3, -0.6) comes back as it.
+        let b = Vector2::new(0.3, -0.6);
+        let r = a * b;
+        let got = cal.apply(&[off[0] + r.x, off[1] + r.y, 0.0]);
+        assert!((got - b).norm() < 1e-12);
+    }
+
+    #[test]
+    fn singular_calibration_names_the_whisker() {
+        // y responds along the same axis as x.
+        let a = Matrix2::new(3.0, 2.9, 0.0, 0.1);
+        let e = derive(&readings(3, [0.0; 3], a)).unwrap_err();
+        assert!(matches!(e, CalibrationError::Singular { id: 3, .. }), "{e}");
+        assert!(e.to_string().contains("whisker 3"), "{e}");
+    }
+
+    #[test]
+    fn inconsistent_and_dead_axes_are_errors() {
+        let mut r = readings(2, [0.0; 3], Matrix2::new(3.0, 0.0, 0.0, 3.0));
+        r.minus_x = r.plus_x; // both "directions" push the same way
+        let e = derive(&r).unwrap_err();
+        assert!(
+            matches!(e, CalibrationError::Inconsistent { id: 2, axis: 'x' }),
+            "{e}"
+        );
+
+        let mut r = readings(4, [0.0; 3], Matrix2::new(3.0, 0.0, 0.0, 3.0));
+        r.plus_y = r.zero;
+        let e = derive(&r).unwrap_err();
+        assert!(e.to_string().starts_with("whisker 4: the plus_y reading"), "{e}");
+
+        let mut r = readings(1, [0.0; 3], Matrix2::identity() * 3.0);
+        r.zero[1] = f64::NAN;
+        assert!(matches!(derive(&r), Err(CalibrationError::NonFinite(1))));
+    }
+
+    #[test]
+    fn file_must_cover_the_geometry() {
+        let g = Geometry::default_2x2();
+        let a = Matrix2::identity() * 3.0;
+        let mut f = CalibrationFile {
+            speed_mps: 5.5,
+            whisker: (1..=3).map(|id| readings(id, [0.0; 3], a)).collect(),
+        };
+        assert!(matches!(
+            Calibration::from_file(&f, &g),
+            Err(CalibrationError::Missing(4))
+        ));
+        f.whisker.push(readings(9, [0.0; 3], a));
+        assert!(matches!(
+            Calibration::from_file(&f, &g),
+            Err(CalibrationError::Unknown(9))
+        ));
+        f.whisker.pop();
+        f.whisker.push(readings(4, [0.0; 3], a));
+        let text = f.to_toml();
+        let back: CalibrationFile = toml::from_str(&text).unwrap();
+        assert_eq!(back, f);
+        let cal = Calibration::from_file(&back, &g).unwrap();
+        assert_eq!(cal.whiskers.len(), 4);
+        f.speed_mps = -1.0;
+        assert!(matches!(
+            Calibration::from_file(&f, &g),
+            Err(CalibrationError::Speed(_))
+        ));
+    }
+}
