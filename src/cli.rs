@@ -28,6 +28,45 @@ pub struct Cli {
 pub enum Command {
     /// Turn a recording of the array into flow-heading estimates.
     Estimate(EstimateArgs),
+    /// Write a simulated recording (array, calibration, config, phi1, truth).
+    Simulate(SimulateArgs),
+    /// Reproduce the paper's experiments on the simulator.
+    Eval(EvalArgs),
+}
+
+/// `flowshadow simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// A scenario TOML file, or a named scenario: table1, sensor, occlusion, spacing.
+    #[arg(long, value_name = "FILE|NAME")]
+    pub scenario: String,
+    /// Output directory.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Seed (printed; same seed, same bytes).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// `flowshadow eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Trials per Table I cell (and per occlusion/spacing point).
+    #[arg(long, default_value_t = 20)]
+    pub trials: usize,
+    /// Seed (printed).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print the figures as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Write SVG figures into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Estimator settings (`[estimator]`, `[shadow]`, `[signal]`) for the
+    /// methods; the array is the paper's 2x2 whatever the file says.
+    #[arg(long, value_name = "cfg.toml")]
+    pub config: Option<PathBuf>,
 }
 
 /// `flowshadow estimate`.
@@ -86,6 +125,12 @@ pub enum CliError {
         /// The cause.
         source: std::io::Error,
     },
+    /// A figure.
+    #[error(transparent)]
+    Plot(#[from] crate::plot::PlotError),
+    /// Scenario.
+    #[error(transparent)]
+    Scenario(#[from] crate::scenario::ScenarioError),
     /// Arguments that do not go together.
     #[error("{0}")]
     Usage(String),
@@ -132,6 +177,8 @@ fn report_skipped(what: &Path, s: &Skipped) {
 pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Estimate(a) => estimate(a),
+        Command::Simulate(a) => simulate(a),
+        Command::Eval(a) => eval(a),
     }
 }
 
@@ -191,6 +238,57 @@ pub fn estimate(a: EstimateArgs) -> Result<(), CliError> {
     );
     for (reason, n) in &summary.no_estimate {
         eprintln!("flowshadow: {n} frame(s) gave no estimate: {reason}");
+    }
+    Ok(())
+}
+
+/// `flowshadow simulate`.
+pub fn simulate(a: SimulateArgs) -> Result<(), CliError> {
+    let scenario = crate::scenario::Scenario::load(&a.scenario)?;
+    let io = |source| CliError::Io {
+        path: a.out.display().to_string(),
+        source,
+    };
+    let s = crate::scenario::simulate(&scenario, a.seed, &a.out).map_err(io)?;
+    eprintln!(
+        "flowshadow: simulated {} ({} segments, {} frames) with seed {} into {}",
+        scenario.name,
+        s.segments,
+        s.frames,
+        a.seed,
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// `flowshadow eval`.
+pub fn eval(a: EvalArgs) -> Result<(), CliError> {
+    if a.trials == 0 {
+        return Err(CliError::Usage("--trials must be at least 1".into()));
+    }
+    let mut config = load_config(a.config.as_deref())?;
+    config.geometry = crate::geometry::Geometry::default_2x2();
+    let opts = crate::eval::EvalOptions {
+        trials: a.trials,
+        seed: a.seed,
+        config,
+        ..Default::default()
+    };
+    eprintln!("flowshadow eval: seed {}", a.seed);
+    let report = crate::eval::run(&opts);
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report).expect("report serialises")
+        );
+    } else {
+        print!("{}", crate::eval::text(&report));
+    }
+    if let Some(dir) = &a.plot {
+        let files = crate::plot::eval_figures(&report, dir)?;
+        for f in files {
+            eprintln!("flowshadow: wrote {}", f.display());
+        }
     }
     Ok(())
 }
