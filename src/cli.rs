@@ -32,6 +32,62 @@ pub enum Command {
     Simulate(SimulateArgs),
     /// Reproduce the paper's experiments on the simulator.
     Eval(EvalArgs),
+    /// The companion service: MAVLink to the autopilot, WIND_COV out.
+    Run(RunArgs),
+    /// A simulated vehicle, the service and a monitor, in one process.
+    Demo(DemoArgs),
+    /// Print WIND_COV and NAMED_VALUE_FLOAT from any sender.
+    Monitor(MonitorArgs),
+}
+
+/// `flowshadow run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// The config TOML (see config/).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Override `[link] connect`.
+    #[arg(long, value_name = "STR")]
+    pub connect: Option<String>,
+    /// Override `[sim] wind_ned` (toward north, east, m/s).
+    #[arg(long, value_name = "N,E", value_parser = parse_pair, allow_hyphen_values = true)]
+    pub sim_wind_ned: Option<[f64; 2]>,
+}
+
+/// `flowshadow demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// How long to fly, s.
+    #[arg(long, default_value_t = 60)]
+    pub seconds: u64,
+    /// The wind toward (north, east), m/s.
+    #[arg(long, value_name = "N,E", value_parser = parse_pair, default_value = "0,5", allow_hyphen_values = true)]
+    pub wind_ned: [f64; 2],
+    /// Seed of the simulated array.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// `flowshadow monitor`.
+#[derive(Debug, Args)]
+pub struct MonitorArgs {
+    /// Connection string, e.g. udpin:0.0.0.0:14550.
+    #[arg(long, value_name = "STR")]
+    pub connect: String,
+}
+
+fn parse_pair(s: &str) -> Result<[f64; 2], String> {
+    let v: Vec<&str> = s.split(',').collect();
+    let bad = || format!("expected N,E in m/s (e.g. 0,5), got {s:?}");
+    if v.len() != 2 {
+        return Err(bad());
+    }
+    let a: f64 = v[0].trim().parse().map_err(|_| bad())?;
+    let b: f64 = v[1].trim().parse().map_err(|_| bad())?;
+    if !(a.is_finite() && b.is_finite()) {
+        return Err(bad());
+    }
+    Ok([a, b])
 }
 
 /// `flowshadow simulate`.
@@ -131,6 +187,12 @@ pub enum CliError {
     /// Scenario.
     #[error(transparent)]
     Scenario(#[from] crate::scenario::ScenarioError),
+    /// The service.
+    #[error(transparent)]
+    Service(#[from] crate::service::ServiceError),
+    /// The link.
+    #[error(transparent)]
+    Link(#[from] crate::link::LinkError),
     /// Arguments that do not go together.
     #[error("{0}")]
     Usage(String),
@@ -179,6 +241,9 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Estimate(a) => estimate(a),
         Command::Simulate(a) => simulate(a),
         Command::Eval(a) => eval(a),
+        Command::Run(a) => run_service(a),
+        Command::Demo(a) => demo(a),
+        Command::Monitor(a) => monitor(a),
     }
 }
 
@@ -291,4 +356,179 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
         }
     }
     Ok(())
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|source| CliError::Io {
+            path: "tokio runtime".into(),
+            source,
+        })
+}
+
+/// A token cancelled on SIGINT or SIGTERM.
+fn signals() -> crate::service::CancellationToken {
+    let token = crate::service::CancellationToken::new();
+    let t = token.clone();
+    tokio::spawn(async move {
+        #[cfg(unix)]
+        {
+            let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(s) => s,
+                Err(_) => {
+                    let _ = tokio::signal::ctrl_c().await;
+                    t.cancel();
+                    return;
+                }
+            };
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+        }
+        #[cfg(not(unix))]
+        let _ = tokio::signal::ctrl_c().await;
+        tracing::info!("shutting down");
+        t.cancel();
+    });
+    token
+}
+
+/// `flowshadow run`.
+pub fn run_service(a: RunArgs) -> Result<(), CliError> {
+    let mut config = load_config(Some(&a.config))?;
+    if let Some(c) = a.connect {
+        config.file.link.connect = c;
+    }
+    if let Some(w) = a.sim_wind_ned {
+        config.file.sim.wind_ned = w;
+    }
+    runtime()?.block_on(async {
+        let shutdown = signals();
+        let clock = crate::service::Clock::start();
+        let running = crate::service::spawn(&config, clock, shutdown.clone(), None)?;
+        tracing::info!(
+            "flowshadow run: link {}, method {}, source {:?}, WIND_COV at {} Hz",
+            config.file.link.connect,
+            config.file.service.method.name(),
+            config.file.source.kind,
+            config.file.service.wind_cov_hz
+        );
+        shutdown.cancelled().await;
+        if tokio::time::timeout(std::time::Duration::from_secs(1), running.join())
+            .await
+            .is_err()
+        {
+            tracing::warn!("some tasks did not stop within 1 s");
+        }
+        Ok(())
+    })
+}
+
+/// `flowshadow monitor`.
+pub fn monitor(a: MonitorArgs) -> Result<(), CliError> {
+    runtime()?.block_on(async {
+        let shutdown = signals();
+        let link = crate::link::MavlinkTransport::connect(&a.connect).await?;
+        eprintln!("flowshadow monitor: listening on {}", a.connect);
+        crate::monitor::run(link, shutdown, |line| println!("{line}")).await?;
+        Ok(())
+    })
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// `flowshadow demo`.
+pub fn demo(a: DemoArgs) -> Result<(), CliError> {
+    use crate::link::codec::Incoming;
+    runtime()?.block_on(async {
+        let shutdown = signals();
+        let vcfg = crate::vehicle::VehicleConfig {
+            wind_ned: a.wind_ned,
+            ..Default::default()
+        };
+        let io = |source| CliError::Io {
+            path: "127.0.0.1:0".into(),
+            source,
+        };
+        let mut vehicle = crate::vehicle::spawn("127.0.0.1:0", vcfg, shutdown.clone()).await.map_err(io)?;
+        let mut config = Config::default_config();
+        config.file.link.connect = format!("udpout:{}", vehicle.addr);
+        config.file.sim.wind_ned = a.wind_ned;
+        config.file.sim.seed = a.seed;
+        let clock = crate::service::Clock::start();
+        let running = crate::service::spawn(&config, clock, shutdown.clone(), None)?;
+        let w = nalgebra::Vector2::new(a.wind_ned[0], a.wind_ned[1]);
+        println!(
+            "flowshadow demo: simulated vehicle on udp {}, wind {:.1} m/s from {:.0} deg, array seed {}, {} s",
+            vehicle.addr,
+            w.norm(),
+            crate::frames::from_deg(&w),
+            a.seed,
+            a.seconds
+        );
+        println!("   t  vehicle            true wind          estimated (monitor)         method");
+        let (mut dir_err, mut spd_err) = (vec![], vec![]);
+        let (mut covs, mut method) = (0u64, f32::NAN);
+        let mut latest: Option<nalgebra::Vector2<f64>> = None;
+        let mut acc = f32::NAN;
+        let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+        tick.tick().await;
+        for s in 1..=a.seconds {
+            tokio::select! {
+                _ = shutdown.cancelled() => break,
+                _ = tick.tick() => {}
+            }
+            while let Ok((_, raw)) = vehicle.received.try_recv() {
+                match crate::link::codec::decode(&raw) {
+                    Incoming::WindCov(c) => {
+                        covs += 1;
+                        let e = nalgebra::Vector2::new(c.wind_x as f64, c.wind_y as f64);
+                        latest = Some(e);
+                        acc = c.horiz_accuracy;
+                        if s > 8 {
+                            let d = crate::angle::diff_deg(crate::frames::from_deg(&e), crate::frames::from_deg(&w));
+                            dir_err.push(d.abs());
+                            spd_err.push((e.norm() - w.norm()).abs());
+                        }
+                    }
+                    Incoming::NamedValue { name, value } if name == "FS_METHOD" => method = value,
+                    _ => {}
+                }
+            }
+            let t = *vehicle.truth.borrow();
+            let course = t.v_ned.y.atan2(t.v_ned.x).to_degrees().rem_euclid(360.0);
+            let est = match latest {
+                Some(e) => format!("{:4.1} m/s from {:3.0} (+-{:.1})", e.norm(), crate::frames::from_deg(&e), acc),
+                None => "      (none yet)       ".into(),
+            };
+            let m = match method as i32 { 1 => "triangle", 2 => "method1", 3 => "method2", _ => "-" };
+            println!(
+                "{s:4}  {:3.1} m/s to {:3.0}   {:4.1} m/s from {:3.0}   {est}   {m}",
+                t.v_ned.norm(), course, w.norm(), crate::frames::from_deg(&w)
+            );
+        }
+        shutdown.cancel();
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(1), running.join()).await;
+        let n = dir_err.len();
+        println!();
+        println!(
+            "summary: {covs} WIND_COV received ({:.1} Hz); after 8 s, {n} scored: direction error median {:.1} deg, p90 {:.1} deg; speed error median {:.2} m/s, p90 {:.2} m/s",
+            covs as f64 / a.seconds.max(1) as f64,
+            percentile(&mut dir_err.clone(), 0.5),
+            percentile(&mut dir_err, 0.9),
+            percentile(&mut spd_err.clone(), 0.5),
+            percentile(&mut spd_err, 0.9)
+        );
+        Ok(())
+    })
 }

@@ -131,6 +131,179 @@ impl EstimatorConfig {
     }
 }
 
+/// How the service estimates the wind (`[service] method`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ServiceMethod {
+    /// The wind triangle while telemetry is fresh, else Method 2 (blind).
+    #[default]
+    Auto,
+    /// The wind triangle only (no estimate while telemetry is stale).
+    Triangle,
+    /// The paper's Method 1 (two distinct sources), Method 2 while stale.
+    Method1,
+    /// The paper's Method 2, always.
+    Method2,
+}
+
+impl ServiceMethod {
+    /// The config name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            ServiceMethod::Auto => "auto",
+            ServiceMethod::Triangle => "triangle",
+            ServiceMethod::Method1 => "method1",
+            ServiceMethod::Method2 => "method2",
+        }
+    }
+}
+
+/// `[link]`: the MAVLink connection and our identity.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkConfig {
+    /// Connection string: `udpin:`, `udpout:`, `tcpin:`, `tcpout:`, `serial:PORT:BAUD`.
+    pub connect: String,
+    /// Our system id; 0 = the autopilot's, learned from its HEARTBEAT.
+    pub system_id: u8,
+    /// Our component id (191, MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub component_id: u8,
+    /// Rate asked for ATTITUDE and LOCAL_POSITION_NED (and
+    /// GLOBAL_POSITION_INT), Hz.
+    pub stream_hz: f64,
+    /// Longest wait between reconnection attempts, s.
+    pub reconnect_max_s: f64,
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        Self {
+            connect: "udpout:127.0.0.1:14540".into(),
+            system_id: 0,
+            component_id: 191,
+            stream_hz: 25.0,
+            reconnect_max_s: 5.0,
+        }
+    }
+}
+
+/// `[service]`: what the service estimates and sends.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServiceConfig {
+    /// auto | triangle | method1 | method2.
+    pub method: ServiceMethod,
+    /// WIND_COV rate, Hz.
+    pub wind_cov_hz: f64,
+    /// Also send NAMED_VALUE_FLOAT FS_PHI1, FS_PHI2, FS_METHOD.
+    pub named_values: bool,
+    /// Send MAV_CMD_EXTERNAL_WIND_ESTIMATE (opt-in).
+    pub external_wind: bool,
+    /// Its rate, Hz (at most 1).
+    pub external_wind_hz: f64,
+    /// Telemetry older than this is stale, s.
+    pub stale_s: f64,
+    /// Mounting yaw of the array in the body frame, deg.
+    pub mount_yaw_deg: f64,
+    /// Window of the output smoothing and of `var_horiz`, s.
+    pub output_window_s: f64,
+    /// Calibration file (not needed with the sim source, which calibrates
+    /// its own simulated whiskers).
+    pub calibration: Option<String>,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            method: ServiceMethod::Auto,
+            wind_cov_hz: 5.0,
+            named_values: true,
+            external_wind: false,
+            external_wind_hz: 1.0,
+            stale_s: 0.5,
+            mount_yaw_deg: 0.0,
+            output_window_s: 1.0,
+            calibration: None,
+        }
+    }
+}
+
+/// Kinds of array source.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceKind {
+    /// The simulated array, driven by the live telemetry.
+    #[default]
+    Sim,
+    /// A recording CSV, played at its recorded pace.
+    Replay,
+    /// The array on Linux I2C.
+    I2c,
+    /// A microcontroller streaming over serial.
+    Serial,
+}
+
+/// `[source]`: where array frames come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SourceConfig {
+    /// sim | replay | i2c | serial.
+    pub kind: SourceKind,
+    /// The recording (replay), the I2C bus (`/dev/i2c-1`) or the serial port.
+    pub path: Option<String>,
+    /// Sample rate, Hz.
+    pub rate_hz: f64,
+    /// Serial baud rate.
+    pub baud: u32,
+}
+
+impl Default for SourceConfig {
+    fn default() -> Self {
+        Self {
+            kind: SourceKind::Sim,
+            path: None,
+            rate_hz: 100.0,
+            baud: 115_200,
+        }
+    }
+}
+
+/// How the simulated array feels the air.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SimMode {
+    /// One air mass: a single relative airflow `w - v`.
+    #[default]
+    Flight,
+    /// The paper's setting: flow 1 = `-v`, flow 2 = the wind, crossing.
+    TwoSources,
+}
+
+/// `[sim]`: the simulated array source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimSourceConfig {
+    /// The wind toward (north, east), m/s.
+    pub wind_ned: [f64; 2],
+    /// flight | two_sources.
+    pub mode: SimMode,
+    /// Seed (printed in the log).
+    pub seed: u64,
+    /// Simulator physics (see `sim::SimParams`).
+    pub params: crate::sim::SimParams,
+}
+
+impl Default for SimSourceConfig {
+    fn default() -> Self {
+        Self {
+            wind_ned: [0.0, 0.0],
+            mode: SimMode::Flight,
+            seed: 1,
+            params: crate::sim::SimParams::default(),
+        }
+    }
+}
+
 /// The whole config file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -147,6 +320,18 @@ pub struct ConfigFile {
     /// `[estimator]`.
     #[serde(default)]
     pub estimator: EstimatorConfig,
+    /// `[link]`.
+    #[serde(default)]
+    pub link: LinkConfig,
+    /// `[service]`.
+    #[serde(default)]
+    pub service: ServiceConfig,
+    /// `[source]`.
+    #[serde(default)]
+    pub source: SourceConfig,
+    /// `[sim]`.
+    #[serde(default)]
+    pub sim: SimSourceConfig,
 }
 
 /// A validated config.
@@ -225,6 +410,25 @@ impl Config {
         if !(k.is_finite() && (0.0..1.0).contains(&k)) {
             return Err(value(format!("[shadow] k must be in [0, 1), got {k}")));
         }
+        let sv = &file.service;
+        for (name, v, lo, hi) in [
+            ("[service] wind_cov_hz", sv.wind_cov_hz, 0.1, 50.0),
+            ("[service] external_wind_hz", sv.external_wind_hz, 0.01, 1.0),
+            ("[service] stale_s", sv.stale_s, 0.01, 60.0),
+            ("[service] output_window_s", sv.output_window_s, 0.05, 60.0),
+            ("[service] mount_yaw_deg", sv.mount_yaw_deg, -360.0, 360.0),
+            ("[link] stream_hz", file.link.stream_hz, 1.0, 200.0),
+            ("[link] reconnect_max_s", file.link.reconnect_max_s, 0.1, 600.0),
+            ("[source] rate_hz", file.source.rate_hz, 1.0, 2000.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return Err(value(format!("{name} must be in {lo}..={hi}, got {v}")));
+            }
+        }
+        if file.sim.wind_ned.iter().any(|w| !w.is_finite()) {
+            return Err(value("[sim] wind_ned must be finite".into()));
+        }
+        file.sim.params.validate().map_err(|e| value(e.to_string()))?;
         if file.estimator.refine > 100 {
             return Err(value(format!(
                 "[estimator] refine must be at most 100, got {}",

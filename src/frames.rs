@@ -95,8 +95,14 @@ pub enum TriangleError {
 /// The wind triangle: the horizontal wind (N, E) from the measured in-plane
 /// relative airflow `r_a` (m/s, array frame), the array-to-NED rotation and
 /// the drone's NED velocity.
-pub fn wind_ned(r_na: &Matrix3<f64>, r_a: &Vector2<f64>, v_ned: &Vector3<f64>) -> Result<Vector2<f64>, TriangleError> {
-    if !(r_na.iter().all(|x| x.is_finite()) && v_ned.iter().all(|x| x.is_finite()) && r_a.iter().all(|x| x.is_finite()))
+pub fn wind_ned(
+    r_na: &Matrix3<f64>,
+    r_a: &Vector2<f64>,
+    v_ned: &Vector3<f64>,
+) -> Result<Vector2<f64>, TriangleError> {
+    if !(r_na.iter().all(|x| x.is_finite())
+        && v_ned.iter().all(|x| x.is_finite())
+        && r_a.iter().all(|x| x.is_finite()))
     {
         return Err(TriangleError::NonFinite);
     }
@@ -172,7 +178,10 @@ mod tests {
     #[test]
     fn refuses_steep_tilt() {
         let r = Attitude::deg(70.0, 0.0, 0.0).r_na(0.0);
-        assert_eq!(wind_ned(&r, &Vector2::new(1.0, 0.0), &Vector3::zeros()), Err(TriangleError::Tilt));
+        assert_eq!(
+            wind_ned(&r, &Vector2::new(1.0, 0.0), &Vector3::zeros()),
+            Err(TriangleError::Tilt)
+        );
     }
 
     proptest! {

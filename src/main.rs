@@ -4,6 +4,18 @@ use clap::Parser;
 
 fn main() -> anyhow::Result<()> {
     let cli = flowshadow::cli::Cli::parse();
+    // The demo prints its own lines: only warnings from the log by default.
+    let default = match cli.command {
+        flowshadow::cli::Command::Demo(_) => "warn",
+        _ => "info",
+    };
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default)),
+        )
+        .init();
     flowshadow::cli::run(cli)?;
     Ok(())
 }

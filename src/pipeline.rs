@@ -41,13 +41,56 @@ pub enum Step {
     NoEstimate(EstimateError),
 }
 
-/// Calibration, filter and estimator.
-pub struct Pipeline {
+/// Calibration, then the moving average: frames in, usable readings out.
+pub struct Front {
     calibration: Calibration,
     filter: MovingAverage,
-    estimator: Box<dyn Estimator>,
     readings: Vec<Reading>,
     frames: u64,
+}
+
+impl Front {
+    /// A front for `whiskers` whiskers.
+    pub fn new(calibration: Calibration, window: usize) -> Self {
+        let n = calibration.whiskers.len();
+        Self {
+            filter: MovingAverage::new(n, window),
+            calibration,
+            readings: Vec::with_capacity(n),
+            frames: 0,
+        }
+    }
+
+    /// Feed a frame; the calibrated, averaged readings of the usable
+    /// whiskers once the filter window is full.
+    pub fn push(&mut self, frame: &Frame) -> Option<&[Reading]> {
+        self.frames += 1;
+        self.readings.clear();
+        for (i, s) in frame
+            .samples
+            .iter()
+            .enumerate()
+            .take(self.calibration.whiskers.len())
+        {
+            let Some(raw) = s else { continue };
+            let b = self.calibration.whiskers[i].apply(raw);
+            if let Some(avg) = self.filter.push(i, b) {
+                self.readings.push(Reading { index: i, b: avg });
+            }
+        }
+        (self.frames >= self.filter.window() as u64).then_some(&self.readings[..])
+    }
+
+    /// The calibration.
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+}
+
+/// Calibration, filter and estimator.
+pub struct Pipeline {
+    front: Front,
+    estimator: Box<dyn Estimator>,
 }
 
 impl Pipeline {
@@ -55,13 +98,9 @@ impl Pipeline {
     /// differ from the config's, e.g. from the command line).
     pub fn new(config: &Config, calibration: Calibration, method: Method) -> Self {
         let model = Self::model(config, &calibration);
-        let n = config.geometry.len();
         Self {
-            filter: MovingAverage::new(n, config.file.signal.window),
             estimator: estimator::build(method, model, config.file.estimator.options()),
-            calibration,
-            readings: Vec::with_capacity(n),
-            frames: 0,
+            front: Front::new(calibration, config.file.signal.window),
         }
     }
 
@@ -84,21 +123,12 @@ impl Pipeline {
 
     /// Feed one frame.
     pub fn push(&mut self, frame: &Frame, flow1: Option<Flow1>) -> Step {
-        self.frames += 1;
-        self.readings.clear();
-        for (i, s) in frame.samples.iter().enumerate() {
-            let Some(raw) = s else { continue };
-            let b = self.calibration.whiskers[i].apply(raw);
-            if let Some(avg) = self.filter.push(i, b) {
-                self.readings.push(Reading { index: i, b: avg });
-            }
-        }
-        if self.frames < self.filter.window() as u64 {
-            return Step::Warming;
-        }
-        match self.estimator.estimate(&self.readings, flow1) {
-            Ok(e) => Step::Estimate(e),
-            Err(e) => Step::NoEstimate(e),
+        match self.front.push(frame) {
+            None => Step::Warming,
+            Some(readings) => match self.estimator.estimate(readings, flow1) {
+                Ok(e) => Step::Estimate(e),
+                Err(e) => Step::NoEstimate(e),
+            },
         }
     }
 }

@@ -97,7 +97,10 @@ impl Telemetry {
         match source {
             VelocitySource::Local => self.last_local_us = Some(t_us),
             VelocitySource::Global => {
-                if self.last_local_us.is_some_and(|l| t_us.saturating_sub(l) < 1_000_000) {
+                if self
+                    .last_local_us
+                    .is_some_and(|l| t_us.saturating_sub(l) < 1_000_000)
+                {
                     return;
                 }
             }
@@ -119,7 +122,8 @@ impl Telemetry {
 
     /// Whether attitude and velocity both arrived within `limit_us` of `now_us`.
     pub fn is_fresh(&self, now_us: u64, limit_us: u64) -> bool {
-        self.newest_us().is_some_and(|n| now_us.saturating_sub(n) <= limit_us)
+        self.newest_us()
+            .is_some_and(|n| now_us.saturating_sub(n) <= limit_us)
     }
 
     /// Whether an attitude was ever received.
@@ -172,7 +176,11 @@ mod tests {
         t.push_velocity(1000, Vector3::new(0.0, 0.0, 0.0), VelocitySource::Local);
         t.push_velocity(2000, Vector3::new(2.0, -4.0, 0.0), VelocitySource::Local);
         let s = t.at(1500).unwrap();
-        assert!((s.attitude.yaw.to_degrees() - 180.0).abs() < 1e-9, "{:?}", s.attitude);
+        assert!(
+            (s.attitude.yaw.to_degrees() - 180.0).abs() < 1e-9,
+            "{:?}",
+            s.attitude
+        );
         assert!((s.attitude.roll.to_degrees() - 5.0).abs() < 1e-9);
         assert!((s.v_ned - Vector3::new(1.0, -2.0, 0.0)).norm() < 1e-12);
         // Past the newest: held.

@@ -115,10 +115,10 @@ fn method2_runs_blind_and_single_gives_one_flow() {
     let row = text.lines().nth(100).unwrap();
     assert!(row.contains(",method2,"), "{row}");
     let f: Vec<&str> = row.split(',').collect();
-    assert!(
-        !f[2].is_empty() && !f[3].is_empty() && f[4].is_empty() && f[5].is_empty(),
-        "{row}"
-    );
+    // Blind: both headings, and speeds from the fitted amplitudes.
+    assert!(f[2..6].iter().all(|x| !x.is_empty()), "{row}");
+    // One flow at 0 deg, 6.5 m/s: the second flow's fitted speed is small.
+    assert!((f[4].parse::<f64>().unwrap() - 6.5).abs() < 0.5, "{row}");
 
     let o = run(&[
         "estimate",

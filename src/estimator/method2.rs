@@ -8,9 +8,13 @@
 //! 6. Repeat 2-5 with phi2 as the input flow, to improve phi1.
 //!
 //! ## Readings of the ambiguous points
-//! - Readings are normalised by the array maximum (the paper's `||B_max||`)
-//!   and both predicted responses have amplitude 1 in those units: no speed
-//!   is known, so no speed is given.
+//! - Readings are normalised by the array maximum (the paper's `||B_max||`).
+//!   The predicted responses have amplitude 1 in those units under the
+//!   literal `unit` amplitude (then no speed is given); under `matched` (the
+//!   default) flow 1 starts at the outlier's magnitude over its response
+//!   ratio, and both amplitudes are then fitted by least squares at the
+//!   current headings. The final least-squares amplitudes, scaled back to
+//!   calibrated units, give v1 and v2 through the speed law.
 //! - "The mean of all `theta_n`" is the circular mean, the heading of the sum
 //!   of the unit vectors `u(theta_n)`; distances are wrapped differences.
 //! - Step 6 runs `refine` times (the paper: once). Pass 1 re-estimates phi1
@@ -133,12 +137,22 @@ impl Estimator for Method2 {
                 }
             }
         }
+        let amps = ls_amplitudes(&self.model, readings, scale, phi1.to_radians(), phi2.to_radians());
+        let (mut v1, mut v2) = match (matched, amps) {
+            (true, Some((a, b))) => {
+                let law = &self.model.speed_law;
+                (
+                    Some(law.speed(a.max(0.0) * max)),
+                    Some(law.speed(b.max(0.0) * max)),
+                )
+            }
+            _ => (None, None),
+        };
         if self.options.labels == Labels::Weaker {
-            if let Some((a, b)) =
-                ls_amplitudes(&self.model, readings, scale, phi1.to_radians(), phi2.to_radians())
-            {
+            if let Some((a, b)) = amps {
                 if a > b {
                     std::mem::swap(&mut phi1, &mut phi2);
+                    std::mem::swap(&mut v1, &mut v2);
                 }
             }
         }
@@ -148,8 +162,8 @@ impl Estimator for Method2 {
             method: Method::Method2,
             phi1_deg: Some(wrap_deg(phi1)),
             phi2_deg: Some(wrap_deg(phi2)),
-            v1_mps: None,
-            v2_mps: None,
+            v1_mps: v1,
+            v2_mps: v2,
             used,
         })
     }

@@ -168,7 +168,10 @@ impl MessageData for RawCommandLong {
         n
     }
 
-    fn deser(_version: mavlink::MavlinkVersion, _payload: &[u8]) -> Result<Self, mavlink::error::ParserError> {
+    fn deser(
+        _version: mavlink::MavlinkVersion,
+        _payload: &[u8],
+    ) -> Result<Self, mavlink::error::ParserError> {
         Err(mavlink::error::ParserError::UnknownMessage { id: Self::ID })
     }
 }
@@ -184,7 +187,15 @@ pub fn external_wind_estimate(
     direction_accuracy_deg: f32,
 ) -> Raw {
     let data = RawCommandLong {
-        params: [speed, speed_accuracy, from_deg, direction_accuracy_deg, 0.0, 0.0, 0.0],
+        params: [
+            speed,
+            speed_accuracy,
+            from_deg,
+            direction_accuracy_deg,
+            0.0,
+            0.0,
+            0.0,
+        ],
         command: CMD_EXTERNAL_WIND_ESTIMATE,
         target_system,
         target_component,
@@ -311,7 +322,10 @@ pub fn decode(raw: &Raw) -> Incoming {
                 MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => AutopilotKind::ArduPilot,
                 _ => AutopilotKind::Other,
             };
-            if matches!(h.mavtype, MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER) {
+            if matches!(
+                h.mavtype,
+                MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
+            ) {
                 return Incoming::OtherHeartbeat;
             }
             Incoming::Autopilot {
@@ -325,7 +339,9 @@ pub fn decode(raw: &Raw) -> Incoming {
             pitch: a.pitch as f64,
             yaw: a.yaw as f64,
         }),
-        Msg::LOCAL_POSITION_NED(l) => Incoming::LocalVelocity(Vector3::new(l.vx as f64, l.vy as f64, l.vz as f64)),
+        Msg::LOCAL_POSITION_NED(l) => {
+            Incoming::LocalVelocity(Vector3::new(l.vx as f64, l.vy as f64, l.vz as f64))
+        }
         Msg::GLOBAL_POSITION_INT(g) => Incoming::GlobalPosition {
             v_ned: Vector3::new(g.vx as f64, g.vy as f64, g.vz as f64) / 100.0,
             alt_m: g.alt as f64 / 1000.0,
@@ -375,7 +391,9 @@ mod tests {
             horiz_accuracy: 0.8,
             alt_amsl_m: None,
         };
-        let Msg::WIND_COV(d) = roundtrip(&wind_cov(&w)) else { panic!() };
+        let Msg::WIND_COV(d) = roundtrip(&wind_cov(&w)) else {
+            panic!()
+        };
         assert_eq!(d.time_usec, 123_456);
         assert_eq!((d.wind_x, d.wind_y), (1.5, -2.25));
         assert!(d.wind_z.is_nan() && d.var_vert.is_nan() && d.wind_alt.is_nan());
@@ -389,7 +407,13 @@ mod tests {
         assert_eq!(raw.component_id(), 191);
         assert_eq!(decode(&raw), Incoming::OtherHeartbeat);
         let raw = encode(hdr(), &named_value("FS_PHI2", 42.5, 9));
-        assert_eq!(decode(&raw), Incoming::NamedValue { name: "FS_PHI2".into(), value: 42.5 });
+        assert_eq!(
+            decode(&raw),
+            Incoming::NamedValue {
+                name: "FS_PHI2".into(),
+                value: 42.5
+            }
+        );
         let long = "x".repeat(80);
         let raw = encode(hdr(), &statustext(MavSeverity::MAV_SEVERITY_INFO, &long));
         assert_eq!(decode(&raw), Incoming::StatusText("x".repeat(50)));
@@ -430,7 +454,12 @@ mod tests {
         }
         assert_eq!(
             decode(&raw),
-            Incoming::CommandAck { command: 43004, result: 3, system: 1, component: 191 }
+            Incoming::CommandAck {
+                command: 43004,
+                result: 3,
+                system: 1,
+                component: 191
+            }
         );
     }
 
@@ -443,7 +472,9 @@ mod tests {
             alt: 123_450,
             ..Default::default()
         });
-        let Incoming::GlobalPosition { v_ned, alt_m } = decode(&encode(hdr(), &g)) else { panic!() };
+        let Incoming::GlobalPosition { v_ned, alt_m } = decode(&encode(hdr(), &g)) else {
+            panic!()
+        };
         assert_eq!(v_ned, Vector3::new(1.5, -2.0, 0.1));
         assert!((alt_m - 123.45).abs() < 1e-9);
         let hb = Msg::HEARTBEAT(dialect::HEARTBEAT_DATA {
@@ -451,7 +482,18 @@ mod tests {
             autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
             ..Default::default()
         });
-        let h = MavHeader { system_id: 3, component_id: 1, sequence: 0 };
-        assert_eq!(decode(&encode(h, &hb)), Incoming::Autopilot { system: 3, component: 1, kind: AutopilotKind::Px4 });
+        let h = MavHeader {
+            system_id: 3,
+            component_id: 1,
+            sequence: 0,
+        };
+        assert_eq!(
+            decode(&encode(h, &hb)),
+            Incoming::Autopilot {
+                system: 3,
+                component: 1,
+                kind: AutopilotKind::Px4
+            }
+        );
     }
 }

@@ -42,12 +42,12 @@ pub enum LinkError {
     Closed,
 }
 
-/// A MAVLink transport: frames in, frames out.
-pub trait Transport: Send {
+/// A MAVLink transport: frames in, frames out, from two tasks at once.
+pub trait Transport: Send + Sync {
     /// The next valid frame (invalid bytes are skipped by the transport).
-    fn recv(&mut self) -> impl Future<Output = Result<Raw, LinkError>> + Send;
+    fn recv(&self) -> impl Future<Output = Result<Raw, LinkError>> + Send;
     /// Send a frame.
-    fn send(&mut self, frame: &Raw) -> impl Future<Output = Result<(), LinkError>> + Send;
+    fn send(&self, frame: &Raw) -> impl Future<Output = Result<(), LinkError>> + Send;
 }
 
 /// A connection of the `mavlink` crate: `udpin:`, `udpout:`, `udpbcast:`,
@@ -60,10 +60,12 @@ impl MavlinkTransport {
     /// Connect.
     pub async fn connect(address: &str) -> Result<Self, LinkError> {
         use mavlink::AsyncMavConnection;
-        let mut conn = mavlink::connect_async::<Msg>(address).await.map_err(|source| LinkError::Connect {
-            address: address.to_string(),
-            source,
-        })?;
+        let mut conn = mavlink::connect_async::<Msg>(address)
+            .await
+            .map_err(|source| LinkError::Connect {
+                address: address.to_string(),
+                source,
+            })?;
         conn.set_protocol_version(mavlink::MavlinkVersion::V2);
         conn.set_allow_recv_any_version(true);
         Ok(Self { conn })
@@ -71,20 +73,27 @@ impl MavlinkTransport {
 }
 
 impl Transport for MavlinkTransport {
-    async fn recv(&mut self) -> Result<Raw, LinkError> {
+    async fn recv(&self) -> Result<Raw, LinkError> {
         use mavlink::AsyncMavConnection;
-        self.conn.recv_raw().await.map_err(|e| LinkError::Recv(e.to_string()))
+        self.conn
+            .recv_raw()
+            .await
+            .map_err(|e| LinkError::Recv(e.to_string()))
     }
 
-    async fn send(&mut self, frame: &Raw) -> Result<(), LinkError> {
+    async fn send(&self, frame: &Raw) -> Result<(), LinkError> {
         use mavlink::AsyncMavConnection;
-        self.conn.send_raw(frame).await.map(|_| ()).map_err(|e| LinkError::Send(e.to_string()))
+        self.conn
+            .send_raw(frame)
+            .await
+            .map(|_| ())
+            .map_err(|e| LinkError::Send(e.to_string()))
     }
 }
 
 /// One end of an in-memory link.
 pub struct MemTransport {
-    rx: tokio::sync::mpsc::Receiver<Raw>,
+    rx: tokio::sync::Mutex<tokio::sync::mpsc::Receiver<Raw>>,
     tx: tokio::sync::mpsc::Sender<Raw>,
 }
 
@@ -93,16 +102,20 @@ impl MemTransport {
     pub fn pair(capacity: usize) -> (Self, Self) {
         let (atx, arx) = tokio::sync::mpsc::channel(capacity);
         let (btx, brx) = tokio::sync::mpsc::channel(capacity);
-        (Self { rx: arx, tx: btx }, Self { rx: brx, tx: atx })
+        let end = |rx, tx| Self {
+            rx: tokio::sync::Mutex::new(rx),
+            tx,
+        };
+        (end(arx, btx), end(brx, atx))
     }
 }
 
 impl Transport for MemTransport {
-    async fn recv(&mut self) -> Result<Raw, LinkError> {
-        self.rx.recv().await.ok_or(LinkError::Closed)
+    async fn recv(&self) -> Result<Raw, LinkError> {
+        self.rx.lock().await.recv().await.ok_or(LinkError::Closed)
     }
 
-    async fn send(&mut self, frame: &Raw) -> Result<(), LinkError> {
+    async fn send(&self, frame: &Raw) -> Result<(), LinkError> {
         self.tx.send(copy(frame)).await.map_err(|_| LinkError::Closed)
     }
 }

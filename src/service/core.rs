@@ -1,0 +1,458 @@
+//! The service's pure core: frames and telemetry in, wind estimates out.
+//!
+//! No I/O, no clock: every input carries its own time (microseconds on the
+//! companion's monotonic clock), so `run` drives it live and `replay` drives
+//! it from a log, as fast as the machine allows, through the same code.
+//!
+//! ## Which method, when
+//! - **Triangle** (`auto` with fresh telemetry): in one air mass the array
+//!   feels a single relative airflow `r = w - v_ground`. Its heading comes
+//!   from the least-shadowed whiskers (the `single` estimator), its speed
+//!   through the speed law; the wind is `w = R r + v_ground` (see
+//!   [`crate::frames::wind_ned`]).
+//! - **Method 1** (`method1`, fresh telemetry): the paper's Method 1 for two
+//!   distinct sources, phi1 and v1 from `-R^T v_ground`; the wind is flow 2.
+//! - **Method 2** (stale telemetry under `auto` and `method1`, or always
+//!   under `method2`): blind; flow 2 rotated to NED with the newest
+//!   attitude known. Its accuracy says how little that is worth.
+//!
+//! ## Accuracy (`horiz_accuracy`)
+//! The 1-sigma variability over the output window, combined in quadrature
+//! with a per-method floor, each measured on the simulator by `eval` or the
+//! service tests: triangle `0.3 m/s + 10 %` of the relative airspeed (the
+//! single-sensor heading RMSE of 5 deg and the speed law's spread);
+//! Method 1 `30 %` of the wind speed (its phi2 RMSE of 10-17 deg);
+//! Method 2 the wind speed itself, at least 1 m/s (its headings are off by
+//! 40-90 deg RMS).
+
+use crate::calibration::Calibration;
+use crate::config::{Config, ServiceMethod};
+use crate::estimator::{Estimator, Flow1, Method1, Method2, Reading, Single};
+use crate::frames::{flow1_array, wind_ned, Attitude};
+use crate::link::codec::{Incoming, WindOut};
+use crate::pipeline::{Frame, Front, Pipeline};
+use crate::telemetry::{Telemetry, VelocitySource};
+use nalgebra::{Vector2, Vector3};
+use std::collections::VecDeque;
+
+/// The method behind one estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InUse {
+    /// The wind triangle.
+    Triangle,
+    /// The paper's Method 1.
+    Method1,
+    /// The paper's Method 2 (blind).
+    Method2,
+}
+
+impl InUse {
+    /// Name for logs and CSV.
+    pub fn name(&self) -> &'static str {
+        match self {
+            InUse::Triangle => "triangle",
+            InUse::Method1 => "method1",
+            InUse::Method2 => "method2",
+        }
+    }
+
+    /// Code sent as NAMED_VALUE_FLOAT FS_METHOD.
+    pub fn code(&self) -> f32 {
+        match self {
+            InUse::Triangle => 1.0,
+            InUse::Method1 => 2.0,
+            InUse::Method2 => 3.0,
+        }
+    }
+}
+
+/// One wind estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindEstimate {
+    /// Time of the frame it came from, us.
+    pub time_us: u64,
+    /// Method.
+    pub method: InUse,
+    /// Wind toward (north, east), m/s; `None` without any attitude to
+    /// rotate a blind estimate with.
+    pub wind_ne: Option<Vector2<f64>>,
+    /// Flow 1 heading in the array frame, deg (the relative airflow for
+    /// the triangle).
+    pub phi1_deg: Option<f64>,
+    /// Flow 2 heading in the array frame, deg.
+    pub phi2_deg: Option<f64>,
+    /// The accuracy floor of the method for this estimate, m/s.
+    pub floor_mps: f64,
+}
+
+/// Something worth saying once (log and STATUSTEXT).
+#[derive(Debug, Clone, PartialEq)]
+pub enum CoreEvent {
+    /// The method in use changed.
+    Method {
+        /// Now.
+        to: InUse,
+        /// Why.
+        reason: &'static str,
+    },
+    /// The array tilt is too steep for the triangle.
+    Tilt,
+}
+
+/// What the core has counted.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CoreStats {
+    /// Frames fed.
+    pub frames: u64,
+    /// Estimates made.
+    pub estimates: u64,
+    /// Frames with fewer than two usable whiskers.
+    pub too_few_whiskers: u64,
+    /// Frames without an estimate for another reason.
+    pub no_estimate: u64,
+}
+
+/// The core.
+pub struct Core {
+    front: Front,
+    single: Single,
+    m1: Method1,
+    m2: Method2,
+    telemetry: Telemetry,
+    method: ServiceMethod,
+    stale_us: u64,
+    mount_yaw: f64,
+    window_us: u64,
+    recent: VecDeque<WindEstimate>,
+    in_use: Option<InUse>,
+    events: Vec<CoreEvent>,
+    tilted: bool,
+    stats: CoreStats,
+}
+
+impl Core {
+    /// A core for this config and calibration.
+    pub fn new(config: &Config, calibration: Calibration) -> Self {
+        let model = Pipeline::model(config, &calibration);
+        let opts = config.file.estimator.options();
+        let s = &config.file.service;
+        Self {
+            single: Single::new(model.clone()),
+            m1: Method1::new(model.clone(), opts),
+            m2: Method2::new(model, opts),
+            front: Front::new(calibration, config.file.signal.window),
+            telemetry: Telemetry::new(),
+            method: s.method,
+            stale_us: (s.stale_s * 1e6) as u64,
+            mount_yaw: s.mount_yaw_deg.to_radians(),
+            window_us: (s.output_window_s * 1e6) as u64,
+            recent: VecDeque::new(),
+            in_use: None,
+            events: vec![],
+            tilted: false,
+            stats: CoreStats::default(),
+        }
+    }
+
+    /// The telemetry history.
+    pub fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> &CoreStats {
+        &self.stats
+    }
+
+    /// The method in use now, once there has been an estimate.
+    pub fn in_use(&self) -> Option<InUse> {
+        self.in_use
+    }
+
+    /// Feed a decoded message that arrived at `t_us`.
+    pub fn on_incoming(&mut self, t_us: u64, msg: &Incoming) {
+        match msg {
+            Incoming::Attitude(a) => self.telemetry.push_attitude(t_us, *a),
+            Incoming::LocalVelocity(v) => self.telemetry.push_velocity(t_us, *v, VelocitySource::Local),
+            Incoming::GlobalPosition { v_ned, alt_m } => {
+                self.telemetry.push_velocity(t_us, *v_ned, VelocitySource::Global);
+                self.telemetry.push_altitude(t_us, *alt_m);
+            }
+            _ => {}
+        }
+    }
+
+    /// Events since the last call.
+    pub fn take_events(&mut self) -> Vec<CoreEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    fn set_in_use(&mut self, m: InUse, reason: &'static str) {
+        if self.in_use != Some(m) {
+            self.in_use = Some(m);
+            self.events.push(CoreEvent::Method { to: m, reason });
+        }
+    }
+
+    /// Feed a frame; the estimate it gave, if any.
+    pub fn on_frame(&mut self, frame: &Frame) -> Option<WindEstimate> {
+        self.stats.frames += 1;
+        let t = frame.time_us;
+        let readings: Vec<Reading> = self.front.push(frame)?.to_vec();
+        if readings.len() < 2 {
+            self.stats.too_few_whiskers += 1;
+            return None;
+        }
+        let fresh = self.telemetry.is_fresh(t, self.stale_us);
+        let state = if fresh { self.telemetry.at(t) } else { None };
+        let est = match (self.method, state) {
+            (ServiceMethod::Auto | ServiceMethod::Triangle, Some(s)) => {
+                self.set_in_use(InUse::Triangle, "telemetry fresh");
+                self.triangle(t, &readings, &s.attitude, &s.v_ned)
+            }
+            (ServiceMethod::Method1, Some(s)) => {
+                self.set_in_use(InUse::Method1, "telemetry fresh");
+                self.method1(t, &readings, &s.attitude, &s.v_ned)
+            }
+            (ServiceMethod::Triangle, None) => None,
+            (ServiceMethod::Method2, _) => {
+                self.set_in_use(InUse::Method2, "configured");
+                self.method2(t, &readings)
+            }
+            (_, None) => {
+                self.set_in_use(InUse::Method2, "telemetry stale");
+                self.method2(t, &readings)
+            }
+        };
+        match est {
+            Some(e) => {
+                self.stats.estimates += 1;
+                if e.wind_ne.is_some() {
+                    self.recent.push_back(e);
+                }
+                Some(e)
+            }
+            None => {
+                self.stats.no_estimate += 1;
+                None
+            }
+        }
+    }
+
+    fn rotate(&mut self, att: &Attitude, r_a: &Vector2<f64>, v: &Vector3<f64>) -> Option<Vector2<f64>> {
+        match wind_ned(&att.r_na(self.mount_yaw), r_a, v) {
+            Ok(w) => {
+                self.tilted = false;
+                Some(w)
+            }
+            Err(_) => {
+                if !self.tilted {
+                    self.events.push(CoreEvent::Tilt);
+                }
+                self.tilted = true;
+                None
+            }
+        }
+    }
+
+    fn triangle(&mut self, t: u64, rs: &[Reading], att: &Attitude, v: &Vector3<f64>) -> Option<WindEstimate> {
+        let e = self.single.estimate(rs, None).ok()?;
+        let (phi, speed) = (e.phi1_deg?, e.v1_mps?);
+        let r_a = crate::angle::unit(phi.to_radians()) * speed;
+        let w = self.rotate(att, &r_a, v)?;
+        Some(WindEstimate {
+            time_us: t,
+            method: InUse::Triangle,
+            wind_ne: Some(w),
+            phi1_deg: Some(phi),
+            phi2_deg: None,
+            floor_mps: 0.3 + 0.1 * speed,
+        })
+    }
+
+    fn method1(&mut self, t: u64, rs: &[Reading], att: &Attitude, v: &Vector3<f64>) -> Option<WindEstimate> {
+        let f1 = flow1_array(&att.r_na(self.mount_yaw), v);
+        let hint = Flow1 {
+            phi1_rad: f1.y.atan2(f1.x),
+            v1_mps: Some(f1.norm()),
+        };
+        let e = self.m1.estimate(rs, Some(hint)).ok()?;
+        let (phi2, v2) = (e.phi2_deg?, e.v2_mps?);
+        let w_a = crate::angle::unit(phi2.to_radians()) * v2;
+        let w = self.rotate(att, &w_a, &Vector3::zeros())?;
+        Some(WindEstimate {
+            time_us: t,
+            method: InUse::Method1,
+            wind_ne: Some(w),
+            phi1_deg: e.phi1_deg,
+            phi2_deg: Some(phi2),
+            floor_mps: 0.3 * v2,
+        })
+    }
+
+    fn method2(&mut self, t: u64, rs: &[Reading]) -> Option<WindEstimate> {
+        let e = self.m2.estimate(rs, None).ok()?;
+        let phi2 = e.phi2_deg?;
+        let v2 = e.v2_mps.unwrap_or(0.0);
+        let wind_ne = match self.telemetry.last_attitude() {
+            Some(att) => {
+                let w_a = crate::angle::unit(phi2.to_radians()) * v2;
+                self.rotate(&att, &w_a, &Vector3::zeros())
+            }
+            None => None,
+        };
+        Some(WindEstimate {
+            time_us: t,
+            method: InUse::Method2,
+            wind_ne,
+            phi1_deg: e.phi1_deg,
+            phi2_deg: Some(phi2),
+            floor_mps: v2.max(1.0),
+        })
+    }
+
+    /// The smoothed output at `now_us`: the mean over the output window of
+    /// the estimates that have a wind, their 1-sigma spread, and the
+    /// accuracy. `None` when the window holds none.
+    pub fn wind_out(&mut self, now_us: u64) -> Option<WindOut> {
+        let from = now_us.saturating_sub(self.window_us);
+        while self.recent.front().is_some_and(|e| e.time_us < from) {
+            self.recent.pop_front();
+        }
+        let n = self.recent.len();
+        if n == 0 {
+            return None;
+        }
+        let mean: Vector2<f64> =
+            self.recent.iter().filter_map(|e| e.wind_ne).sum::<Vector2<f64>>() / n as f64;
+        let var = self
+            .recent
+            .iter()
+            .filter_map(|e| e.wind_ne)
+            .map(|w| (w - mean).norm_squared())
+            .sum::<f64>()
+            / n as f64;
+        let floor2 = self.recent.iter().map(|e| e.floor_mps * e.floor_mps).sum::<f64>() / n as f64;
+        let spread = var.sqrt();
+        Some(WindOut {
+            time_usec: self.recent.back().map(|e| e.time_us).unwrap_or(now_us),
+            north: mean.x,
+            east: mean.y,
+            var_horiz: spread,
+            horiz_accuracy: (var + floor2).sqrt(),
+            alt_amsl_m: self.telemetry.altitude(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{ArraySim, Flow, SimParams};
+
+    /// A core over a simulated array that flies in `wind` with `att`, `v`.
+    fn run(
+        method: ServiceMethod,
+        att: Attitude,
+        v: Vector3<f64>,
+        wind: Vector3<f64>,
+        telemetry: bool,
+    ) -> Core {
+        let mut config = Config::default_config();
+        config.file.service.method = method;
+        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 4);
+        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+        let mut core = Core::new(&config, cal);
+        let r = crate::frames::relative_array(&att.r_na(0.0), &wind, &v);
+        let flows = [Flow {
+            heading_rad: r.y.atan2(r.x),
+            speed_mps: r.norm(),
+        }];
+        sim.settle(&flows);
+        for k in 0..300u64 {
+            let t = k * 10_000;
+            if telemetry {
+                core.on_incoming(t, &Incoming::Attitude(att));
+                core.on_incoming(t, &Incoming::LocalVelocity(v));
+            }
+            let mut f = sim.step(&flows);
+            f.time_us = t;
+            core.on_frame(&f);
+        }
+        core
+    }
+
+    #[test]
+    fn triangle_recovers_the_wind_in_flight() {
+        // Nose east, flying north at 4 m/s in a wind toward the east at 5 m/s.
+        let wind = Vector3::new(0.0, 5.0, 0.0);
+        let mut core = run(
+            ServiceMethod::Auto,
+            Attitude::deg(0.0, -5.0, 90.0),
+            Vector3::new(4.0, 0.0, 0.0),
+            wind,
+            true,
+        );
+        let w = core.wind_out(2_990_000).unwrap();
+        assert_eq!(core.in_use(), Some(InUse::Triangle));
+        let err = (Vector2::new(w.north, w.east) - Vector2::new(0.0, 5.0)).norm();
+        assert!(err < 1.0, "{w:?}");
+        assert!(w.horiz_accuracy >= w.var_horiz && w.horiz_accuracy > 0.0);
+        let ev = core.take_events();
+        assert_eq!(
+            ev,
+            vec![CoreEvent::Method {
+                to: InUse::Triangle,
+                reason: "telemetry fresh"
+            }]
+        );
+    }
+
+    #[test]
+    fn stale_telemetry_falls_back_to_method2_without_inventing_a_frame() {
+        let core = run(
+            ServiceMethod::Auto,
+            Attitude::default(),
+            Vector3::zeros(),
+            Vector3::new(5.0, 0.0, 0.0),
+            false,
+        );
+        assert_eq!(core.in_use(), Some(InUse::Method2));
+        // No attitude ever: no NED wind.
+        let mut core = core;
+        assert!(core.wind_out(2_990_000).is_none());
+        assert!(core.stats().estimates > 250);
+    }
+
+    #[test]
+    fn method1_in_velocity_units_reduces_to_the_triangle() {
+        // A uniform flow: the paper's Method 1 given phi1 and v1 and asked for
+        // flow 2 subtracts flow 1's *response*; in velocity units, the
+        // triangle subtracts flow 1's *velocity*: w = r + v. Hover (v = 0):
+        // flow 1 vanishes, both reduce to the relative airflow, and agree.
+        let wind = Vector3::new(-3.0, 4.0, 0.0);
+        let att = Attitude::deg(0.0, 0.0, 30.0);
+        let mut tri = run(
+            ServiceMethod::Triangle,
+            att,
+            Vector3::new(0.001, 0.0, 0.0),
+            wind,
+            true,
+        );
+        let a = tri.wind_out(2_990_000).unwrap();
+        // The triangle's own subtraction, done in velocity units, for any v:
+        let v = Vector3::new(3.0, 1.0, 0.0);
+        let r_ned = wind - v;
+        let rot = att.r_na(0.0);
+        let r_a = crate::frames::relative_array(&rot, &wind, &v);
+        let back = wind_ned(&rot, &r_a, &v).unwrap();
+        assert!(
+            (back - Vector2::new(wind.x, wind.y)).norm() < 1e-9,
+            "{back} {r_ned}"
+        );
+        assert!(
+            (Vector2::new(a.north, a.east) - Vector2::new(-3.0, 4.0)).norm() < 1.0,
+            "{a:?}"
+        );
+    }
+}

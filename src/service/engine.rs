@@ -1,0 +1,372 @@
+//! The engine task: the core, the identity, and the schedule of what we send.
+
+use super::core::{Core, CoreEvent, InUse, WindEstimate};
+use super::{CancellationToken, Clock};
+use crate::config::Config;
+use crate::link::codec::{self, AutopilotKind, Incoming, WindOut};
+use crate::link::{dialect::MavSeverity, Msg, Raw};
+use crate::pipeline::Frame;
+use crate::telemetry::VehicleState;
+use mavlink::MavHeader;
+use std::collections::HashSet;
+use tokio::sync::{mpsc, watch};
+
+/// What the engine shows the rest of the process (demo, tests, bench).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Snapshot {
+    /// The newest estimate.
+    pub estimate: Option<WindEstimate>,
+    /// The newest WIND_COV content sent.
+    pub wind: Option<WindOut>,
+    /// WIND_COVs sent.
+    pub wind_covs: u64,
+    /// The method in use.
+    pub in_use: Option<InUse>,
+    /// The autopilot: (system, component, kind).
+    pub autopilot: Option<(u8, u8, AutopilotKind)>,
+    /// Frames received from the link.
+    pub frames_in: u64,
+    /// Array frames processed.
+    pub array_frames: u64,
+    /// SET_MESSAGE_INTERVAL requests sent.
+    pub interval_requests: u64,
+    /// STATUSTEXTs sent.
+    pub statustexts: Vec<String>,
+    /// Latency of each WIND_COV from the acquisition of the frame it
+    /// carries, us (the newest few hundred).
+    pub latencies_us: Vec<u64>,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Stream {
+    id: u32,
+    last_seen_us: Option<u64>,
+    last_request_us: Option<u64>,
+}
+
+/// The engine.
+pub struct Engine {
+    core: Core,
+    clock: Clock,
+    out: mpsc::Sender<Raw>,
+    snapshot: watch::Sender<Snapshot>,
+    state: watch::Sender<Option<VehicleState>>,
+    system_id: Option<u8>,
+    component_id: u8,
+    autopilot: Option<(u8, u8, AutopilotKind)>,
+    seq: u8,
+    streams: [Stream; 3],
+    stream_interval_us: f32,
+    wind_period_us: u64,
+    last_wind_us: Option<u64>,
+    named_values: bool,
+    external_wind: bool,
+    external_period_us: u64,
+    last_external_us: Option<u64>,
+    external_pending: Option<(u64, bool, Vec<u8>)>,
+    warned: HashSet<String>,
+}
+
+impl Engine {
+    /// An engine over a core.
+    pub fn new(
+        config: &Config,
+        core: Core,
+        clock: Clock,
+        out: mpsc::Sender<Raw>,
+    ) -> (
+        Self,
+        watch::Receiver<Snapshot>,
+        watch::Receiver<Option<VehicleState>>,
+    ) {
+        let (snapshot, snap_rx) = watch::channel(Snapshot::default());
+        let (state, state_rx) = watch::channel(None);
+        let l = &config.file.link;
+        let s = &config.file.service;
+        let stream = |id| Stream {
+            id,
+            ..Default::default()
+        };
+        let e = Self {
+            core,
+            clock,
+            out,
+            snapshot,
+            state,
+            system_id: (l.system_id != 0).then_some(l.system_id),
+            component_id: l.component_id,
+            autopilot: None,
+            seq: 0,
+            streams: [
+                stream(codec::ids::ATTITUDE),
+                stream(codec::ids::LOCAL_POSITION_NED),
+                stream(codec::ids::GLOBAL_POSITION_INT),
+            ],
+            stream_interval_us: (1e6 / l.stream_hz) as f32,
+            wind_period_us: (1e6 / s.wind_cov_hz) as u64,
+            last_wind_us: None,
+            named_values: s.named_values,
+            external_wind: s.external_wind,
+            external_period_us: (1e6 / s.external_wind_hz) as u64,
+            last_external_us: None,
+            external_pending: None,
+            warned: HashSet::new(),
+        };
+        (e, snap_rx, state_rx)
+    }
+
+    fn header(&mut self) -> MavHeader {
+        self.seq = self.seq.wrapping_add(1);
+        MavHeader {
+            system_id: self.system_id.unwrap_or(1) as u32,
+            component_id: self.component_id,
+            sequence: self.seq,
+        }
+    }
+
+    fn send(&mut self, msg: &Msg) {
+        let raw = codec::encode(self.header(), msg);
+        self.send_raw(raw);
+    }
+
+    fn send_raw(&mut self, raw: Raw) {
+        if self.out.try_send(raw).is_err() {
+            self.warn_once("link queue full: a message was dropped");
+        }
+    }
+
+    fn warn_once(&mut self, text: &str) {
+        if self.warned.insert(text.to_string()) {
+            tracing::warn!("{text}");
+        }
+    }
+
+    fn statustext(&mut self, severity: MavSeverity, text: &str) {
+        tracing::info!("STATUSTEXT: {text}");
+        self.send(&codec::statustext(severity, text));
+        let t = text.to_string();
+        self.snapshot.send_modify(|s| s.statustexts.push(t));
+    }
+
+    /// A frame arrived from the link at `t_us`.
+    pub fn on_raw(&mut self, t_us: u64, raw: &Raw) {
+        let msg = codec::decode(raw);
+        let id = raw.message_id();
+        for s in self.streams.iter_mut().filter(|s| s.id == id) {
+            s.last_seen_us = Some(t_us);
+        }
+        match &msg {
+            Incoming::Autopilot {
+                system,
+                component,
+                kind,
+            } => {
+                if self.autopilot.map(|a| (a.0, a.1)) != Some((*system, *component)) {
+                    tracing::info!(
+                        "autopilot: {} at system {system}, component {component}",
+                        kind.name()
+                    );
+                    self.autopilot = Some((*system, *component, *kind));
+                    if self.system_id.is_none() || self.system_id == Some(*system) {
+                        self.system_id = Some(*system);
+                    }
+                    let a = self.autopilot;
+                    self.snapshot.send_modify(|s| s.autopilot = a);
+                }
+            }
+            Incoming::CommandAck { command, result, .. } => self.on_ack(*command, *result),
+            _ => {}
+        }
+        self.core.on_incoming(t_us, &msg);
+        if matches!(
+            msg,
+            Incoming::Attitude(_) | Incoming::LocalVelocity(_) | Incoming::GlobalPosition { .. }
+        ) {
+            self.state.send_replace(self.core.telemetry().at(t_us));
+        }
+        self.snapshot.send_modify(|s| s.frames_in += 1);
+    }
+
+    fn on_ack(&mut self, command: u16, result: u8) {
+        match command {
+            codec::CMD_SET_MESSAGE_INTERVAL if result != 0 => {
+                self.warn_once(&format!(
+                    "the autopilot refused SET_MESSAGE_INTERVAL (MAV_RESULT {result})"
+                ));
+            }
+            codec::CMD_EXTERNAL_WIND_ESTIMATE => {
+                // PX4 answers twice: ACCEPTED from EKF2, UNSUPPORTED from
+                // Commander. Any ACCEPTED settles it.
+                if let Some(p) = self.external_pending.as_mut() {
+                    if result == 0 {
+                        p.1 = true;
+                    } else {
+                        p.2.push(result);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// An array frame from the source.
+    pub fn on_frame(&mut self, frame: &Frame) {
+        let est = self.core.on_frame(frame);
+        for ev in self.core.take_events() {
+            match ev {
+                CoreEvent::Method { to, reason } => {
+                    let (sev, text) = match to {
+                        InUse::Method2 => (
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            format!("flowshadow: {reason}, Method 2 (blind)"),
+                        ),
+                        m => (
+                            MavSeverity::MAV_SEVERITY_INFO,
+                            format!("flowshadow: {reason}, wind by {}", m.name()),
+                        ),
+                    };
+                    self.statustext(sev, &text);
+                }
+                CoreEvent::Tilt => self.statustext(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "flowshadow: tilt over 60 deg, no wind",
+                ),
+            }
+        }
+        let now = self.clock.now_us();
+        let in_use = self.core.in_use();
+        self.snapshot.send_modify(|s| {
+            s.array_frames += 1;
+            s.in_use = in_use;
+            if est.is_some() {
+                s.estimate = est;
+            }
+        });
+        let Some(e) = est else { return };
+        let due = self
+            .last_wind_us
+            .is_none_or(|l| now + 1000 >= l + self.wind_period_us);
+        if !due {
+            return;
+        }
+        let Some(w) = self.core.wind_out(e.time_us) else {
+            return;
+        };
+        self.last_wind_us = Some(now);
+        self.send(&codec::wind_cov(&w));
+        if self.named_values {
+            let ms = (e.time_us / 1000) as u32;
+            let nan = f32::NAN;
+            let p1 = e.phi1_deg.map(|v| v as f32).unwrap_or(nan);
+            let p2 = e.phi2_deg.map(|v| v as f32).unwrap_or(nan);
+            self.send(&codec::named_value("FS_PHI1", p1, ms));
+            self.send(&codec::named_value("FS_PHI2", p2, ms));
+            self.send(&codec::named_value("FS_METHOD", e.method.code(), ms));
+        }
+        let latency = self.clock.now_us().saturating_sub(frame.time_us);
+        self.snapshot.send_modify(|s| {
+            s.wind = Some(w);
+            s.wind_covs += 1;
+            if s.latencies_us.len() >= 4096 {
+                s.latencies_us.drain(..2048);
+            }
+            s.latencies_us.push(latency);
+        });
+    }
+
+    /// Once a second: streams, the external wind estimate.
+    pub fn housekeeping(&mut self) {
+        let now = self.clock.now_us();
+        if let Some((sys, comp, _)) = self.autopilot {
+            let mut requests = vec![];
+            for s in self.streams.iter_mut() {
+                let missing = s.last_seen_us.is_none_or(|t| now.saturating_sub(t) > 2_000_000);
+                let may = s
+                    .last_request_us
+                    .is_none_or(|t| now.saturating_sub(t) >= 3_000_000);
+                if missing && may {
+                    s.last_request_us = Some(now);
+                    requests.push(s.id);
+                }
+            }
+            for id in requests {
+                let interval = self.stream_interval_us;
+                self.send(&codec::set_message_interval(sys, comp, id, interval));
+                self.snapshot.send_modify(|s| s.interval_requests += 1);
+            }
+            if self.external_wind {
+                self.external(now, sys, comp);
+            }
+        }
+    }
+
+    fn external(&mut self, now: u64, sys: u8, comp: u8) {
+        if let Some((sent, accepted, negatives)) = self.external_pending.take() {
+            if !accepted && !negatives.is_empty() && now.saturating_sub(sent) >= 1_000_000 {
+                self.warn_once(&format!(
+                    "MAV_CMD_EXTERNAL_WIND_ESTIMATE not accepted (MAV_RESULT {negatives:?})"
+                ));
+            } else if !accepted && now.saturating_sub(sent) < 1_000_000 {
+                self.external_pending = Some((sent, accepted, negatives));
+            }
+        }
+        if self
+            .last_external_us
+            .is_some_and(|l| now.saturating_sub(l) + 1000 < self.external_period_us)
+        {
+            return;
+        }
+        let Some(w) = self.core.wind_out(now) else { return };
+        let speed = w.north.hypot(w.east);
+        let from = crate::frames::from_deg(&nalgebra::Vector2::new(w.north, w.east));
+        let dir_acc = w.horiz_accuracy.atan2(speed.max(1e-6)).to_degrees().min(180.0);
+        let h = self.header();
+        let raw = codec::external_wind_estimate(
+            h,
+            sys,
+            comp,
+            speed as f32,
+            w.horiz_accuracy as f32,
+            from as f32,
+            dir_acc as f32,
+        );
+        self.send_raw(raw);
+        self.last_external_us = Some(now);
+        self.external_pending = Some((now, false, vec![]));
+    }
+
+    /// Our HEARTBEAT.
+    pub fn heartbeat(&mut self) {
+        self.send(&codec::heartbeat());
+    }
+
+    /// A message from the source (a dead whisker, a source error).
+    pub fn on_source_event(&mut self, text: &str) {
+        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, text);
+    }
+
+    /// Run until shutdown.
+    pub async fn run(
+        mut self,
+        mut frames: mpsc::Receiver<Frame>,
+        mut incoming: mpsc::Receiver<(u64, Raw)>,
+        mut source_events: mpsc::Receiver<String>,
+        shutdown: CancellationToken,
+    ) {
+        let mut hb = tokio::time::interval(std::time::Duration::from_secs(1));
+        let mut house = tokio::time::interval(std::time::Duration::from_secs(1));
+        hb.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        house.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            tokio::select! {
+                biased;
+                _ = shutdown.cancelled() => break,
+                Some((t, raw)) = incoming.recv() => self.on_raw(t, &raw),
+                Some(f) = frames.recv() => self.on_frame(&f),
+                Some(text) = source_events.recv() => self.on_source_event(&text),
+                _ = hb.tick() => self.heartbeat(),
+                _ = house.tick() => self.housekeeping(),
+            }
+        }
+    }
+}

@@ -1,0 +1,90 @@
+//! The link task: connect, read and write concurrently, reconnect with
+//! backoff (0.25 s doubling to `[link] reconnect_max_s`).
+
+use super::{CancellationToken, Clock};
+use crate::link::{LinkError, Raw, Transport};
+use std::future::Future;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::mpsc;
+
+/// Receives every frame read and sent: (Unix time us, bytes). The tlog
+/// recorder is one.
+pub type Tap = Arc<Mutex<dyn FnMut(u64, &[u8]) + Send>>;
+
+/// Unix time now, us (tlog timestamps).
+pub fn unix_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+fn tap(t: &Option<Tap>, raw: &Raw) {
+    if let Some(t) = t {
+        if let Ok(mut f) = t.lock() {
+            f(unix_us(), crate::link::raw_bytes(raw));
+        }
+    }
+}
+
+/// Run the link until shutdown (or until the engine's channels close).
+pub async fn run<T, F, Fut>(
+    mut connect: F,
+    clock: Clock,
+    to_engine: mpsc::Sender<(u64, Raw)>,
+    mut outgoing: mpsc::Receiver<Raw>,
+    recorder: Option<Tap>,
+    backoff_max: Duration,
+    shutdown: CancellationToken,
+) where
+    T: Transport,
+    F: FnMut() -> Fut,
+    Fut: Future<Output = Result<T, LinkError>>,
+{
+    let first = Duration::from_millis(250);
+    let mut backoff = first;
+    loop {
+        let conn = tokio::select! {
+            _ = shutdown.cancelled() => return,
+            c = connect() => c,
+        };
+        match conn {
+            Err(e) => tracing::warn!("link: {e}; retrying in {:.2} s", backoff.as_secs_f64()),
+            Ok(t) => {
+                tracing::info!("link: connected");
+                backoff = first;
+                let reader = async {
+                    loop {
+                        let raw = t.recv().await?;
+                        tap(&recorder, &raw);
+                        if to_engine.send((clock.now_us(), raw)).await.is_err() {
+                            return Ok::<bool, LinkError>(true);
+                        }
+                    }
+                };
+                let writer = async {
+                    while let Some(raw) = outgoing.recv().await {
+                        t.send(&raw).await?;
+                        tap(&recorder, &raw);
+                    }
+                    Ok::<bool, LinkError>(true)
+                };
+                let done = tokio::select! {
+                    _ = shutdown.cancelled() => return,
+                    r = reader => r,
+                    r = writer => r,
+                };
+                match done {
+                    Ok(_) => return,
+                    Err(e) => tracing::warn!("link: {e}; reconnecting in {:.2} s", backoff.as_secs_f64()),
+                }
+            }
+        }
+        tokio::select! {
+            _ = shutdown.cancelled() => return,
+            _ = tokio::time::sleep(backoff) => {}
+        }
+        backoff = (backoff * 2).min(backoff_max);
+    }
+}

@@ -1,0 +1,192 @@
+//! The companion service (`flowshadow run`): tasks around the pure [`core`].
+//!
+//! - **link**: owns the MAVLink connection and reconnects with backoff; hands
+//!   every valid frame, stamped with its arrival time, to the engine, and
+//!   sends what the engine queues.
+//! - **source**: produces array frames (sim, replay, hardware).
+//! - **engine**: owns the [`core::Core`], feeds it frames and telemetry in
+//!   arrival order, and schedules HEARTBEAT (1 Hz), WIND_COV (its rate, sent
+//!   as soon as an estimate completes the period), NAMED_VALUE_FLOATs,
+//!   SET_MESSAGE_INTERVAL requests (repeated until the stream arrives),
+//!   STATUSTEXT on state changes, and the opt-in
+//!   MAV_CMD_EXTERNAL_WIND_ESTIMATE.
+//!
+//! Every task selects on one [`CancellationToken`]; `main` wires it to
+//! SIGINT and SIGTERM. Time is the companion's monotonic clock in
+//! microseconds from the service's start ([`Clock`]), `tokio::time` based so
+//! tests can run paused.
+
+pub mod core;
+pub mod engine;
+pub mod link_task;
+pub mod source;
+
+pub use tokio_util::sync::CancellationToken;
+
+/// The service clock: microseconds since the service started.
+#[derive(Debug, Clone, Copy)]
+pub struct Clock {
+    start: tokio::time::Instant,
+}
+
+impl Clock {
+    /// A clock starting now.
+    pub fn start() -> Self {
+        Self {
+            start: tokio::time::Instant::now(),
+        }
+    }
+
+    /// Microseconds since the start.
+    pub fn now_us(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+}
+
+impl Default for Clock {
+    fn default() -> Self {
+        Self::start()
+    }
+}
+
+use crate::calibration::{Calibration, CalibrationError};
+use crate::config::{Config, SourceKind};
+use crate::link::{LinkError, MavlinkTransport, Raw, Transport};
+use engine::{Engine, Snapshot};
+use link_task::Tap;
+use source::Source;
+use std::future::Future;
+use tokio::sync::{mpsc, watch};
+
+/// Why the service could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The calibration.
+    #[error("calibration: {0}")]
+    Calibration(#[from] CalibrationError),
+    /// A setting the service needs.
+    #[error("{0}")]
+    Config(String),
+}
+
+/// A running service.
+pub struct Running {
+    /// What the engine shows.
+    pub snapshot: watch::Receiver<Snapshot>,
+    /// The tasks.
+    pub tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Running {
+    /// Wait for every task to end (after shutdown).
+    pub async fn join(self) {
+        for t in self.tasks {
+            let _ = t.await;
+        }
+    }
+}
+
+/// Start the service on the configured connection.
+pub fn spawn(
+    config: &Config,
+    clock: Clock,
+    shutdown: CancellationToken,
+    record: Option<Tap>,
+) -> Result<Running, ServiceError> {
+    let address = config.file.link.connect.clone();
+    spawn_with(config, clock, shutdown, record, move || {
+        let a = address.clone();
+        async move { MavlinkTransport::connect(&a).await }
+    })
+}
+
+/// Start the service on any transport (tests, replays).
+pub fn spawn_with<T, F, Fut>(
+    config: &Config,
+    clock: Clock,
+    shutdown: CancellationToken,
+    record: Option<Tap>,
+    connect: F,
+) -> Result<Running, ServiceError>
+where
+    T: Transport + 'static,
+    F: FnMut() -> Fut + Send + 'static,
+    Fut: Future<Output = Result<T, LinkError>> + Send + 'static,
+{
+    let (frames_tx, frames_rx) = mpsc::channel(256);
+    let (in_tx, in_rx) = mpsc::channel::<(u64, Raw)>(1024);
+    let (out_tx, out_rx) = mpsc::channel::<Raw>(256);
+    let (ev_tx, ev_rx) = mpsc::channel::<String>(64);
+    let (state_tx, state_rx) = watch::channel(None);
+    let mut tasks = vec![];
+    let calibration = match config.file.source.kind {
+        SourceKind::Sim => {
+            let (src, cal) = source::SimSource::new(config, clock, state_rx);
+            let sd = shutdown.clone();
+            tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, sd)));
+            cal
+        }
+        kind => {
+            let path = config.file.service.calibration.as_ref().ok_or_else(|| {
+                ServiceError::Config("[service] calibration is needed with a non-sim source".into())
+            })?;
+            let cal = Calibration::load(std::path::Path::new(path), &config.geometry)?;
+            match kind {
+                SourceKind::Replay => {
+                    let p = config.file.source.path.clone().ok_or_else(|| {
+                        ServiceError::Config(
+                            "[source] path (the recording) is needed with kind = \"replay\"".into(),
+                        )
+                    })?;
+                    let src = source::ReplaySource::new(&p, config, clock);
+                    tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, shutdown.clone())));
+                }
+                _ => {
+                    return Err(ServiceError::Config(format!(
+                        "[source] kind {kind:?} is not available in this build"
+                    )))
+                }
+            }
+            cal
+        }
+    };
+    let core = core::Core::new(config, calibration);
+    let (engine, snapshot, engine_state) = Engine::new(config, core, clock, out_tx);
+    // The sim source follows the engine's view of the vehicle.
+    tasks.push(tokio::spawn(forward_state(
+        engine_state,
+        state_tx,
+        shutdown.clone(),
+    )));
+    let backoff = std::time::Duration::from_secs_f64(config.file.link.reconnect_max_s);
+    tasks.push(tokio::spawn(link_task::run(
+        connect,
+        clock,
+        in_tx,
+        out_rx,
+        record,
+        backoff,
+        shutdown.clone(),
+    )));
+    tasks.push(tokio::spawn(engine.run(frames_rx, in_rx, ev_rx, shutdown)));
+    Ok(Running { snapshot, tasks })
+}
+
+async fn forward_state<T: Clone + Send + Sync + 'static>(
+    mut from: watch::Receiver<T>,
+    to: watch::Sender<T>,
+    shutdown: CancellationToken,
+) {
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => return,
+            r = from.changed() => {
+                if r.is_err() {
+                    return;
+                }
+                let v = from.borrow_and_update().clone();
+                to.send_replace(v);
+            }
+        }
+    }
+}
