@@ -198,7 +198,6 @@ async fn run(
                             let ack = Msg::COMMAND_ACK(dialect::COMMAND_ACK_DATA {
                                 command: c.command,
                                 result: dialect::MavResult::MAV_RESULT_ACCEPTED,
-                                ..Default::default()
                             });
                             seq = seq.wrapping_add(1);
                             let raw = codec::encode(header(&cfg, seq), &ack);

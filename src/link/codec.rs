@@ -121,7 +121,6 @@ pub fn statustext(severity: MavSeverity, text: &str) -> Msg {
     Msg::STATUSTEXT(dialect::STATUSTEXT_DATA {
         severity,
         text: chars(&t),
-        ..Default::default()
     })
 }
 
@@ -439,7 +438,6 @@ mod tests {
         let ack = Msg::COMMAND_ACK(dialect::COMMAND_ACK_DATA {
             command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             result: dialect::MavResult::MAV_RESULT_UNSUPPORTED,
-            ..Default::default()
         });
         let mut raw = encode(hdr(), &ack);
         // Patch the command to 43004 and fix the CRC.

@@ -160,19 +160,17 @@ impl Engine {
                 system,
                 component,
                 kind,
-            } => {
-                if self.autopilot.map(|a| (a.0, a.1)) != Some((*system, *component)) {
-                    tracing::info!(
-                        "autopilot: {} at system {system}, component {component}",
-                        kind.name()
-                    );
-                    self.autopilot = Some((*system, *component, *kind));
-                    if self.system_id.is_none() || self.system_id == Some(*system) {
-                        self.system_id = Some(*system);
-                    }
-                    let a = self.autopilot;
-                    self.snapshot.send_modify(|s| s.autopilot = a);
+            } if self.autopilot.map(|a| (a.0, a.1)) != Some((*system, *component)) => {
+                tracing::info!(
+                    "autopilot: {} at system {system}, component {component}",
+                    kind.name()
+                );
+                self.autopilot = Some((*system, *component, *kind));
+                if self.system_id.is_none() || self.system_id == Some(*system) {
+                    self.system_id = Some(*system);
                 }
+                let a = self.autopilot;
+                self.snapshot.send_modify(|s| s.autopilot = a);
             }
             Incoming::CommandAck { command, result, .. } => self.on_ack(*command, *result),
             _ => {}
