@@ -19,6 +19,8 @@
 //! - [`recording`]: the CSV formats (array recordings, phi1, estimates).
 //! - [`config`]: the TOML config.
 //! - [`synth`]: recordings generated from the paper's own model.
+//! - [`sensor`]: the hardware sources: TLE493D driver, TCA9548A mux, the
+//!   I2C array reader thread and probe, the serial bridge.
 //! - [`cli`]: the command line (the binary is a thin wrapper).
 //! - [`rng`]: the seeded generator every simulation uses.
 
@@ -36,6 +38,7 @@ pub mod offline;
 pub mod pipeline;
 pub mod recording;
 pub mod rng;
+pub mod sensor;
 pub mod shadow;
 pub mod signal;
 pub mod synth;

@@ -1,0 +1,1200 @@
+//! The array reader: every whisker's TLE493D behind the TCA9548A, read in a
+//! fixed cycle by one owner of the bus.
+//!
+//! - [`ArrayReader::cycle`] selects each whisker's mux channel (the
+//!   geometry's [`WhiskerPos::channel`]) in geometry order, reads its sensor
+//!   and returns one [`Frame`]: raw mT per whisker, `None` for a whisker
+//!   that failed or is dead, stamped with the injected [`Clock`] at the
+//!   start of the cycle. (In master-controlled mode each sensor's data were
+//!   converted right after the previous cycle's read: up to one period
+//!   older than the stamp.)
+//! - Failures are counted per whisker. A whisker that fails
+//!   [`ReaderConfig::dead_after`] times in a row is dead: it is skipped,
+//!   and tried again (configured from scratch) every
+//!   [`ReaderConfig::retry_dead_us`]. State changes come out as
+//!   [`ArrayEvent`]s; the frame still carries the other whiskers.
+//! - [`spawn_i2c_thread`] runs the cycle at [`ReaderConfig::rate_hz`] on a
+//!   dedicated OS thread and hands frames to tokio with
+//!   [`mpsc::Sender::blocking_send`]; it never runs on, or blocks, the
+//!   runtime.
+//! - [`probe`] scans the mux channels and says what it found.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use embedded_hal::i2c::I2c;
+use tokio::sync::mpsc;
+
+use super::mux::{MuxError, Tca9548a, CHANNELS};
+use super::tle493d::{Sample, SensorInfo, Tle493d, Tle493dConfig, Tle493dError};
+use super::Clock;
+use crate::geometry::{Geometry, WhiskerPos};
+use crate::pipeline::Frame;
+
+/// Reader settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReaderConfig {
+    /// Sensor driver settings (shared by every whisker).
+    pub sensor: Tle493dConfig,
+    /// TCA9548A address.
+    pub mux_address: u8,
+    /// Cycles per second (for [`spawn_i2c_thread`]).
+    pub rate_hz: f64,
+    /// Consecutive failures after which a whisker is dead.
+    pub dead_after: u32,
+    /// Microseconds between attempts to revive a dead whisker.
+    pub retry_dead_us: u64,
+    /// Disconnect every mux channel after each cycle.
+    pub deselect_after_cycle: bool,
+}
+
+impl Default for ReaderConfig {
+    fn default() -> Self {
+        Self {
+            sensor: Tle493dConfig::default(),
+            mux_address: super::mux::ADDRESS,
+            rate_hz: 200.0,
+            dead_after: 10,
+            retry_dead_us: 5_000_000,
+            deselect_after_cycle: true,
+        }
+    }
+}
+
+/// A whisker and its mux channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WhiskerChannel {
+    /// Whisker id.
+    pub id: u32,
+    /// Mux channel, 0..=7.
+    pub channel: u8,
+}
+
+/// Why a reader cannot be built.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ArrayError {
+    /// A whisker has no `channel` in the config.
+    #[error("whisker {0} has no mux channel in the config (channel = 0..7)")]
+    NoChannel(u32),
+    /// A channel beyond the mux's eight.
+    #[error("whisker {id}: mux channel {channel} does not exist (0..7)")]
+    ChannelRange {
+        /// Whisker id.
+        id: u32,
+        /// The channel.
+        channel: u8,
+    },
+    /// Two whiskers on one channel.
+    #[error("whiskers {first} and {second} are both on mux channel {channel}")]
+    DuplicateChannel {
+        /// The channel.
+        channel: u8,
+        /// One whisker.
+        first: u32,
+        /// The other.
+        second: u32,
+    },
+    /// No whiskers.
+    #[error("the array has no whiskers")]
+    Empty,
+    /// The rate is not a positive number.
+    #[error("the read rate must be positive and finite, got {0} Hz")]
+    Rate(f64),
+    /// The I2C device could not be opened.
+    #[error("{path}: {message}")]
+    Open {
+        /// The device.
+        path: String,
+        /// Why.
+        message: String,
+    },
+}
+
+/// The whiskers and channels of a geometry, in geometry order.
+pub fn whisker_channels(geometry: &Geometry) -> Result<Vec<WhiskerChannel>, ArrayError> {
+    channels_of(geometry.whiskers())
+}
+
+fn channels_of(whiskers: &[WhiskerPos]) -> Result<Vec<WhiskerChannel>, ArrayError> {
+    whiskers
+        .iter()
+        .map(|w| {
+            w.channel
+                .map(|channel| WhiskerChannel { id: w.id, channel })
+                .ok_or(ArrayError::NoChannel(w.id))
+        })
+        .collect()
+}
+
+fn check_channels(whiskers: &[WhiskerChannel]) -> Result<(), ArrayError> {
+    if whiskers.is_empty() {
+        return Err(ArrayError::Empty);
+    }
+    for (i, w) in whiskers.iter().enumerate() {
+        if w.channel >= CHANNELS {
+            return Err(ArrayError::ChannelRange {
+                id: w.id,
+                channel: w.channel,
+            });
+        }
+        if let Some(v) = whiskers[..i].iter().find(|v| v.channel == w.channel) {
+            return Err(ArrayError::DuplicateChannel {
+                channel: w.channel,
+                first: v.id,
+                second: w.id,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Why one whisker gave no sample.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum WhiskerError<E> {
+    /// Its mux channel could not be selected.
+    #[error(transparent)]
+    Mux(MuxError<E>),
+    /// Its sensor failed.
+    #[error(transparent)]
+    Sensor(Tle493dError<E>),
+}
+
+/// A change of a whisker's state, for the log and STATUSTEXT.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ArrayEvent {
+    /// The whisker failed `dead_after` times in a row and is now skipped.
+    WhiskerDead {
+        /// Whisker id.
+        id: u32,
+        /// The last error.
+        error: String,
+    },
+    /// A dead whisker gave a good sample again.
+    WhiskerBack {
+        /// Whisker id.
+        id: u32,
+    },
+    /// The sensor's ADC hung (frame counter stuck) and it was configured
+    /// again.
+    WhiskerReinitialised {
+        /// Whisker id.
+        id: u32,
+        /// What was seen.
+        reason: String,
+    },
+}
+
+impl fmt::Display for ArrayEvent {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ArrayEvent::WhiskerDead { id, error } => write!(f, "whisker {id} dead: {error}"),
+            ArrayEvent::WhiskerBack { id } => write!(f, "whisker {id} back"),
+            ArrayEvent::WhiskerReinitialised { id, .. } => {
+                write!(f, "whisker {id}: ADC hang-up, sensor reset")
+            }
+        }
+    }
+}
+
+/// One whisker's counters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WhiskerStatus {
+    /// Whisker id.
+    pub id: u32,
+    /// Mux channel.
+    pub channel: u8,
+    /// Whether it is dead now.
+    pub dead: bool,
+    /// Good samples.
+    pub samples: u64,
+    /// Failed reads (every attempt, including revivals).
+    pub errors: u64,
+    /// Failures since the last good sample.
+    pub consecutive_errors: u32,
+    /// ADC hang-ups cured by configuring again.
+    pub hangups: u64,
+    /// The last error.
+    pub last_error: Option<String>,
+}
+
+struct Slot {
+    id: u32,
+    channel: u8,
+    sensor: Tle493d,
+    dead: bool,
+    next_retry_us: u64,
+    samples: u64,
+    errors: u64,
+    consecutive: u32,
+    last_error: Option<String>,
+}
+
+/// Reads the array; owns the bus.
+pub struct ArrayReader<I, C> {
+    i2c: I,
+    mux: Tca9548a,
+    slots: Vec<Slot>,
+    config: ReaderConfig,
+    clock: C,
+    cycles: u64,
+    mux_errors: u64,
+}
+
+impl<I: I2c, C: Clock> ArrayReader<I, C> {
+    /// A reader of these whiskers (frame order = this order).
+    pub fn new(
+        i2c: I,
+        whiskers: &[WhiskerChannel],
+        config: ReaderConfig,
+        clock: C,
+    ) -> Result<Self, ArrayError> {
+        check_channels(whiskers)?;
+        if !(config.rate_hz.is_finite() && config.rate_hz > 0.0) {
+            return Err(ArrayError::Rate(config.rate_hz));
+        }
+        let slots = whiskers
+            .iter()
+            .map(|w| Slot {
+                id: w.id,
+                channel: w.channel,
+                sensor: Tle493d::new(config.sensor),
+                dead: false,
+                next_retry_us: 0,
+                samples: 0,
+                errors: 0,
+                consecutive: 0,
+                last_error: None,
+            })
+            .collect();
+        Ok(Self {
+            i2c,
+            mux: Tca9548a::new(config.mux_address),
+            slots,
+            config,
+            clock,
+            cycles: 0,
+            mux_errors: 0,
+        })
+    }
+
+    /// A reader of a geometry's whiskers, on their configured channels.
+    pub fn from_geometry(
+        i2c: I,
+        geometry: &Geometry,
+        config: ReaderConfig,
+        clock: C,
+    ) -> Result<Self, ArrayError> {
+        Self::new(i2c, &whisker_channels(geometry)?, config, clock)
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ReaderConfig {
+        &self.config
+    }
+
+    /// Cycles run.
+    pub fn cycles(&self) -> u64 {
+        self.cycles
+    }
+
+    /// Failed mux deselects after a cycle.
+    pub fn mux_errors(&self) -> u64 {
+        self.mux_errors
+    }
+
+    /// The bus.
+    pub fn bus(&self) -> &I {
+        &self.i2c
+    }
+
+    /// The bus, to change (e.g. to inject faults into a fake).
+    pub fn bus_mut(&mut self) -> &mut I {
+        &mut self.i2c
+    }
+
+    /// Give the bus back.
+    pub fn into_bus(self) -> I {
+        self.i2c
+    }
+
+    /// Every whisker's counters, in frame order.
+    pub fn status(&self) -> Vec<WhiskerStatus> {
+        self.slots
+            .iter()
+            .map(|s| WhiskerStatus {
+                id: s.id,
+                channel: s.channel,
+                dead: s.dead,
+                samples: s.samples,
+                errors: s.errors,
+                consecutive_errors: s.consecutive,
+                hangups: s.sensor.hangups(),
+                last_error: s.last_error.clone(),
+            })
+            .collect()
+    }
+
+    fn read_slot(&mut self, i: usize) -> Result<Sample, WhiskerError<I::Error>> {
+        let slot = &mut self.slots[i];
+        self.mux
+            .select(&mut self.i2c, slot.channel)
+            .map_err(WhiskerError::Mux)?;
+        if !slot.sensor.is_initialised() {
+            slot.sensor.init(&mut self.i2c).map_err(WhiskerError::Sensor)?;
+        }
+        slot.sensor.read(&mut self.i2c).map_err(|e| {
+            if e.needs_reinit() {
+                slot.sensor.invalidate();
+            }
+            WhiskerError::Sensor(e)
+        })
+    }
+
+    /// One cycle over every whisker; state changes are appended to `events`.
+    pub fn cycle(&mut self, events: &mut Vec<ArrayEvent>) -> Frame {
+        let t = self.clock.now_us();
+        let mut frame = Frame::new(self.slots.len());
+        frame.time_us = t;
+        for i in 0..self.slots.len() {
+            if self.slots[i].dead && t < self.slots[i].next_retry_us {
+                continue;
+            }
+            let result = self.read_slot(i);
+            let (dead_after, retry) = (self.config.dead_after.max(1), self.config.retry_dead_us);
+            let slot = &mut self.slots[i];
+            match result {
+                Ok(sample) => {
+                    slot.samples += 1;
+                    slot.consecutive = 0;
+                    if slot.dead {
+                        slot.dead = false;
+                        events.push(ArrayEvent::WhiskerBack { id: slot.id });
+                    }
+                    frame.samples[i] = Some(sample.b_mt);
+                }
+                Err(e) => {
+                    let text = e.to_string();
+                    slot.errors += 1;
+                    slot.consecutive = slot.consecutive.saturating_add(1);
+                    slot.last_error = Some(text.clone());
+                    if matches!(
+                        e,
+                        WhiskerError::Sensor(Tle493dError::FrameStuck {
+                            reinitialised: true,
+                            ..
+                        })
+                    ) {
+                        events.push(ArrayEvent::WhiskerReinitialised {
+                            id: slot.id,
+                            reason: text.clone(),
+                        });
+                    }
+                    if slot.dead {
+                        slot.next_retry_us = t.saturating_add(retry);
+                    } else if slot.consecutive >= dead_after {
+                        slot.dead = true;
+                        slot.next_retry_us = t.saturating_add(retry);
+                        slot.sensor.invalidate();
+                        events.push(ArrayEvent::WhiskerDead {
+                            id: slot.id,
+                            error: text,
+                        });
+                    }
+                }
+            }
+        }
+        if self.config.deselect_after_cycle && self.mux.deselect(&mut self.i2c).is_err() {
+            self.mux_errors += 1;
+        }
+        self.cycles += 1;
+        frame
+    }
+}
+
+/// The I2C thread: stop it with [`I2cThread::stop`] (or drop the frame
+/// receiver, which ends it too).
+pub struct I2cThread<I, C> {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<ArrayReader<I, C>>,
+}
+
+impl<I, C> I2cThread<I, C> {
+    /// The stop flag: set it (from anywhere, async code included) and the
+    /// thread ends after its current cycle.
+    pub fn stop_flag(&self) -> Arc<AtomicBool> {
+        self.stop.clone()
+    }
+
+    /// Whether the thread has ended.
+    pub fn is_finished(&self) -> bool {
+        self.handle.is_finished()
+    }
+
+    /// Set the stop flag and wait for the thread; returns the reader (and
+    /// so its counters and the bus). This blocks: from async code, call it
+    /// in `spawn_blocking`. The frame receiver must be drained or dropped,
+    /// or the thread may sit in `blocking_send`.
+    pub fn stop(self) -> std::thread::Result<ArrayReader<I, C>> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.join()
+    }
+}
+
+fn sleep_until(deadline: Instant, stop: &AtomicBool) {
+    loop {
+        let now = Instant::now();
+        if now >= deadline || stop.load(Ordering::Relaxed) {
+            return;
+        }
+        std::thread::sleep((deadline - now).min(Duration::from_millis(20)));
+    }
+}
+
+/// Run `reader` at its configured rate on a new OS thread, sending every
+/// frame with `blocking_send` and every event on `events` (events are
+/// dropped if that receiver is gone). The thread ends when the stop flag is
+/// set or the frame receiver is dropped.
+pub fn spawn_i2c_thread<I, C>(
+    mut reader: ArrayReader<I, C>,
+    frames: mpsc::Sender<Frame>,
+    events: mpsc::Sender<ArrayEvent>,
+) -> std::io::Result<I2cThread<I, C>>
+where
+    I: I2c + Send + 'static,
+    C: Clock + Send + 'static,
+{
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let period = Duration::from_secs_f64(1.0 / reader.config.rate_hz);
+    let handle = std::thread::Builder::new()
+        .name("flowshadow-i2c".into())
+        .spawn(move || {
+            let mut pending = Vec::new();
+            let mut next = Instant::now();
+            while !flag.load(Ordering::Relaxed) {
+                let frame = reader.cycle(&mut pending);
+                for e in pending.drain(..) {
+                    let _ = events.blocking_send(e);
+                }
+                if frames.blocking_send(frame).is_err() {
+                    break;
+                }
+                next += period;
+                let now = Instant::now();
+                if next > now {
+                    sleep_until(next, &flag);
+                } else if now - next > period {
+                    // Fell behind by more than a cycle: do not burst to catch up.
+                    next = now;
+                }
+            }
+            reader
+        })?;
+    Ok(I2cThread { stop, handle })
+}
+
+/// Open `/dev/i2c-N`.
+#[cfg(target_os = "linux")]
+pub fn open_linux_bus(path: &str) -> Result<linux_embedded_hal::I2cdev, ArrayError> {
+    linux_embedded_hal::I2cdev::new(path).map_err(|e| ArrayError::Open {
+        path: path.to_string(),
+        message: e.to_string(),
+    })
+}
+
+/// A reader of `geometry` over `/dev/i2c-N`.
+#[cfg(target_os = "linux")]
+pub fn open_linux<C: Clock>(
+    path: &str,
+    geometry: &Geometry,
+    config: ReaderConfig,
+    clock: C,
+) -> Result<ArrayReader<linux_embedded_hal::I2cdev, C>, ArrayError> {
+    ArrayReader::from_geometry(open_linux_bus(path)?, geometry, config, clock)
+}
+
+/// Probe settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProbeConfig {
+    /// TCA9548A address.
+    pub mux_address: u8,
+    /// Sensor driver settings.
+    pub sensor: Tle493dConfig,
+    /// Channels to scan.
+    pub channels: Vec<u8>,
+    /// How long to read each found sensor back to back, microseconds.
+    pub rate_duration_us: u64,
+    /// At most this many reads per sensor for the rate.
+    pub max_reads: u64,
+    /// A sensor reading slower than this gets a diagnostic, Hz.
+    pub min_rate_hz: f64,
+}
+
+impl Default for ProbeConfig {
+    fn default() -> Self {
+        Self {
+            mux_address: super::mux::ADDRESS,
+            sensor: Tle493dConfig::default(),
+            channels: (0..CHANNELS).collect(),
+            rate_duration_us: 1_000_000,
+            max_reads: 100_000,
+            min_rate_hz: 200.0,
+        }
+    }
+}
+
+/// What the probe found on one channel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensorProbe {
+    /// Mux channel.
+    pub channel: u8,
+    /// The whisker the config puts here.
+    pub whisker: Option<u32>,
+    /// A sensor answered.
+    pub found: bool,
+    /// Its configuration, when it took.
+    pub info: Option<SensorInfo>,
+    /// One decoded reading.
+    pub reading: Option<Sample>,
+    /// Good reads during the rate measurement.
+    pub reads_ok: u64,
+    /// Failed reads during the rate measurement.
+    pub reads_failed: u64,
+    /// Good reads per second, back to back.
+    pub rate_hz: Option<f64>,
+    /// What looks wrong.
+    pub diagnostics: Vec<String>,
+}
+
+/// What the probe found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProbeReport {
+    /// The mux address.
+    pub mux_address: u8,
+    /// The mux acknowledged.
+    pub mux_found: bool,
+    /// Per scanned channel.
+    pub sensors: Vec<SensorProbe>,
+    /// Array-wide findings (the mux, whiskers of the config not found, ...).
+    pub diagnostics: Vec<String>,
+}
+
+impl ProbeReport {
+    /// Whether nothing looks wrong.
+    pub fn ok(&self) -> bool {
+        self.mux_found && self.diagnostics.is_empty() && self.sensors.iter().all(|s| s.diagnostics.is_empty())
+    }
+}
+
+impl fmt::Display for ProbeReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "mux TCA9548A at {:#04x}: {}",
+            self.mux_address,
+            if self.mux_found { "found" } else { "NOT FOUND" }
+        )?;
+        for s in &self.sensors {
+            let who = s.whisker.map(|id| format!(" (whisker {id})")).unwrap_or_default();
+            if !s.found {
+                writeln!(f, "channel {}{who}: no sensor", s.channel)?;
+            } else {
+                write!(f, "channel {}{who}: TLE493D", s.channel)?;
+                if let Some(i) = &s.info {
+                    write!(
+                        f,
+                        ", version {:#04x} (type {}, HWV {})",
+                        i.version,
+                        i.type_bits(),
+                        i.hardware_version()
+                    )?;
+                }
+                if let Some(r) = &s.reading {
+                    write!(
+                        f,
+                        ", B = ({:.2}, {:.2}, {:.2}) mT, {:.1} C",
+                        r.b_mt[0], r.b_mt[1], r.b_mt[2], r.temp_c
+                    )?;
+                }
+                if let Some(rate) = s.rate_hz {
+                    write!(f, ", {rate:.0} reads/s ({} failed)", s.reads_failed)?;
+                }
+                writeln!(f)?;
+            }
+            for d in &s.diagnostics {
+                writeln!(f, "  ! {d}")?;
+            }
+        }
+        for d in &self.diagnostics {
+            writeln!(f, "! {d}")?;
+        }
+        write!(
+            f,
+            "{}",
+            if self.ok() {
+                "probe: OK"
+            } else {
+                "probe: PROBLEMS FOUND"
+            }
+        )
+    }
+}
+
+fn diagnose<E: embedded_hal::i2c::Error>(ch: u8, address: u8, e: &Tle493dError<E>) -> String {
+    match e {
+        e if e.is_address_nack() => format!("channel {ch}: no ACK at {address:#04x}"),
+        Tle493dError::ConfigParityFlag => {
+            format!("channel {ch}: parity error: the configuration write was not taken (CF = 0)")
+        }
+        Tle493dError::FuseParityFlag => {
+            format!("channel {ch}: fuse parity error: the MOD1/MOD2 write was not taken (FF = 0)")
+        }
+        Tle493dError::ConfigNotTaken { .. } => format!("channel {ch}: {e}"),
+        Tle493dError::AllOnes => format!(
+            "channel {ch}: reads only 0xFF at {address:#04x}: the sensor does not drive SDA (power? wiring?)"
+        ),
+        e => format!("channel {ch}: {e}"),
+    }
+}
+
+/// Scan the mux channels: for each, whether a sensor answers, its version,
+/// one reading, its back-to-back read rate over `rate_duration_us` of
+/// `clock`, and diagnostics. `geometry` (optional) names the whisker each
+/// channel should hold.
+pub fn probe<I: I2c, C: Clock>(
+    i2c: &mut I,
+    clock: &mut C,
+    geometry: Option<&Geometry>,
+    config: &ProbeConfig,
+) -> ProbeReport {
+    let mux = Tca9548a::new(config.mux_address);
+    let address = config.sensor.address;
+    let mut report = ProbeReport {
+        mux_address: config.mux_address,
+        mux_found: false,
+        sensors: Vec::new(),
+        diagnostics: Vec::new(),
+    };
+    let expected: Vec<WhiskerPos> = geometry.map(|g| g.whiskers().to_vec()).unwrap_or_default();
+    for w in expected.iter().filter(|w| w.channel.is_none()) {
+        report
+            .diagnostics
+            .push(format!("whisker {} has no mux channel in the config", w.id));
+    }
+
+    match mux.deselect(i2c) {
+        Ok(()) => report.mux_found = true,
+        Err(e) => {
+            let why = if e.is_address_nack() {
+                "no ACK".to_string()
+            } else {
+                e.to_string()
+            };
+            report.diagnostics.push(format!(
+                "mux at {:#04x}: {why}: check its power, SDA/SCL, and A0..A2 (address = 0x70 + A2A1A0)",
+                config.mux_address
+            ));
+            return report;
+        }
+    }
+    match mux.control(i2c) {
+        Ok(0) => {}
+        Ok(v) => report.diagnostics.push(format!(
+            "mux control register reads {v:#04x} after writing 0: is {:#04x} a TCA9548A?",
+            config.mux_address
+        )),
+        Err(e) => report
+            .diagnostics
+            .push(format!("mux: reading the control register: {e}")),
+    }
+    if i2c.read(address, &mut [0u8]).is_ok() {
+        report.diagnostics.push(format!(
+            "a device answers at {address:#04x} with every mux channel off: a sensor is on the main bus, not behind the mux"
+        ));
+    }
+
+    for &ch in &config.channels {
+        let whisker = expected.iter().find(|w| w.channel == Some(ch)).map(|w| w.id);
+        let mut p = SensorProbe {
+            channel: ch,
+            whisker,
+            found: false,
+            info: None,
+            reading: None,
+            reads_ok: 0,
+            reads_failed: 0,
+            rate_hz: None,
+            diagnostics: Vec::new(),
+        };
+        if let Err(e) = mux.select_verified(i2c, ch) {
+            p.diagnostics
+                .push(format!("channel {ch}: selecting it failed: {e}"));
+            report.sensors.push(p);
+            continue;
+        }
+        let mut sensor = Tle493d::new(config.sensor);
+        match sensor.init(i2c) {
+            Ok(info) => {
+                // More than one attempt is expected once after power-up (the
+                // first write ignored): `info.attempts` says, no diagnostic.
+                p.found = true;
+                p.info = Some(info);
+            }
+            Err(e) => {
+                p.found = !(e.is_address_nack() || matches!(e, Tle493dError::AllOnes));
+                // An empty channel that no whisker uses is no problem.
+                if p.found || whisker.is_some() {
+                    p.diagnostics.push(diagnose(ch, address, &e));
+                }
+                report.sensors.push(p);
+                continue;
+            }
+        }
+        if whisker.is_none() && geometry.is_some() {
+            p.diagnostics.push(format!(
+                "channel {ch}: a sensor answers, but no whisker in the config uses this channel"
+            ));
+        }
+        // One reading (the first after configuring may be stale or stuck).
+        let mut first_err = None;
+        for _ in 0..3 {
+            match sensor.read(i2c) {
+                Ok(s) => {
+                    p.reading = Some(s);
+                    break;
+                }
+                Err(e) => {
+                    first_err.get_or_insert_with(|| diagnose(ch, address, &e));
+                    if !sensor.is_initialised() && sensor.init(i2c).is_err() {
+                        break;
+                    }
+                }
+            }
+        }
+        if p.reading.is_none() {
+            p.diagnostics
+                .push(first_err.unwrap_or_else(|| format!("channel {ch}: no reading")));
+        }
+        // The rate, back to back.
+        let mut kinds: BTreeMap<String, u64> = BTreeMap::new();
+        let t0 = clock.now_us();
+        let mut elapsed = 0;
+        while elapsed < config.rate_duration_us && p.reads_ok + p.reads_failed < config.max_reads {
+            match sensor.read(i2c) {
+                Ok(_) => p.reads_ok += 1,
+                Err(e) => {
+                    p.reads_failed += 1;
+                    *kinds.entry(e.to_string()).or_default() += 1;
+                    if !sensor.is_initialised() && sensor.init(i2c).is_err() {
+                        *kinds.entry("configuring again failed".into()).or_default() += 1;
+                    }
+                }
+            }
+            elapsed = clock.now_us().saturating_sub(t0);
+        }
+        if elapsed > 0 {
+            let rate = p.reads_ok as f64 / (elapsed as f64 / 1e6);
+            p.rate_hz = Some(rate);
+            if rate < config.min_rate_hz {
+                p.diagnostics.push(format!(
+                    "channel {ch}: {rate:.0} good reads/s, below {:.0}/s",
+                    config.min_rate_hz
+                ));
+            }
+        }
+        if p.reads_failed > 0 {
+            let list: Vec<String> = kinds.iter().map(|(k, n)| format!("{k} (x{n})")).collect();
+            p.diagnostics.push(format!(
+                "channel {ch}: {} of {} reads failed: {}",
+                p.reads_failed,
+                p.reads_ok + p.reads_failed,
+                list.join("; ")
+            ));
+        }
+        report.sensors.push(p);
+    }
+    let _ = mux.deselect(i2c);
+
+    if !config.channels.is_empty() && report.sensors.iter().all(|s| !s.found) {
+        report.diagnostics.push(format!(
+            "no sensor answers at {address:#04x} on any scanned channel"
+        ));
+    }
+    for w in &expected {
+        let Some(ch) = w.channel else { continue };
+        match report.sensors.iter().find(|s| s.channel == ch) {
+            Some(s) if s.found => {}
+            Some(_) => report
+                .diagnostics
+                .push(format!("whisker {} (channel {ch}): no sensor found", w.id)),
+            None => report
+                .diagnostics
+                .push(format!("whisker {} (channel {ch}): channel not scanned", w.id)),
+        }
+    }
+    report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::fake::{FakeBus, Fault};
+    use super::super::SteppingClock;
+    use super::*;
+    use embedded_hal::i2c::{ErrorKind, NoAcknowledgeSource};
+    use embedded_hal_mock::eh1::i2c::{Mock, Transaction as T};
+
+    fn reader(bus: FakeBus, config: ReaderConfig) -> ArrayReader<FakeBus, SteppingClock> {
+        ArrayReader::from_geometry(
+            bus,
+            &Geometry::default_2x2(),
+            config,
+            SteppingClock::new(0, 5_000),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn reads_every_whisker_in_geometry_order() {
+        let mut bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
+        for ch in 0..4 {
+            bus.sensor_mut(ch).unwrap().field_raw = [10 * (ch as i16 + 1), 0, 0];
+        }
+        let mut r = reader(bus, ReaderConfig::default());
+        let mut ev = Vec::new();
+        let f = r.cycle(&mut ev);
+        assert_eq!(f.time_us, 0);
+        let f = r.cycle(&mut ev);
+        assert_eq!(f.time_us, 5_000);
+        for (i, s) in f.samples.iter().enumerate() {
+            let b = s.expect("every whisker read");
+            assert!((b[0] - 1.3 * (i as f64 + 1.0)).abs() < 1e-9, "{i}: {b:?}");
+        }
+        assert!(ev.is_empty());
+        assert_eq!(r.bus().control(), 0, "deselected after the cycle");
+        assert!(r.status().iter().all(|s| s.samples == 2 && s.errors == 0));
+    }
+
+    #[test]
+    fn a_failing_whisker_dies_and_comes_back() {
+        let bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
+        let config = ReaderConfig {
+            dead_after: 3,
+            retry_dead_us: 20_000,
+            ..Default::default()
+        };
+        let mut r = reader(bus, config);
+        let mut ev = Vec::new();
+        r.cycle(&mut ev); // t = 0
+        r.bus_mut().sensor_mut(2).unwrap().fault = Fault::Nack; // whisker 3 unplugged
+        let mut frames = Vec::new();
+        for _ in 0..3 {
+            frames.push(r.cycle(&mut ev)); // t = 5, 10, 15 ms
+        }
+        for f in &frames {
+            assert!(f.samples[2].is_none());
+            assert!(f.samples[0].is_some() && f.samples[1].is_some() && f.samples[3].is_some());
+        }
+        assert_eq!(ev.len(), 1);
+        match &ev[0] {
+            ArrayEvent::WhiskerDead { id, error } => {
+                assert_eq!(*id, 3);
+                assert!(error.contains("NoAcknowledge"), "{error}");
+            }
+            e => panic!("{e:?}"),
+        }
+        assert_eq!(ev[0].to_string().split(':').next(), Some("whisker 3 dead"));
+        let st = &r.status()[2];
+        assert!(st.dead);
+        assert_eq!((st.errors, st.consecutive_errors), (3, 3));
+        // Dead: skipped until t >= 15 + 20 = 35 ms (reads at 20, 25, 30 skip it).
+        let reads_before = r.bus().sensor(2).unwrap().reads;
+        ev.clear();
+        for _ in 0..3 {
+            r.cycle(&mut ev);
+        }
+        assert_eq!(r.status()[2].errors, 3, "not tried while dead");
+        // t = 35: tried (and fails: errors 4), next try at 55.
+        r.cycle(&mut ev);
+        assert_eq!(r.status()[2].errors, 4);
+        assert!(ev.is_empty());
+        // Plugged back (a fresh power-up): at t = 55 it is configured and read.
+        let s = r.bus_mut().sensor_mut(2).unwrap();
+        s.fault = Fault::None;
+        s.power_cycle();
+        for _ in 0..3 {
+            let f = r.cycle(&mut ev); // 40, 45, 50
+            assert!(f.samples[2].is_none());
+        }
+        let f = r.cycle(&mut ev); // 55
+        assert!(f.samples[2].is_some());
+        assert_eq!(ev, vec![ArrayEvent::WhiskerBack { id: 3 }]);
+        assert!(r.bus().sensor(2).unwrap().reads > reads_before);
+        let st = &r.status()[2];
+        assert!(!st.dead && st.consecutive_errors == 0);
+    }
+
+    #[test]
+    fn a_hang_up_is_cured_and_reported() {
+        let bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
+        let mut r = reader(bus, ReaderConfig::default());
+        let mut ev = Vec::new();
+        r.cycle(&mut ev);
+        r.bus_mut().sensor_mut(1).unwrap().fault = Fault::Hang;
+        // The conversion triggered by the last read still comes out; then
+        // the counter is stuck once, twice (configured again), and cured.
+        let f: Vec<Frame> = (0..4).map(|_| r.cycle(&mut ev)).collect();
+        let got: Vec<bool> = f.iter().map(|f| f.samples[1].is_some()).collect();
+        assert_eq!(got, [true, false, false, true]);
+        assert!(f.iter().all(|f| f.samples[0].is_some()));
+        assert_eq!(ev.len(), 1);
+        assert!(
+            matches!(&ev[0], ArrayEvent::WhiskerReinitialised { id: 2, reason } if reason.contains("hang-up"))
+        );
+        assert_eq!(r.status()[1].hangups, 1);
+        // A hang that configuring cannot cure kills the whisker.
+        r.bus_mut().sensor_mut(1).unwrap().fault = Fault::HangForever;
+        ev.clear();
+        for _ in 0..30 {
+            r.cycle(&mut ev);
+        }
+        assert!(ev
+            .iter()
+            .any(|e| matches!(e, ArrayEvent::WhiskerDead { id: 2, .. })));
+        assert!(r.status()[1].dead);
+        assert!(!r.status()[0].dead);
+    }
+
+    #[test]
+    fn a_sensor_reset_is_noticed_and_reconfigured() {
+        let bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
+        let mut r = reader(bus, ReaderConfig::default());
+        let mut ev = Vec::new();
+        r.cycle(&mut ev);
+        // A brown-out: the sensor is back in its power-up state (CF = 0).
+        r.bus_mut().sensor_mut(3).unwrap().power_cycle();
+        let f = r.cycle(&mut ev);
+        assert!(f.samples[3].is_none());
+        assert!(
+            r.status()[3].last_error.as_deref().unwrap().contains("CF"),
+            "{:?}",
+            r.status()[3]
+        );
+        let f = r.cycle(&mut ev);
+        assert!(f.samples[3].is_some());
+        assert!(ev.is_empty());
+    }
+
+    #[test]
+    fn config_errors() {
+        let bus = FakeBus::new();
+        let ch = |id, channel| WhiskerChannel { id, channel };
+        let c = ReaderConfig::default();
+        let clock = SteppingClock::new(0, 1);
+        let e = ArrayReader::new(bus.clone(), &[ch(1, 0), ch(2, 0)], c, clock).err();
+        assert_eq!(
+            e,
+            Some(ArrayError::DuplicateChannel {
+                channel: 0,
+                first: 1,
+                second: 2
+            })
+        );
+        let e = ArrayReader::new(bus.clone(), &[ch(1, 8)], c, clock).err();
+        assert_eq!(e, Some(ArrayError::ChannelRange { id: 1, channel: 8 }));
+        let e = ArrayReader::new(bus.clone(), &[], c, clock).err();
+        assert_eq!(e, Some(ArrayError::Empty));
+        let bad = ReaderConfig { rate_hz: 0.0, ..c };
+        let e = ArrayReader::new(bus.clone(), &[ch(1, 0)], bad, clock).err();
+        assert_eq!(e, Some(ArrayError::Rate(0.0)));
+        let w = |id, channel| WhiskerPos {
+            id,
+            x_mm: id as f64 * 40.0,
+            y_mm: 0.0,
+            channel,
+        };
+        let g = Geometry::new(15.0, vec![w(1, Some(0)), w(2, None)]).unwrap();
+        let e = ArrayReader::from_geometry(bus, &g, c, clock).err();
+        assert_eq!(e, Some(ArrayError::NoChannel(2)));
+    }
+
+    #[test]
+    fn the_thread_hands_frames_over_and_stops() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
+            let config = ReaderConfig {
+                rate_hz: 1000.0,
+                dead_after: 2,
+                ..Default::default()
+            };
+            let mut r = reader(bus, config);
+            r.bus_mut().sensor_mut(0).unwrap().fault = Fault::Nack;
+            let (ftx, mut frx) = mpsc::channel(16);
+            let (etx, mut erx) = mpsc::channel(16);
+            let thread = spawn_i2c_thread(r, ftx, etx).unwrap();
+            let mut last = None;
+            for _ in 0..20 {
+                let f = tokio::time::timeout(Duration::from_secs(5), frx.recv())
+                    .await
+                    .expect("a frame in time")
+                    .expect("the thread runs");
+                assert!(f.samples[0].is_none());
+                assert!(f.samples[1].is_some());
+                if let Some(t) = last {
+                    assert_eq!(f.time_us, t + 5_000, "stamped by the injected clock");
+                }
+                last = Some(f.time_us);
+            }
+            let e = erx.recv().await.unwrap();
+            assert!(matches!(e, ArrayEvent::WhiskerDead { id: 1, .. }));
+            let flag = thread.stop_flag();
+            flag.store(true, Ordering::Relaxed);
+            let r = tokio::task::spawn_blocking(move || {
+                // Drain so that a full channel cannot hold the thread.
+                while frx.try_recv().is_ok() {}
+                thread.stop().expect("no panic")
+            })
+            .await
+            .unwrap();
+            assert!(r.cycles() >= 20);
+            assert!(r.status()[0].dead);
+        });
+    }
+
+    #[test]
+    fn the_thread_ends_when_the_receiver_is_dropped() {
+        let bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
+        let r = reader(
+            bus,
+            ReaderConfig {
+                rate_hz: 2000.0,
+                ..Default::default()
+            },
+        );
+        let (ftx, frx) = mpsc::channel(1);
+        let (etx, _erx) = mpsc::channel(1);
+        let thread = spawn_i2c_thread(r, ftx, etx).unwrap();
+        drop(frx);
+        let t0 = Instant::now();
+        while !thread.is_finished() {
+            assert!(t0.elapsed() < Duration::from_secs(5));
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        thread.stop().unwrap();
+    }
+
+    #[test]
+    fn probe_reports_what_it_finds() {
+        let mut bus = FakeBus::with_sensors(&[0, 1, 3]);
+        bus.sensor_mut(3).unwrap().fault = Fault::BusParity;
+        let mut clock = SteppingClock::new(0, 1_000); // one read per ms
+        let config = ProbeConfig {
+            channels: vec![0, 1, 2, 3],
+            rate_duration_us: 100_000,
+            min_rate_hz: 500.0,
+            ..Default::default()
+        };
+        let rep = probe(&mut bus, &mut clock, Some(&Geometry::default_2x2()), &config);
+        assert!(rep.mux_found);
+        assert_eq!(rep.sensors.len(), 4);
+        let s0 = &rep.sensors[0];
+        assert!(s0.found && s0.diagnostics.is_empty(), "{:?}", s0.diagnostics);
+        assert_eq!(s0.whisker, Some(1));
+        assert_eq!(s0.info.unwrap().version, super::super::fake::FAKE_VERSION);
+        assert!((s0.reading.unwrap().b_mt[2] - 130.0).abs() < 1e-9);
+        assert_eq!(s0.reads_ok, 100);
+        assert!((s0.rate_hz.unwrap() - 1000.0).abs() < 1e-6);
+        let s2 = &rep.sensors[2];
+        assert!(!s2.found);
+        assert_eq!(s2.diagnostics, vec!["channel 2: no ACK at 0x35".to_string()]);
+        let s3 = &rep.sensors[3];
+        assert!(s3.found && s3.reading.is_none());
+        assert_eq!(s3.reads_ok, 0);
+        assert!(
+            s3.diagnostics.iter().any(|d| d.contains("bus parity")),
+            "{:?}",
+            s3.diagnostics
+        );
+        assert!(s3.diagnostics.iter().any(|d| d.contains("below 500/s")));
+        assert_eq!(
+            rep.diagnostics,
+            vec!["whisker 3 (channel 2): no sensor found".to_string()]
+        );
+        assert!(!rep.ok());
+        let text = rep.to_string();
+        assert!(
+            text.contains("channel 0 (whisker 1): TLE493D, version 0x09"),
+            "{text}"
+        );
+        assert!(text.contains("channel 2 (whisker 3): no sensor"), "{text}");
+        assert!(text.ends_with("probe: PROBLEMS FOUND"));
+        assert_eq!(bus.control(), 0);
+    }
+
+    #[test]
+    fn probe_all_good_and_no_mux() {
+        let mut bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
+        let mut clock = SteppingClock::new(0, 100);
+        let config = ProbeConfig {
+            rate_duration_us: 10_000,
+            ..Default::default()
+        };
+        let rep = probe(&mut bus, &mut clock, Some(&Geometry::default_2x2()), &config);
+        assert!(rep.ok(), "{rep}");
+        assert_eq!(rep.sensors.iter().filter(|s| s.found).count(), 4);
+
+        bus.mux_nack = true;
+        let rep = probe(&mut bus, &mut clock, None, &config);
+        assert!(!rep.mux_found && rep.sensors.is_empty());
+        assert!(
+            rep.diagnostics[0].starts_with("mux at 0x70: no ACK"),
+            "{:?}",
+            rep.diagnostics
+        );
+    }
+
+    #[test]
+    fn probe_explains_a_configuration_that_is_not_taken() {
+        // Scripted: the sensor ACKs but never takes MOD1.
+        let nack = ErrorKind::NoAcknowledge(NoAcknowledgeSource::Address);
+        let mut reset = vec![0u8; 23];
+        reset[0x11] = 0x80;
+        let mut script = vec![
+            T::write(0x70, vec![0x00]),
+            T::read(0x70, vec![0x00]),
+            T::read(0x35, vec![0x00]).with_error(nack),
+            T::write(0x70, vec![0x01]),
+            T::read(0x70, vec![0x01]),
+        ];
+        for _ in 0..3 {
+            script.extend([
+                T::write(0x35, vec![0x11, 0x9D]),
+                T::write(0x35, vec![0x11, 0x9D]),
+                T::read(0x35, reset.clone()),
+            ]);
+        }
+        script.push(T::write(0x70, vec![0x00]));
+        let mut i2c = Mock::new(&script);
+        let config = ProbeConfig {
+            channels: vec![0],
+            ..Default::default()
+        };
+        let rep = probe(&mut i2c, &mut SteppingClock::new(0, 1), None, &config);
+        assert_eq!(
+            rep.sensors[0].diagnostics,
+            vec![
+                "channel 0: the configuration write was not taken: register 0x11 wrote 0x9d, read back 0x80"
+                    .to_string()
+            ]
+        );
+        assert!(rep.sensors[0].found);
+        i2c.done();
+    }
+}

@@ -1,0 +1,295 @@
+//! Hardware sources of [`Frame`](crate::pipeline::Frame)s: the whisker
+//! array's Hall sensors, read directly over I2C or through a microcontroller
+//! that streams readings over a serial line.
+//!
+//! ## Layout
+//! - [`tle493d`]: driver for the Infineon TLE493D-W2B6 A0 3D Hall sensor
+//!   (I2C address 0x35), generic over [`embedded_hal::i2c::I2c`] 1.0. It holds
+//!   only the sensor's state; the bus is passed to every call, so one owner
+//!   can drive several sensors behind a mux.
+//! - [`mux`]: a minimal driver of the TCA9548A 1-to-8 I2C mux (0x70).
+//! - [`array`](mod@array): the blocking array reader (mux channel per whisker, a fixed
+//!   cycle, dead-whisker handling, events), the thread that runs it and hands
+//!   frames to tokio, and the `probe` diagnostics.
+//! - [`serial`]: the line protocol of the microcontroller bridge, its pure
+//!   parser and the async reader task.
+//! - [`fake`]: a simulated bus (TLE493D-W2B6 sensors behind a TCA9548A) for
+//!   tests and dry runs.
+//!
+//! ## Time
+//! Every source stamps frames with a [`Clock`] it is given, so tests are
+//! deterministic. In the service it is a [`MonotonicClock`] sharing one
+//! origin (`Instant`) with the rest of the program: microseconds on the
+//! companion's monotonic clock.
+//!
+//! ## Config
+//! [`SensorConfig`] is the `[sensor]` table (see `README-snippet.md` beside
+//! this file); it is not yet part of [`ConfigFile`](crate::config::ConfigFile).
+
+pub mod array;
+pub mod fake;
+pub mod mux;
+pub mod serial;
+pub mod tle493d;
+
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// A source of acquisition times, microseconds.
+pub trait Clock {
+    /// Now, in microseconds since the clock's origin. Never decreases.
+    fn now_us(&mut self) -> u64;
+}
+
+impl<F: FnMut() -> u64> Clock for F {
+    fn now_us(&mut self) -> u64 {
+        self()
+    }
+}
+
+/// The companion's monotonic clock: microseconds since `origin`.
+#[derive(Debug, Clone, Copy)]
+pub struct MonotonicClock {
+    origin: Instant,
+}
+
+impl MonotonicClock {
+    /// Microseconds since `origin` (share it with the rest of the program).
+    pub fn new(origin: Instant) -> Self {
+        Self { origin }
+    }
+
+    /// Microseconds since now.
+    pub fn starting_now() -> Self {
+        Self::new(Instant::now())
+    }
+}
+
+impl Clock for MonotonicClock {
+    fn now_us(&mut self) -> u64 {
+        self.origin.elapsed().as_micros() as u64
+    }
+}
+
+/// A clock that advances by a fixed step on every reading: for tests and
+/// simulations.
+#[derive(Debug, Clone, Copy)]
+pub struct SteppingClock {
+    /// The next value returned.
+    pub now_us: u64,
+    /// Added after each reading.
+    pub step_us: u64,
+}
+
+impl SteppingClock {
+    /// Start at `start_us`, advance by `step_us` per reading.
+    pub fn new(start_us: u64, step_us: u64) -> Self {
+        Self {
+            now_us: start_us,
+            step_us,
+        }
+    }
+}
+
+impl Clock for SteppingClock {
+    fn now_us(&mut self) -> u64 {
+        let t = self.now_us;
+        self.now_us += self.step_us;
+        t
+    }
+}
+
+/// Where frames come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceKind {
+    /// The Hall sensors directly on a Linux I2C bus, behind a TCA9548A.
+    #[default]
+    I2c,
+    /// A microcontroller streaming the [`serial`] protocol.
+    Serial,
+}
+
+/// `[sensor.i2c]`: the directly attached array.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct I2cSourceConfig {
+    /// The Linux I2C device.
+    pub bus: String,
+    /// TCA9548A address (0x70 with A0..A2 low).
+    pub mux_address: u8,
+    /// TLE493D address (0x35 for the A0 variant).
+    pub sensor_address: u8,
+    /// Magnetic range.
+    pub range: tle493d::Range,
+    /// Sensor power mode.
+    pub mode: tle493d::Mode,
+    /// Array cycles per second (every whisker once per cycle).
+    pub rate_hz: f64,
+    /// Consecutive failed reads after which a whisker is marked dead.
+    pub dead_after: u32,
+    /// Seconds between attempts to bring a dead whisker back.
+    pub retry_dead_s: f64,
+}
+
+impl Default for I2cSourceConfig {
+    fn default() -> Self {
+        let r = array::ReaderConfig::default();
+        Self {
+            bus: "/dev/i2c-1".into(),
+            mux_address: r.mux_address,
+            sensor_address: r.sensor.address,
+            range: r.sensor.range,
+            mode: r.sensor.mode,
+            rate_hz: r.rate_hz,
+            dead_after: r.dead_after,
+            retry_dead_s: r.retry_dead_us as f64 / 1e6,
+        }
+    }
+}
+
+impl I2cSourceConfig {
+    /// The reader settings these keys give.
+    pub fn reader_config(&self) -> array::ReaderConfig {
+        let sensor = match self.mode {
+            tle493d::Mode::MasterControlled => tle493d::Tle493dConfig::default(),
+            tle493d::Mode::LowPower => tle493d::Tle493dConfig::low_power(),
+        };
+        array::ReaderConfig {
+            sensor: tle493d::Tle493dConfig {
+                address: self.sensor_address,
+                range: self.range,
+                ..sensor
+            },
+            mux_address: self.mux_address,
+            rate_hz: self.rate_hz,
+            dead_after: self.dead_after,
+            retry_dead_us: (self.retry_dead_s * 1e6).round() as u64,
+            ..array::ReaderConfig::default()
+        }
+    }
+
+    /// Check the values; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 2000.0) {
+            return Err(format!(
+                "[sensor.i2c] rate_hz must be in (0, 2000], got {}",
+                self.rate_hz
+            ));
+        }
+        if self.dead_after == 0 {
+            return Err("[sensor.i2c] dead_after must be at least 1".into());
+        }
+        if !(self.retry_dead_s.is_finite() && self.retry_dead_s >= 0.0) {
+            return Err(format!(
+                "[sensor.i2c] retry_dead_s must be a non-negative number, got {}",
+                self.retry_dead_s
+            ));
+        }
+        if self.mux_address > 0x7F || self.sensor_address > 0x7F {
+            return Err("[sensor.i2c] addresses are 7-bit (0x00..=0x7F)".into());
+        }
+        Ok(())
+    }
+}
+
+/// `[sensor.serial]`: the microcontroller bridge.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SerialSourceConfig {
+    /// The serial device.
+    pub port: String,
+    /// Baud rate (8N1, no flow control).
+    pub baud: u32,
+}
+
+impl Default for SerialSourceConfig {
+    fn default() -> Self {
+        Self {
+            port: "/dev/ttyACM0".into(),
+            baud: serial::DEFAULT_BAUD,
+        }
+    }
+}
+
+/// `[sensor]`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorConfig {
+    /// `i2c` or `serial`.
+    pub source: SourceKind,
+    /// `[sensor.i2c]`.
+    pub i2c: I2cSourceConfig,
+    /// `[sensor.serial]`.
+    pub serial: SerialSourceConfig,
+}
+
+impl SensorConfig {
+    /// Check the values; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        self.i2c.validate()?;
+        if self.serial.baud == 0 {
+            return Err("[sensor.serial] baud must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sensor_config_parses_with_defaults() {
+        let c: SensorConfig = toml::from_str("").unwrap();
+        assert_eq!(c, SensorConfig::default());
+        assert_eq!(c.i2c.mux_address, 0x70);
+        assert_eq!(c.i2c.sensor_address, 0x35);
+        c.validate().unwrap();
+        let text = r#"
+            source = "serial"
+            [i2c]
+            bus = "/dev/i2c-3"
+            mux_address = 0x71
+            range = "short"
+            mode = "low_power"
+            rate_hz = 250.0
+            [serial]
+            port = "/dev/ttyUSB0"
+            baud = 115200
+        "#;
+        let c: SensorConfig = toml::from_str(text).unwrap();
+        assert_eq!(c.source, SourceKind::Serial);
+        assert_eq!(c.i2c.mux_address, 0x71);
+        assert_eq!(c.i2c.range, tle493d::Range::Short);
+        let r = c.i2c.reader_config();
+        assert_eq!(r.sensor.mode, tle493d::Mode::LowPower);
+        assert_eq!(r.sensor.range, tle493d::Range::Short);
+        assert_eq!(r.rate_hz, 250.0);
+        assert_eq!(c.serial.baud, 115200);
+        assert!(toml::from_str::<SensorConfig>("[i2c]\nrate = 1.0\n").is_err());
+        let bad = SensorConfig {
+            i2c: I2cSourceConfig {
+                rate_hz: 0.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("rate_hz"));
+    }
+
+    #[test]
+    fn clocks() {
+        let mut c = SteppingClock::new(10, 5);
+        assert_eq!((c.now_us(), c.now_us()), (10, 15));
+        let mut t = 0;
+        let mut f = move || {
+            t += 1;
+            t
+        };
+        assert_eq!(Clock::now_us(&mut f), 1);
+        let mut m = MonotonicClock::starting_now();
+        let a = m.now_us();
+        assert!(m.now_us() >= a);
+    }
+}
