@@ -188,6 +188,21 @@ pub enum ArrayEvent {
     },
 }
 
+impl ArrayEvent {
+    /// The event as a MAVLink STATUSTEXT text: at most 50 bytes.
+    pub fn status_text(&self) -> String {
+        let mut t = self.to_string();
+        if t.len() > 50 {
+            let mut end = 50;
+            while !t.is_char_boundary(end) {
+                end -= 1;
+            }
+            t.truncate(end);
+        }
+        t
+    }
+}
+
 impl fmt::Display for ArrayEvent {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -242,6 +257,7 @@ pub struct ArrayReader<I, C> {
     clock: C,
     cycles: u64,
     mux_errors: u64,
+    events_dropped: u64,
 }
 
 impl<I: I2c, C: Clock> ArrayReader<I, C> {
@@ -278,6 +294,7 @@ impl<I: I2c, C: Clock> ArrayReader<I, C> {
             clock,
             cycles: 0,
             mux_errors: 0,
+            events_dropped: 0,
         })
     }
 
@@ -304,6 +321,11 @@ impl<I: I2c, C: Clock> ArrayReader<I, C> {
     /// Failed mux deselects after a cycle.
     pub fn mux_errors(&self) -> u64 {
         self.mux_errors
+    }
+
+    /// Events [`spawn_i2c_thread`] dropped because their channel was full.
+    pub fn events_dropped(&self) -> u64 {
+        self.events_dropped
     }
 
     /// The bus.
@@ -455,9 +477,11 @@ fn sleep_until(deadline: Instant, stop: &AtomicBool) {
 }
 
 /// Run `reader` at its configured rate on a new OS thread, sending every
-/// frame with `blocking_send` and every event on `events` (events are
-/// dropped if that receiver is gone). The thread ends when the stop flag is
-/// set or the frame receiver is dropped.
+/// frame with `blocking_send` (so a full frame channel holds the cycle back)
+/// and every event with `try_send` (an event that finds the channel full is
+/// dropped and counted in [`ArrayReader::events_dropped`]; give the channel
+/// room, e.g. 64). The thread ends when the stop flag is set or the frame
+/// receiver is dropped; it never touches the tokio runtime.
 pub fn spawn_i2c_thread<I, C>(
     mut reader: ArrayReader<I, C>,
     frames: mpsc::Sender<Frame>,
@@ -478,7 +502,10 @@ where
             while !flag.load(Ordering::Relaxed) {
                 let frame = reader.cycle(&mut pending);
                 for e in pending.drain(..) {
-                    let _ = events.blocking_send(e);
+                    // Never stall the cycle for a slow event consumer.
+                    if let Err(mpsc::error::TrySendError::Full(_)) = events.try_send(e) {
+                        reader.events_dropped += 1;
+                    }
                 }
                 if frames.blocking_send(frame).is_err() {
                     break;
@@ -907,6 +934,10 @@ mod tests {
             e => panic!("{e:?}"),
         }
         assert_eq!(ev[0].to_string().split(':').next(), Some("whisker 3 dead"));
+        assert_eq!(
+            ev[0].status_text(),
+            "whisker 3 dead: I2C error at 0x35: NoAcknowledge(A"
+        );
         let st = &r.status()[2];
         assert!(st.dead);
         assert_eq!((st.errors, st.consecutive_errors), (3, 3));

@@ -560,7 +560,8 @@ async fn next_line<R: AsyncBufRead + Unpin>(r: &mut R, buf: &mut Vec<u8>) -> std
     }
 }
 
-/// Open a serial port at `baud`, 8N1, no flow control.
+/// Open a serial port at `baud`, 8N1, no flow control. Call it inside a
+/// tokio runtime with I/O enabled.
 pub fn open(path: &str, baud: u32) -> tokio_serial::Result<tokio_serial::SerialStream> {
     use tokio_serial::SerialPortBuilderExt;
     tokio_serial::new(path, baud)
@@ -775,6 +776,7 @@ mod tests {
         assert!(matches!(end, SerialEnd::FramesClosed));
     }
 
+    #[cfg(unix)]
     #[tokio::test]
     async fn the_reader_runs_over_a_pseudo_terminal() {
         let (mut master, slave) = tokio_serial::SerialStream::pair().expect("a pty pair");

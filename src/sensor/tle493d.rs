@@ -74,9 +74,10 @@
 //!   (bits 6, 5) are 1 when the fuse / configuration parity is right.
 //! - **"Frame counter"** (FRM, Diag bits 1:0) counts conversions modulo 4. In
 //!   master-controlled mode every read triggers exactly one conversion, so
-//!   FRM must change from read to read; a counter that stops is the known
-//!   ADC hang-up, cured by configuring the sensor again ([`Tle493d::read`]
-//!   does it after [`Tle493dConfig::stuck_limit`] unchanged reads). In
+//!   FRM must change from read to read; a counter that stops means the ADC
+//!   hung (reported for this sensor family), and configuring the sensor
+//!   again cures it ([`Tle493d::read`] does it after
+//!   [`Tle493dConfig::stuck_limit`] unchanged reads). In
 //!   low-power mode the ADC runs at about 770 Hz on its own oscillator, and
 //!   a reader at a rate near 770/4k Hz sees the counter alias, so the limit
 //!   is higher there ([`Tle493dConfig::low_power`]).
