@@ -544,6 +544,22 @@ pub fn open_linux<C: Clock>(
     ArrayReader::from_geometry(open_linux_bus(path)?, geometry, config, clock)
 }
 
+/// [`probe`] over `/dev/i2c-N`, timed by the monotonic clock.
+#[cfg(target_os = "linux")]
+pub fn probe_linux(
+    path: &str,
+    geometry: Option<&Geometry>,
+    config: &ProbeConfig,
+) -> Result<ProbeReport, ArrayError> {
+    let mut bus = open_linux_bus(path)?;
+    Ok(probe(
+        &mut bus,
+        &mut super::MonotonicClock::starting_now(),
+        geometry,
+        config,
+    ))
+}
+
 /// Probe settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProbeConfig {

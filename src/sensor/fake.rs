@@ -436,6 +436,18 @@ mod tests {
     }
 
     #[test]
+    fn low_power_mode_against_the_simulation() {
+        let mut bus = FakeBus::with_sensors(&[4]);
+        Tca9548a::default().select(&mut bus, 4).unwrap();
+        let mut s = Tle493d::new(Tle493dConfig::low_power());
+        let info = s.init(&mut bus).unwrap();
+        assert_eq!((info.config, info.mod1, info.mod2), (0x00, 0x1C, 0x00));
+        for _ in 0..5 {
+            assert_eq!(s.read(&mut bus).unwrap().raw, [100, -50, 1000]);
+        }
+    }
+
+    #[test]
     fn simulated_faults_give_their_errors() {
         let cases = [
             (Fault::AllOnes, Tle493dError::AllOnes),
