@@ -278,11 +278,12 @@ impl Engine {
         if let Some((sys, comp, _)) = self.autopilot {
             let mut requests = vec![];
             for s in self.streams.iter_mut() {
-                let missing = s.last_seen_us.is_none_or(|t| now.saturating_sub(t) > 2_000_000);
+                let missing = s.last_seen_us.is_none_or(|t| now.saturating_sub(t) > 1_000_000);
                 let may = s
                     .last_request_us
-                    .is_none_or(|t| now.saturating_sub(t) >= 3_000_000);
-                if missing && may {
+                    .is_none_or(|t| now.saturating_sub(t) >= 2_000_000);
+                // Ask once for every stream, and again while one has stopped.
+                if (s.last_request_us.is_none() || missing) && may {
                     s.last_request_us = Some(now);
                     requests.push(s.id);
                 }

@@ -1,0 +1,230 @@
+//! The service against the simulated vehicle over loopback UDP (port 0).
+
+use flowshadow::config::Config;
+use flowshadow::link::codec::{self, Incoming};
+use flowshadow::service::core::InUse;
+use flowshadow::service::{self, CancellationToken, Clock};
+use flowshadow::vehicle::{self, Leg, VehicleConfig, VehicleHandle};
+use nalgebra::Vector2;
+use std::time::Duration;
+
+fn legs() -> Vec<Leg> {
+    let l = |course_deg, speed_mps, seconds| Leg {
+        course_deg,
+        speed_mps,
+        seconds,
+    };
+    vec![l(0.0, 0.0, 2.0), l(0.0, 5.0, 3.0), l(120.0, 7.0, 3.0), l(250.0, 4.0, 3.0)]
+}
+
+struct Setup {
+    vehicle: VehicleHandle,
+    running: service::Running,
+    shutdown: CancellationToken,
+    config: Config,
+}
+
+async fn start(wind: [f64; 2], vcfg: VehicleConfig) -> Setup {
+    let shutdown = CancellationToken::new();
+    let vehicle = vehicle::spawn("127.0.0.1:0", VehicleConfig { wind_ned: wind, ..vcfg }, shutdown.clone())
+        .await
+        .unwrap();
+    let mut config = Config::default_config();
+    config.file.link.connect = format!("udpout:{}", vehicle.addr);
+    config.file.sim.wind_ned = wind;
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    Setup {
+        vehicle,
+        running,
+        shutdown,
+        config,
+    }
+}
+
+/// Drain what the vehicle received: (seconds since `t0`, wind) of each WIND_COV.
+fn drain(v: &mut VehicleHandle, t0: tokio::time::Instant, out: &mut Vec<(f64, Vector2<f64>, u8, u8)>) {
+    while let Ok((_, raw)) = v.received.try_recv() {
+        if let Incoming::WindCov(w) = codec::decode(&raw) {
+            let t = t0.elapsed().as_secs_f64();
+            out.push((t, Vector2::new(w.wind_x as f64, w.wind_y as f64), raw.system_id() as u8, raw.component_id()));
+        }
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+async fn fly_and_score(wind: [f64; 2]) -> (f64, f64, f64) {
+    let mut s = start(wind, VehicleConfig { legs: legs(), ..Default::default() }).await;
+    let t0 = tokio::time::Instant::now();
+    let mut covs = vec![];
+    for _ in 0..110 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        drain(&mut s.vehicle, t0, &mut covs);
+    }
+    s.shutdown.cancel();
+    s.running.join().await;
+    let truth = Vector2::new(wind[0], wind[1]);
+    // Rate over 3..11 s; accuracy from 2 s on (the vehicle flies three legs).
+    let rate = covs.iter().filter(|c| c.0 >= 3.0).count() as f64 / (covs.last().unwrap().0 - 3.0);
+    let scored: Vec<_> = covs.iter().filter(|c| c.0 >= 2.0).collect();
+    let dir = median(
+        scored
+            .iter()
+            .map(|c| flowshadow::angle::diff_deg(flowshadow::frames::toward_deg(&c.1), flowshadow::frames::toward_deg(&truth)).abs())
+            .collect(),
+    );
+    let spd = median(scored.iter().map(|c| (c.1.norm() - truth.norm()).abs()).collect());
+    // Sent with the autopilot's system id and component 191.
+    assert!(covs.iter().all(|c| c.2 == 1 && c.3 == 191));
+    (rate, dir, spd)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn wind_cov_at_rate_and_right_for_several_winds() {
+    let winds = [[0.0, 5.0], [4.0, -3.0], [-5.5, 1.0]];
+    let runs = winds.map(|w| tokio::spawn(fly_and_score(w)));
+    for (w, r) in winds.iter().zip(runs) {
+        let (rate, dir, spd) = r.await.unwrap();
+        eprintln!("wind {w:?}: WIND_COV {rate:.2} Hz, median direction error {dir:.1} deg, speed error {spd:.2} m/s");
+        assert!((4.0..=5.5).contains(&rate), "{w:?}: rate {rate}");
+        assert!(dir < 10.0, "{w:?}: direction error {dir}");
+        assert!(spd < 1.0, "{w:?}: speed error {spd}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn telemetry_loss_means_method2_and_back() {
+    let mut s = start([3.0, 3.0], VehicleConfig { legs: legs(), ..Default::default() }).await;
+    let snap = s.running.snapshot.clone();
+    let stale_s = s.config.file.service.stale_s;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert_eq!(snap.borrow().in_use, Some(InUse::Triangle));
+    s.vehicle.control.send_modify(|c| c.silent = true);
+    tokio::time::sleep(Duration::from_secs_f64(stale_s + 2.0)).await;
+    assert_eq!(snap.borrow().in_use, Some(InUse::Method2));
+    // WIND_COV goes on, rotated with the last attitude, saying it is worth less.
+    let acc_blind = snap.borrow().wind.unwrap().horiz_accuracy;
+    let asked = snap.borrow().interval_requests;
+    s.vehicle.control.send_modify(|c| c.silent = false);
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let now = snap.borrow().clone();
+    // The streams stopped: it asked for them again.
+    assert!(asked > 3, "{asked}");
+    assert_eq!(now.in_use, Some(InUse::Triangle));
+    assert!(acc_blind > now.wind.unwrap().horiz_accuracy, "{acc_blind} vs {:?}", now.wind);
+    let texts = now.statustexts.join(" | ");
+    assert!(texts.contains("telemetry stale, Method 2 (blind)"), "{texts}");
+    assert!(texts.matches("telemetry fresh, wind by triangle").count() >= 2, "{texts}");
+    // Said once per change, not on every frame.
+    assert!(now.statustexts.len() <= 4, "{texts}");
+    s.shutdown.cancel();
+    s.running.join().await;
+    // And the STATUSTEXTs went out on the link.
+    let mut seen = vec![];
+    while let Ok((_, raw)) = s.vehicle.received.try_recv() {
+        if let Incoming::StatusText(t) = codec::decode(&raw) {
+            seen.push(t);
+        }
+    }
+    assert!(seen.iter().any(|t| t.contains("Method 2")), "{seen:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn survives_a_vehicle_restart_and_garbage_on_the_link() {
+    let shutdown = CancellationToken::new();
+    let vs = CancellationToken::new();
+    let mut v = vehicle::spawn("127.0.0.1:0", VehicleConfig { legs: legs(), ..Default::default() }, vs.clone())
+        .await
+        .unwrap();
+    let addr = v.addr;
+    let mut config = Config::default_config();
+    config.file.link.connect = format!("udpout:{addr}");
+    config.file.sim.wind_ned = [0.0, 5.0];
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let snap = running.snapshot.clone();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    // Where the service sends from: garbage goes there.
+    let mut service_addr = None;
+    while let Ok((from, _)) = v.received.try_recv() {
+        service_addr = Some(from);
+    }
+    let service_addr = service_addr.expect("the service sent something");
+    let junk = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let good = codec::encode(
+        mavlink::MavHeader { system_id: 1, component_id: 1, sequence: 0 },
+        &codec::heartbeat(),
+    );
+    let mut bad_crc = flowshadow::link::raw_bytes(&good).to_vec();
+    let n = bad_crc.len();
+    bad_crc[n - 1] ^= 0xFF;
+    let mut rng = flowshadow::rng::Rng::new(9);
+    let before = snap.borrow().frames_in;
+    for k in 0..200 {
+        let garbage: Vec<u8> = (0..(k % 300 + 1)).map(|_| rng.next_u64() as u8).collect();
+        junk.send_to(&garbage, service_addr).await.unwrap();
+        junk.send_to(&bad_crc, service_addr).await.unwrap();
+        junk.send_to(&bad_crc[..n / 2], service_addr).await.unwrap();
+        // 0xFD then nothing: a truncated MAVLink 2 start.
+        junk.send_to(&[0xFD, 0x09], service_addr).await.unwrap();
+    }
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let mid = snap.borrow().clone();
+    assert!(mid.frames_in > before + 20, "the link stalled: {} -> {}", before, mid.frames_in);
+    assert_eq!(mid.in_use, Some(InUse::Triangle));
+
+    // The vehicle restarts on the same port.
+    vs.cancel();
+    let _ = v.task.await;
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert_eq!(snap.borrow().in_use, Some(InUse::Method2));
+    let vs2 = CancellationToken::new();
+    let mut v2 = vehicle::spawn(&addr.to_string(), VehicleConfig { legs: legs(), ..Default::default() }, vs2.clone())
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let after = snap.borrow().clone();
+    assert_eq!(after.in_use, Some(InUse::Triangle), "{:?}", after.statustexts);
+    let mut covs = 0;
+    while let Ok((_, raw)) = v2.received.try_recv() {
+        if raw.message_id() == codec::ids::WIND_COV {
+            covs += 1;
+        }
+    }
+    assert!(covs >= 8, "only {covs} WIND_COV reached the restarted vehicle");
+    shutdown.cancel();
+    vs2.cancel();
+    running.join().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copes_with_an_autopilot_that_does_not_answer() {
+    let vcfg = VehicleConfig {
+        legs: legs(),
+        answer_commands: false,
+        autopilot: codec::AutopilotKind::ArduPilot,
+        system_id: 7,
+        ..Default::default()
+    };
+    let mut s = start([0.0, -4.0], vcfg).await;
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    let snap = s.running.snapshot.borrow().clone();
+    assert_eq!(snap.autopilot, Some((7, 1, codec::AutopilotKind::ArduPilot)));
+    // It asked for the three streams, got no answer, and did not stall...
+    assert!(snap.interval_requests >= 3, "{}", snap.interval_requests);
+    // ...and estimates from the 4 Hz default streams all the same.
+    assert_eq!(snap.in_use, Some(InUse::Triangle));
+    assert!(snap.wind_covs >= 15, "{}", snap.wind_covs);
+    s.shutdown.cancel();
+    s.running.join().await;
+    let mut sys = vec![];
+    while let Ok((_, raw)) = s.vehicle.received.try_recv() {
+        if raw.message_id() == codec::ids::WIND_COV {
+            sys.push(raw.system_id());
+        }
+    }
+    // WIND_COV carries the learned system id.
+    assert!(!sys.is_empty() && sys.iter().skip(2).all(|&s| s == 7), "{sys:?}");
+}
