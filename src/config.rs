@@ -249,12 +249,10 @@ pub enum SourceKind {
 pub struct SourceConfig {
     /// sim | replay | i2c | serial.
     pub kind: SourceKind,
-    /// The recording (replay), the I2C bus (`/dev/i2c-1`) or the serial port.
+    /// The recording, for `replay` (the hardware is set in `[sensor]`).
     pub path: Option<String>,
-    /// Sample rate, Hz.
+    /// Sample rate of the sim, Hz (the I2C rate is `[sensor.i2c] rate_hz`).
     pub rate_hz: f64,
-    /// Serial baud rate.
-    pub baud: u32,
 }
 
 impl Default for SourceConfig {
@@ -263,7 +261,6 @@ impl Default for SourceConfig {
             kind: SourceKind::Sim,
             path: None,
             rate_hz: 100.0,
-            baud: 115_200,
         }
     }
 }
@@ -332,6 +329,9 @@ pub struct ConfigFile {
     /// `[sim]`.
     #[serde(default)]
     pub sim: SimSourceConfig,
+    /// `[sensor]`: the hardware.
+    #[serde(default)]
+    pub sensor: crate::sensor::SensorConfig,
 }
 
 /// A validated config.
@@ -429,6 +429,7 @@ impl Config {
             return Err(value("[sim] wind_ned must be finite".into()));
         }
         file.sim.params.validate().map_err(|e| value(e.to_string()))?;
+        file.sensor.validate().map_err(value)?;
         if file.estimator.refine > 100 {
             return Err(value(format!(
                 "[estimator] refine must be at most 100, got {}",
@@ -504,6 +505,24 @@ mod tests {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/default.toml");
         let c = Config::load(&path).unwrap();
         assert_eq!(c, Config::default_config());
+    }
+
+    #[test]
+    fn shipped_service_configs_parse() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        for f in [
+            "sim.toml",
+            "px4-sitl.toml",
+            "ardupilot-sitl.toml",
+            "serial-companion.toml",
+        ] {
+            let c = Config::load(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+            assert!(!c.file.link.connect.is_empty(), "{f}");
+        }
+        let c = Config::load(&dir.join("ardupilot-sitl.toml")).unwrap();
+        assert_eq!(c.file.link.connect, "tcpout:127.0.0.1:5762");
+        let c = Config::load(&dir.join("serial-companion.toml")).unwrap();
+        assert_eq!(c.file.link.connect, "serial:/dev/ttyAMA0:921600");
     }
 
     #[test]

@@ -14,7 +14,12 @@ fn legs() -> Vec<Leg> {
         speed_mps,
         seconds,
     };
-    vec![l(0.0, 0.0, 2.0), l(0.0, 5.0, 3.0), l(120.0, 7.0, 3.0), l(250.0, 4.0, 3.0)]
+    vec![
+        l(0.0, 0.0, 2.0),
+        l(0.0, 5.0, 3.0),
+        l(120.0, 7.0, 3.0),
+        l(250.0, 4.0, 3.0),
+    ]
 }
 
 struct Setup {
@@ -26,9 +31,16 @@ struct Setup {
 
 async fn start(wind: [f64; 2], vcfg: VehicleConfig) -> Setup {
     let shutdown = CancellationToken::new();
-    let vehicle = vehicle::spawn("127.0.0.1:0", VehicleConfig { wind_ned: wind, ..vcfg }, shutdown.clone())
-        .await
-        .unwrap();
+    let vehicle = vehicle::spawn(
+        "127.0.0.1:0",
+        VehicleConfig {
+            wind_ned: wind,
+            ..vcfg
+        },
+        shutdown.clone(),
+    )
+    .await
+    .unwrap();
     let mut config = Config::default_config();
     config.file.link.connect = format!("udpout:{}", vehicle.addr);
     config.file.sim.wind_ned = wind;
@@ -46,7 +58,12 @@ fn drain(v: &mut VehicleHandle, t0: tokio::time::Instant, out: &mut Vec<(f64, Ve
     while let Ok((_, raw)) = v.received.try_recv() {
         if let Incoming::WindCov(w) = codec::decode(&raw) {
             let t = t0.elapsed().as_secs_f64();
-            out.push((t, Vector2::new(w.wind_x as f64, w.wind_y as f64), raw.system_id() as u8, raw.component_id()));
+            out.push((
+                t,
+                Vector2::new(w.wind_x as f64, w.wind_y as f64),
+                raw.system_id() as u8,
+                raw.component_id(),
+            ));
         }
     }
 }
@@ -57,7 +74,14 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 async fn fly_and_score(wind: [f64; 2]) -> (f64, f64, f64) {
-    let mut s = start(wind, VehicleConfig { legs: legs(), ..Default::default() }).await;
+    let mut s = start(
+        wind,
+        VehicleConfig {
+            legs: legs(),
+            ..Default::default()
+        },
+    )
+    .await;
     let t0 = tokio::time::Instant::now();
     let mut covs = vec![];
     for _ in 0..110 {
@@ -73,7 +97,13 @@ async fn fly_and_score(wind: [f64; 2]) -> (f64, f64, f64) {
     let dir = median(
         scored
             .iter()
-            .map(|c| flowshadow::angle::diff_deg(flowshadow::frames::toward_deg(&c.1), flowshadow::frames::toward_deg(&truth)).abs())
+            .map(|c| {
+                flowshadow::angle::diff_deg(
+                    flowshadow::frames::toward_deg(&c.1),
+                    flowshadow::frames::toward_deg(&truth),
+                )
+                .abs()
+            })
             .collect(),
     );
     let spd = median(scored.iter().map(|c| (c.1.norm() - truth.norm()).abs()).collect());
@@ -97,7 +127,14 @@ async fn wind_cov_at_rate_and_right_for_several_winds() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn telemetry_loss_means_method2_and_back() {
-    let mut s = start([3.0, 3.0], VehicleConfig { legs: legs(), ..Default::default() }).await;
+    let mut s = start(
+        [3.0, 3.0],
+        VehicleConfig {
+            legs: legs(),
+            ..Default::default()
+        },
+    )
+    .await;
     let snap = s.running.snapshot.clone();
     let stale_s = s.config.file.service.stale_s;
     tokio::time::sleep(Duration::from_secs(2)).await;
@@ -114,10 +151,17 @@ async fn telemetry_loss_means_method2_and_back() {
     // The streams stopped: it asked for them again.
     assert!(asked > 3, "{asked}");
     assert_eq!(now.in_use, Some(InUse::Triangle));
-    assert!(acc_blind > now.wind.unwrap().horiz_accuracy, "{acc_blind} vs {:?}", now.wind);
+    assert!(
+        acc_blind > now.wind.unwrap().horiz_accuracy,
+        "{acc_blind} vs {:?}",
+        now.wind
+    );
     let texts = now.statustexts.join(" | ");
     assert!(texts.contains("telemetry stale, Method 2 (blind)"), "{texts}");
-    assert!(texts.matches("telemetry fresh, wind by triangle").count() >= 2, "{texts}");
+    assert!(
+        texts.matches("telemetry fresh, wind by triangle").count() >= 2,
+        "{texts}"
+    );
     // Said once per change, not on every frame.
     assert!(now.statustexts.len() <= 4, "{texts}");
     s.shutdown.cancel();
@@ -136,9 +180,16 @@ async fn telemetry_loss_means_method2_and_back() {
 async fn survives_a_vehicle_restart_and_garbage_on_the_link() {
     let shutdown = CancellationToken::new();
     let vs = CancellationToken::new();
-    let mut v = vehicle::spawn("127.0.0.1:0", VehicleConfig { legs: legs(), ..Default::default() }, vs.clone())
-        .await
-        .unwrap();
+    let mut v = vehicle::spawn(
+        "127.0.0.1:0",
+        VehicleConfig {
+            legs: legs(),
+            ..Default::default()
+        },
+        vs.clone(),
+    )
+    .await
+    .unwrap();
     let addr = v.addr;
     let mut config = Config::default_config();
     config.file.link.connect = format!("udpout:{addr}");
@@ -154,7 +205,11 @@ async fn survives_a_vehicle_restart_and_garbage_on_the_link() {
     let service_addr = service_addr.expect("the service sent something");
     let junk = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let good = codec::encode(
-        mavlink::MavHeader { system_id: 1, component_id: 1, sequence: 0 },
+        mavlink::MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        },
         &codec::heartbeat(),
     );
     let mut bad_crc = flowshadow::link::raw_bytes(&good).to_vec();
@@ -172,7 +227,12 @@ async fn survives_a_vehicle_restart_and_garbage_on_the_link() {
     }
     tokio::time::sleep(Duration::from_secs(1)).await;
     let mid = snap.borrow().clone();
-    assert!(mid.frames_in > before + 20, "the link stalled: {} -> {}", before, mid.frames_in);
+    assert!(
+        mid.frames_in > before + 20,
+        "the link stalled: {} -> {}",
+        before,
+        mid.frames_in
+    );
     assert_eq!(mid.in_use, Some(InUse::Triangle));
 
     // The vehicle restarts on the same port.
@@ -181,9 +241,16 @@ async fn survives_a_vehicle_restart_and_garbage_on_the_link() {
     tokio::time::sleep(Duration::from_secs(1)).await;
     assert_eq!(snap.borrow().in_use, Some(InUse::Method2));
     let vs2 = CancellationToken::new();
-    let mut v2 = vehicle::spawn(&addr.to_string(), VehicleConfig { legs: legs(), ..Default::default() }, vs2.clone())
-        .await
-        .unwrap();
+    let mut v2 = vehicle::spawn(
+        &addr.to_string(),
+        VehicleConfig {
+            legs: legs(),
+            ..Default::default()
+        },
+        vs2.clone(),
+    )
+    .await
+    .unwrap();
     tokio::time::sleep(Duration::from_secs(3)).await;
     let after = snap.borrow().clone();
     assert_eq!(after.in_use, Some(InUse::Triangle), "{:?}", after.statustexts);

@@ -99,17 +99,6 @@ impl Clock for SteppingClock {
     }
 }
 
-/// Where frames come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SourceKind {
-    /// The Hall sensors directly on a Linux I2C bus, behind a TCA9548A.
-    #[default]
-    I2c,
-    /// A microcontroller streaming the [`serial`] protocol.
-    Serial,
-}
-
 /// `[sensor.i2c]`: the directly attached array.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -212,12 +201,10 @@ impl Default for SerialSourceConfig {
     }
 }
 
-/// `[sensor]`.
+/// `[sensor]`: hardware details. Which source runs is `[source] kind`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensorConfig {
-    /// `i2c` or `serial`.
-    pub source: SourceKind,
     /// `[sensor.i2c]`.
     pub i2c: I2cSourceConfig,
     /// `[sensor.serial]`.
@@ -247,7 +234,6 @@ mod tests {
         assert_eq!(c.i2c.sensor_address, 0x35);
         c.validate().unwrap();
         let text = r#"
-            source = "serial"
             [i2c]
             bus = "/dev/i2c-3"
             mux_address = 0x71
@@ -259,7 +245,6 @@ mod tests {
             baud = 115200
         "#;
         let c: SensorConfig = toml::from_str(text).unwrap();
-        assert_eq!(c.source, SourceKind::Serial);
         assert_eq!(c.i2c.mux_address, 0x71);
         assert_eq!(c.i2c.range, tle493d::Range::Short);
         let r = c.i2c.reader_config();

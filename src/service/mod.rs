@@ -37,6 +37,11 @@ impl Clock {
         }
     }
 
+    /// The start as a `std` instant (for the I2C thread's clock).
+    pub fn origin(&self) -> std::time::Instant {
+        self.start.into_std()
+    }
+
     /// Microseconds since the start.
     pub fn now_us(&self) -> u64 {
         self.start.elapsed().as_micros() as u64
@@ -141,11 +146,33 @@ where
                     let src = source::ReplaySource::new(&p, config, clock);
                     tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, shutdown.clone())));
                 }
-                _ => {
-                    return Err(ServiceError::Config(format!(
-                        "[source] kind {kind:?} is not available in this build"
-                    )))
+                SourceKind::I2c => spawn_i2c(config, clock, frames_tx, ev_tx, &shutdown, &mut tasks)?,
+                SourceKind::Serial => {
+                    let s = &config.file.sensor.serial;
+                    let port = crate::sensor::serial::open(&s.port, s.baud)
+                        .map_err(|e| ServiceError::Config(format!("[sensor.serial] {}: {e}", s.port)))?;
+                    let (tx, mut rx) = mpsc::channel(64);
+                    let clk = crate::sensor::MonotonicClock::new(clock.origin());
+                    let reader = crate::sensor::serial::SerialReader::new(config.geometry.clone(), clk)
+                        .with_events(tx);
+                    let sd = shutdown.clone();
+                    tasks.push(tokio::spawn(async move {
+                        tokio::select! {
+                            _ = sd.cancelled() => {}
+                            end = reader.run(port, frames_tx) => tracing::warn!("serial source ended: {end:?}"),
+                        }
+                    }));
+                    tasks.push(tokio::spawn(async move {
+                        while let Some(e) = rx.recv().await {
+                            if let crate::sensor::serial::SerialEvent::Status(st) = &e {
+                                let _ = ev_tx.send(format!("flowshadow: array {st:?}")).await;
+                            } else {
+                                tracing::debug!("serial: {e:?}");
+                            }
+                        }
+                    }));
                 }
+                SourceKind::Sim => unreachable!(),
             }
             cal
         }
@@ -189,4 +216,50 @@ async fn forward_state<T: Clone + Send + Sync + 'static>(
             }
         }
     }
+}
+
+#[cfg(target_os = "linux")]
+fn spawn_i2c(
+    config: &Config,
+    clock: Clock,
+    frames: mpsc::Sender<crate::pipeline::Frame>,
+    events: mpsc::Sender<String>,
+    shutdown: &CancellationToken,
+    tasks: &mut Vec<tokio::task::JoinHandle<()>>,
+) -> Result<(), ServiceError> {
+    let i2c = &config.file.sensor.i2c;
+    let clk = crate::sensor::MonotonicClock::new(clock.origin());
+    let reader = crate::sensor::array::open_linux(&i2c.bus, &config.geometry, i2c.reader_config(), clk)
+        .map_err(|e| ServiceError::Config(format!("[sensor.i2c] {}: {e}", i2c.bus)))?;
+    let (tx, mut rx) = mpsc::channel(64);
+    let thread = crate::sensor::array::spawn_i2c_thread(reader, frames, tx)
+        .map_err(|e| ServiceError::Config(format!("starting the I2C thread: {e}")))?;
+    let stop = thread.stop_flag();
+    let sd = shutdown.clone();
+    tasks.push(tokio::spawn(async move {
+        sd.cancelled().await;
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    }));
+    tasks.push(tokio::spawn(async move {
+        while let Some(e) = rx.recv().await {
+            let text = e.status_text();
+            tracing::warn!("{text}");
+            if events.send(text).await.is_err() {
+                return;
+            }
+        }
+    }));
+    Ok(())
+}
+
+#[cfg(not(target_os = "linux"))]
+fn spawn_i2c(
+    _config: &Config,
+    _clock: Clock,
+    _frames: mpsc::Sender<crate::pipeline::Frame>,
+    _events: mpsc::Sender<String>,
+    _shutdown: &CancellationToken,
+    _tasks: &mut Vec<tokio::task::JoinHandle<()>>,
+) -> Result<(), ServiceError> {
+    Err(ServiceError::Config("[source] kind = \"i2c\" needs Linux".into()))
 }
