@@ -38,6 +38,19 @@ pub enum Command {
     Demo(DemoArgs),
     /// Print WIND_COV and NAMED_VALUE_FLOAT from any sender.
     Monitor(MonitorArgs),
+    /// Measure the service: latency, CPU, peak memory.
+    Bench(BenchArgs),
+}
+
+/// `flowshadow bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Seconds per measurement.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `flowshadow run`.
@@ -244,6 +257,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Run(a) => run_service(a),
         Command::Demo(a) => demo(a),
         Command::Monitor(a) => monitor(a),
+        Command::Bench(a) => bench(a),
     }
 }
 
@@ -531,4 +545,37 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
         );
         Ok(())
     })
+}
+
+/// `flowshadow bench`.
+pub fn bench(a: BenchArgs) -> Result<(), CliError> {
+    if !(a.seconds.is_finite() && a.seconds >= 1.0) {
+        return Err(CliError::Usage("--seconds must be at least 1".into()));
+    }
+    let exe = std::env::current_exe().ok();
+    let r = runtime()?
+        .block_on(crate::bench::run(a.seconds, exe))
+        .map_err(|source| CliError::Io {
+            path: "bench".into(),
+            source,
+        })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r).expect("serialises"));
+        return Ok(());
+    }
+    let opt = |v: Option<f64>, unit: &str| {
+        v.map(|x| format!("{x:.2} {unit}"))
+            .unwrap_or_else(|| "n/a".into())
+    };
+    println!("flowshadow bench ({} s per part)", a.seconds);
+    println!(
+        "  latency, array frame to WIND_COV: p50 {} us, p99 {} us over {} WIND_COVs (target < 1000 us)",
+        r.latency_p50_us, r.latency_p99_us, r.samples
+    );
+    println!(
+        "  `run` with the sim source at 100 Hz, telemetry at 50 Hz: CPU {} of one core (target < 2 %), peak RSS {} (target < 20 MB)",
+        opt(r.cpu_percent, "%"),
+        opt(r.peak_rss_mb, "MB")
+    );
+    Ok(())
 }

@@ -29,6 +29,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod angle;
+pub mod bench;
 pub mod calibration;
 pub mod cli;
 pub mod config;

@@ -6,7 +6,7 @@ fn main() -> anyhow::Result<()> {
     let cli = flowshadow::cli::Cli::parse();
     // The demo prints its own lines: only warnings from the log by default.
     let default = match cli.command {
-        flowshadow::cli::Command::Demo(_) => "warn",
+        flowshadow::cli::Command::Demo(_) | flowshadow::cli::Command::Bench(_) => "warn",
         _ => "info",
     };
     tracing_subscriber::fmt()
