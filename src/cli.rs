@@ -40,6 +40,51 @@ pub enum Command {
     Monitor(MonitorArgs),
     /// Measure the service: latency, CPU, peak memory.
     Bench(BenchArgs),
+    /// Scan the mux channels and report each Hall sensor.
+    Probe(ProbeArgs),
+    /// Write raw frames from the configured source to a recording CSV.
+    Record(RecordArgs),
+    /// The paper's calibration, step by step, into a calibration file.
+    Calibrate(CalibrateArgs),
+}
+
+/// `flowshadow probe`.
+#[derive(Debug, Args)]
+pub struct ProbeArgs {
+    /// The config (`[sensor.i2c]`, `[array]` channels); default: /dev/i2c-1.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+}
+
+/// `flowshadow record`.
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// The config (`[source]`, `[sensor]`, `[array]`).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// The recording to write.
+    #[arg(long, value_name = "rec.csv")]
+    pub out: PathBuf,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+}
+
+/// `flowshadow calibrate`.
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// The config (`[source]`, `[sensor]`, `[array]`).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// The calibration file to write.
+    #[arg(long, value_name = "cal.toml")]
+    pub out: PathBuf,
+    /// Seconds averaged per step.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Flow speed of the directional steps, m/s (the paper's 5.5).
+    #[arg(long, default_value_t = 5.5)]
+    pub speed: f64,
 }
 
 /// `flowshadow bench`.
@@ -258,6 +303,9 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Demo(a) => demo(a),
         Command::Monitor(a) => monitor(a),
         Command::Bench(a) => bench(a),
+        Command::Probe(a) => probe(a),
+        Command::Record(a) => record(a),
+        Command::Calibrate(a) => calibrate(a),
     }
 }
 
@@ -577,5 +625,207 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
         opt(r.cpu_percent, "%"),
         opt(r.peak_rss_mb, "MB")
     );
+    Ok(())
+}
+
+/// `flowshadow probe`.
+pub fn probe(a: ProbeArgs) -> Result<(), CliError> {
+    let config = load_config(a.config.as_deref())?;
+    let i2c = &config.file.sensor.i2c;
+    #[cfg(target_os = "linux")]
+    {
+        let pc = crate::sensor::array::ProbeConfig {
+            mux_address: i2c.mux_address,
+            sensor: i2c.reader_config().sensor,
+            ..Default::default()
+        };
+        let report = crate::sensor::array::probe_linux(&i2c.bus, Some(&config.geometry), &pc)
+            .map_err(|e| CliError::Usage(format!("{}: {e}", i2c.bus)))?;
+        print!("{report}");
+        if !report.ok() {
+            return Err(CliError::Usage("probe found problems (see above)".into()));
+        }
+        Ok(())
+    }
+    #[cfg(not(target_os = "linux"))]
+    Err(CliError::Usage(format!("probe needs Linux I2C ({})", i2c.bus)))
+}
+
+/// `flowshadow record`.
+pub fn record(a: RecordArgs) -> Result<(), CliError> {
+    let config = load_config(Some(&a.config))?;
+    if let Some(s) = a.seconds {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(CliError::Usage("--seconds must be positive".into()));
+        }
+    }
+    let mut w =
+        crate::recording::ArrayWriter::new(create(&a.out)?, &config.geometry).map_err(OfflineError::Write)?;
+    w.comment(&format!(
+        "flowshadow record, source {:?}",
+        config.file.source.kind
+    ))
+    .map_err(OfflineError::Write)?;
+    runtime()?.block_on(async {
+        let shutdown = signals();
+        let clock = crate::service::Clock::start();
+        let (tx, mut rx) = tokio::sync::mpsc::channel(1024);
+        let (ev_tx, mut ev_rx) = tokio::sync::mpsc::channel::<String>(64);
+        let (_state_tx, state_rx) = tokio::sync::watch::channel(None);
+        let mut tasks = vec![];
+        crate::service::spawn_source(&config, clock, tx, ev_tx, state_rx, &shutdown, &mut tasks)?;
+        let deadline = a
+            .seconds
+            .map(|s| tokio::time::Instant::now() + std::time::Duration::from_secs_f64(s));
+        let sleep = async {
+            match deadline {
+                Some(d) => tokio::time::sleep_until(d).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::pin!(sleep);
+        // Flushed at least every 0.5 s: a crash or power cut loses less than 1 s.
+        let mut flush = tokio::time::interval(std::time::Duration::from_millis(500));
+        let mut n = 0u64;
+        loop {
+            tokio::select! {
+                _ = shutdown.cancelled() => break,
+                _ = &mut sleep => break,
+                _ = flush.tick() => w.flush().map_err(OfflineError::Write)?,
+                Some(e) = ev_rx.recv() => eprintln!("flowshadow: {e}"),
+                f = rx.recv() => match f {
+                    Some(f) => { w.write(&f).map_err(OfflineError::Write)?; n += 1; }
+                    None => break,
+                },
+            }
+        }
+        shutdown.cancel();
+        w.flush().map_err(OfflineError::Write)?;
+        eprintln!("flowshadow: recorded {n} frames to {}", a.out.display());
+        Ok(())
+    })
+}
+
+/// Hardware (or replay) steps: the user sets the flow and presses Enter.
+struct PromptSteps {
+    rt: tokio::runtime::Runtime,
+    rx: tokio::sync::mpsc::Receiver<crate::pipeline::Frame>,
+    _shutdown: crate::service::CancellationToken,
+}
+
+impl crate::calibrate::StepSource for PromptSteps {
+    fn prepare(&mut self, step: crate::calibrate::Step, speed: f64) -> Result<(), String> {
+        eprintln!(
+            "\nNext: {}. Press Enter when it is steady.",
+            step.instruction(speed)
+        );
+        let mut line = String::new();
+        match std::io::stdin().read_line(&mut line) {
+            Ok(0) => Err("calibrate needs an interactive terminal (standard input closed)".into()),
+            Ok(_) => {
+                // Drop what came while waiting.
+                while self.rx.try_recv().is_ok() {}
+                Ok(())
+            }
+            Err(e) => Err(format!("reading standard input: {e}")),
+        }
+    }
+
+    fn collect(
+        &mut self,
+        n: usize,
+        progress: &mut dyn FnMut(usize),
+    ) -> Result<Vec<crate::pipeline::Frame>, String> {
+        let mut out = Vec::with_capacity(n);
+        while out.len() < n {
+            match self.rt.block_on(self.rx.recv()) {
+                Some(f) => {
+                    out.push(f);
+                    progress(out.len());
+                }
+                None => return Err("the source stopped".into()),
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// `flowshadow calibrate`.
+pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
+    use crate::config::SourceKind;
+    let config = load_config(Some(&a.config))?;
+    if !(a.seconds.is_finite() && a.seconds > 0.0 && a.speed.is_finite() && a.speed > 0.0) {
+        return Err(CliError::Usage("--seconds and --speed must be positive".into()));
+    }
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>8} [{bar:40}] {pos}/{len}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    let mut on_progress = |step: crate::calibrate::Step, k: usize, n: usize| {
+        bar.set_length(n as u64);
+        bar.set_message(format!("{step:?}"));
+        bar.set_position(k as u64);
+    };
+    let report = |l: &str| eprintln!("flowshadow calibrate: {l}");
+    let (mut source, rate): (Box<dyn crate::calibrate::StepSource>, f64) = match config.file.source.kind {
+        SourceKind::Sim => {
+            let s = &config.file.sim;
+            eprintln!(
+                "flowshadow calibrate: simulated array (seed {}): each step's flow is set automatically",
+                s.seed
+            );
+            let sim = crate::sim::ArraySim::new(config.geometry.clone(), s.params, s.seed);
+            (Box::new(crate::calibrate::SimSteps::new(sim)), s.params.rate_hz)
+        }
+        kind => {
+            let rt = runtime()?;
+            let shutdown = crate::service::CancellationToken::new();
+            let (tx, rx) = tokio::sync::mpsc::channel(4096);
+            let (ev_tx, _ev_rx) = tokio::sync::mpsc::channel::<String>(64);
+            let (_state_tx, state_rx) = tokio::sync::watch::channel(None);
+            let mut tasks = vec![];
+            let _guard = rt.enter();
+            crate::service::spawn_source(
+                &config,
+                crate::service::Clock::start(),
+                tx,
+                ev_tx,
+                state_rx,
+                &shutdown,
+                &mut tasks,
+            )?;
+            let rate = match kind {
+                SourceKind::I2c => config.file.sensor.i2c.rate_hz,
+                _ => config.file.source.rate_hz,
+            };
+            drop(_guard);
+            (
+                Box::new(PromptSteps {
+                    rt,
+                    rx,
+                    _shutdown: shutdown,
+                }),
+                rate,
+            )
+        }
+    };
+    let file = crate::calibrate::run(
+        source.as_mut(),
+        &config.geometry,
+        a.speed,
+        a.seconds,
+        rate,
+        report,
+        &mut on_progress,
+    )
+    .map_err(|e| CliError::Usage(format!("calibrate: {e}")))?;
+    bar.finish_and_clear();
+    std::fs::write(&a.out, file.to_toml()).map_err(|source| CliError::Io {
+        path: a.out.display().to_string(),
+        source,
+    })?;
+    eprintln!("flowshadow calibrate: wrote {}", a.out.display());
     Ok(())
 }

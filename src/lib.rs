@@ -30,6 +30,7 @@
 
 pub mod angle;
 pub mod bench;
+pub mod calibrate;
 pub mod calibration;
 pub mod cli;
 pub mod config;

@@ -124,18 +124,56 @@ where
     let (ev_tx, ev_rx) = mpsc::channel::<String>(64);
     let (state_tx, state_rx) = watch::channel(None);
     let mut tasks = vec![];
+    let calibration = match spawn_source(config, clock, frames_tx, ev_tx, state_rx, &shutdown, &mut tasks)? {
+        Some(c) => c,
+        None => {
+            let path = config.file.service.calibration.as_ref().ok_or_else(|| {
+                ServiceError::Config("[service] calibration is needed with a non-sim source".into())
+            })?;
+            Calibration::load(std::path::Path::new(path), &config.geometry)?
+        }
+    };
+    let core = core::Core::new(config, calibration);
+    let (engine, snapshot, engine_state) = Engine::new(config, core, clock, out_tx);
+    // The sim source follows the engine's view of the vehicle.
+    tasks.push(tokio::spawn(forward_state(
+        engine_state,
+        state_tx,
+        shutdown.clone(),
+    )));
+    let backoff = std::time::Duration::from_secs_f64(config.file.link.reconnect_max_s);
+    tasks.push(tokio::spawn(link_task::run(
+        connect,
+        clock,
+        in_tx,
+        out_rx,
+        record,
+        backoff,
+        shutdown.clone(),
+    )));
+    tasks.push(tokio::spawn(engine.run(frames_rx, in_rx, ev_rx, shutdown)));
+    Ok(Running { snapshot, tasks })
+}
+
+/// Start the configured array source. The sim source returns the
+/// calibration of its simulated whiskers; the others `None`.
+pub fn spawn_source(
+    config: &Config,
+    clock: Clock,
+    frames_tx: mpsc::Sender<crate::pipeline::Frame>,
+    ev_tx: mpsc::Sender<String>,
+    state_rx: watch::Receiver<Option<crate::telemetry::VehicleState>>,
+    shutdown: &CancellationToken,
+    tasks: &mut Vec<tokio::task::JoinHandle<()>>,
+) -> Result<Option<Calibration>, ServiceError> {
     let calibration = match config.file.source.kind {
         SourceKind::Sim => {
             let (src, cal) = source::SimSource::new(config, clock, state_rx);
             let sd = shutdown.clone();
             tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, sd)));
-            cal
+            Some(cal)
         }
         kind => {
-            let path = config.file.service.calibration.as_ref().ok_or_else(|| {
-                ServiceError::Config("[service] calibration is needed with a non-sim source".into())
-            })?;
-            let cal = Calibration::load(std::path::Path::new(path), &config.geometry)?;
             match kind {
                 SourceKind::Replay => {
                     let p = config.file.source.path.clone().ok_or_else(|| {
@@ -146,7 +184,7 @@ where
                     let src = source::ReplaySource::new(&p, config, clock);
                     tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, shutdown.clone())));
                 }
-                SourceKind::I2c => spawn_i2c(config, clock, frames_tx, ev_tx, &shutdown, &mut tasks)?,
+                SourceKind::I2c => spawn_i2c(config, clock, frames_tx, ev_tx, shutdown, tasks)?,
                 SourceKind::Serial => {
                     let s = &config.file.sensor.serial;
                     let port = crate::sensor::serial::open(&s.port, s.baud)
@@ -174,29 +212,10 @@ where
                 }
                 SourceKind::Sim => unreachable!(),
             }
-            cal
+            None
         }
     };
-    let core = core::Core::new(config, calibration);
-    let (engine, snapshot, engine_state) = Engine::new(config, core, clock, out_tx);
-    // The sim source follows the engine's view of the vehicle.
-    tasks.push(tokio::spawn(forward_state(
-        engine_state,
-        state_tx,
-        shutdown.clone(),
-    )));
-    let backoff = std::time::Duration::from_secs_f64(config.file.link.reconnect_max_s);
-    tasks.push(tokio::spawn(link_task::run(
-        connect,
-        clock,
-        in_tx,
-        out_rx,
-        record,
-        backoff,
-        shutdown.clone(),
-    )));
-    tasks.push(tokio::spawn(engine.run(frames_rx, in_rx, ev_rx, shutdown)));
-    Ok(Running { snapshot, tasks })
+    Ok(calibration)
 }
 
 async fn forward_state<T: Clone + Send + Sync + 'static>(

@@ -81,7 +81,12 @@ impl SimSource {
         state: watch::Receiver<Option<VehicleState>>,
     ) -> (Self, Calibration) {
         let s = &config.file.sim;
-        let mut sim = ArraySim::new(config.geometry.clone(), s.params, s.seed);
+        // The simulator steps at the source's rate.
+        let params = crate::sim::SimParams {
+            rate_hz: config.file.source.rate_hz,
+            ..s.params
+        };
+        let mut sim = ArraySim::new(config.geometry.clone(), params, s.seed);
         let cal = Calibration::from_file(
             &sim.calibrate(crate::scenario::CALIBRATION_SAMPLES),
             &config.geometry,

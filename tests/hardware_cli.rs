@@ -1,0 +1,133 @@
+//! `record`, `calibrate` and `probe` as a user runs them, without hardware.
+
+use std::path::Path;
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+}
+
+fn sim_config() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml")
+}
+
+#[test]
+fn record_writes_a_recording_estimate_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rec.csv");
+    let o = bin()
+        .args([
+            "record",
+            "--config",
+            sim_config().to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--seconds",
+            "1.5",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let text = std::fs::read_to_string(&out).unwrap();
+    let rows = text.lines().filter(|l| !l.starts_with('#')).count() - 1;
+    assert!((120..=160).contains(&rows), "{rows} frames in 1.5 s at 100 Hz");
+    assert!(err.contains(&format!("recorded {rows} frames")), "{err}");
+    // The simulated array's calibration, from `calibrate`, reads it back.
+    let cal = dir.path().join("cal.toml");
+    let o = bin()
+        .args([
+            "calibrate",
+            "--config",
+            sim_config().to_str().unwrap(),
+            "--out",
+            cal.to_str().unwrap(),
+            "--seconds",
+            "3",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = bin()
+        .args([
+            "estimate",
+            "--array",
+            out.to_str().unwrap(),
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--method",
+            "single",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // At rest, level, nose north, in a wind toward the east at 5 m/s: the
+    // array feels the air toward its right, +90 deg, at about 5 m/s.
+    let est = String::from_utf8(o.stdout).unwrap();
+    let mut hs = vec![];
+    let mut vs = vec![];
+    for l in est.lines().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        hs.push(f[2].parse::<f64>().unwrap());
+        vs.push(f[4].parse::<f64>().unwrap());
+    }
+    hs.sort_by(f64::total_cmp);
+    vs.sort_by(f64::total_cmp);
+    let (h, v) = (hs[hs.len() / 2], vs[vs.len() / 2]);
+    assert!((h - 90.0).abs() < 10.0, "heading {h}");
+    assert!((v - 5.0).abs() < 1.0, "speed {v}");
+}
+
+#[test]
+fn calibrate_against_the_sim_source_reproduces_its_calibration() {
+    use flowshadow::calibration::Calibration;
+    let dir = tempfile::tempdir().unwrap();
+    let cal = dir.path().join("cal.toml");
+    let o = bin()
+        .args([
+            "calibrate",
+            "--config",
+            sim_config().to_str().unwrap(),
+            "--out",
+            cal.to_str().unwrap(),
+            "--seconds",
+            "10",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("Zero: done") && err.contains("MinusY: done"),
+        "{err}"
+    );
+    let config = flowshadow::config::Config::load(&sim_config()).unwrap();
+    let g = &config.geometry;
+    let got = Calibration::load(&cal, g).unwrap();
+    // The simulator's own calibration of the same whiskers (same seed).
+    let s = &config.file.sim;
+    let own = flowshadow::sim::ArraySim::new(g.clone(), s.params, s.seed).calibrate(1000);
+    let own = Calibration::from_file(&own, g).unwrap();
+    for (x, y) in own.whiskers.iter().zip(&got.whiskers) {
+        assert!((x.offset - y.offset).norm() < 0.05, "{x:?} {y:?}");
+        assert!(
+            (x.matrix - y.matrix).norm() / x.matrix.norm() < 0.1,
+            "{x:?} {y:?}"
+        );
+    }
+}
+
+#[test]
+fn probe_without_a_bus_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(&cfg, "[sensor.i2c]\nbus = \"/dev/i2c-does-not-exist\"\n").unwrap();
+    let o = bin()
+        .args(["probe", "--config", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("/dev/i2c-does-not-exist"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
