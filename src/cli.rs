@@ -46,6 +46,43 @@ pub enum Command {
     Record(RecordArgs),
     /// The paper's calibration, step by step, into a calibration file.
     Calibrate(CalibrateArgs),
+    /// The service against a recorded flight (.tlog), offline or served live.
+    Replay(ReplayArgs),
+}
+
+/// `flowshadow replay`.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The recorded MAVLink stream.
+    #[arg(long, value_name = "FILE")]
+    pub tlog: PathBuf,
+    /// Drive the simulated array from the logged attitude and velocity (the default).
+    #[arg(long, conflicts_with = "array")]
+    pub sim: bool,
+    /// A recording of the array instead of the simulated one.
+    #[arg(long, value_name = "rec.csv")]
+    pub array: Option<PathBuf>,
+    /// The wind toward (north, east), m/s (default: the truth in the log).
+    #[arg(long, value_name = "N,E", value_parser = parse_pair, allow_hyphen_values = true)]
+    pub wind_ned: Option<[f64; 2]>,
+    /// The config (estimator, service settings).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// A copy of the log with our WIND_COV frames inserted.
+    #[arg(long, value_name = "out.tlog")]
+    pub out: Option<PathBuf>,
+    /// Our estimates as CSV.
+    #[arg(long, value_name = "est.csv")]
+    pub estimates: Option<PathBuf>,
+    /// SVG plots of wind direction and speed over time.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Play the recorded vehicle live on this connection instead (a stand-in autopilot).
+    #[arg(long, value_name = "CONNECT")]
+    pub serve: Option<String>,
+    /// With --serve: pace relative to the recording.
+    #[arg(long, default_value_t = 1.0)]
+    pub rate: f64,
 }
 
 /// `flowshadow probe`.
@@ -251,6 +288,9 @@ pub enum CliError {
     /// The link.
     #[error(transparent)]
     Link(#[from] crate::link::LinkError),
+    /// A replay.
+    #[error(transparent)]
+    Replay(#[from] crate::replay::ReplayError),
     /// Arguments that do not go together.
     #[error("{0}")]
     Usage(String),
@@ -306,6 +346,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Probe(a) => probe(a),
         Command::Record(a) => record(a),
         Command::Calibrate(a) => calibrate(a),
+        Command::Replay(a) => replay(a),
     }
 }
 
@@ -827,5 +868,120 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
         source,
     })?;
     eprintln!("flowshadow calibrate: wrote {}", a.out.display());
+    Ok(())
+}
+
+fn fmt_score(name: &str, s: &crate::replay::Score) -> String {
+    let conv = s.converge_s.map(|c| format!("{c:.1} s")).unwrap_or_else(|| "never".into());
+    format!(
+        "  {name:<18} {:>5}  {:>8.1} {:>6.1}   {:>8.2} {:>6.2}   {conv:>9}",
+        s.n, s.dir_median, s.dir_p90, s.speed_median, s.speed_p90
+    )
+}
+
+/// `flowshadow replay`.
+pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
+    let config = load_config(a.config.as_deref())?;
+    if let Some(connect) = &a.serve {
+        if !(a.rate.is_finite() && a.rate > 0.0) {
+            return Err(CliError::Usage("--rate must be positive".into()));
+        }
+        let flight = crate::replay::load(&a.tlog)?;
+        return runtime()?.block_on(async {
+            let shutdown = signals();
+            let (log_s, n) = (flight.span().map(|s| (s.1 - s.0) as f64 / 1e6).unwrap_or(0.0), flight.records.len());
+            let received = match connect.strip_prefix("udpin:") {
+                Some(addr) => {
+                    let t = crate::replay::UdpServe::bind(addr).await.map_err(|source| CliError::Io { path: addr.into(), source })?;
+                    let at = t.local_addr().map_err(|source| CliError::Io { path: addr.into(), source })?;
+                    println!("serving {} ({n} records, {log_s:.1} s) on udp {at}", a.tlog.display());
+                    use std::io::Write as _;
+                    let _ = std::io::stdout().flush();
+                    crate::replay::serve(&t, &flight, a.rate, shutdown).await
+                }
+                None => {
+                    let t = crate::link::MavlinkTransport::connect(connect).await?;
+                    println!("serving {} ({n} records, {log_s:.1} s) on {connect}", a.tlog.display());
+                    crate::replay::serve(&t, &flight, a.rate, shutdown).await
+                }
+            };
+            println!("served; received {received} frames");
+            Ok(())
+        });
+    }
+    let report = crate::replay::run(crate::replay::ReplayOptions {
+        tlog: a.tlog.clone(),
+        array: a.array.clone(),
+        wind_ned: a.wind_ned,
+        config,
+    })?;
+    let st = &report.flight.stats;
+    println!(
+        "flowshadow replay: {}: {:.1} s of log, {} records (vehicle system {})",
+        a.tlog.display(),
+        report.log_s,
+        st.records,
+        report.flight.system
+    );
+    for p in st.problems() {
+        println!("  skipped: {p}");
+    }
+    match report.truth {
+        Some((w, src)) => println!(
+            "truth: {:.2} m/s from {:.1} deg ({src}); the array {}",
+            w.norm(),
+            crate::frames::from_deg(&w),
+            if a.array.is_some() { "from the recording" } else { "simulated in that wind" }
+        ),
+        None => println!("truth: none in the log (give --wind-ned); the array simulated in calm air"),
+    }
+    println!("{} WIND_COV from flowshadow", report.ours.len());
+    if let Some((ours, theirs)) = &report.scores {
+        let window = report.flight.armed().map(|(a, b)| format!("the armed part, {:.1} s", (b - a) as f64 / 1e6)).unwrap_or_else(|| "the whole log".into());
+        println!("scored over {window}:");
+        println!("  {:<18} {:>5}  {:>8} {:>6}   {:>8} {:>6}   {:>9}", "", "n", "dir med", "p90", "spd med", "p90", "converged");
+        println!("{}", fmt_score("flowshadow", ours));
+        if let Some(t) = theirs {
+            println!("{}", fmt_score(report.theirs.1, t));
+        }
+        println!("  (direction error in deg, speed error in m/s; converged = within 10 deg and 1 m/s from then on)");
+    }
+    println!(
+        "replayed {:.1} s of log in {:.2} s: {:.0}x real time",
+        report.log_s,
+        report.wall_s,
+        report.log_s / report.wall_s.max(1e-9)
+    );
+    if let Some(p) = &a.estimates {
+        let mut w = create(p)?;
+        let io = |source| CliError::Io { path: p.display().to_string(), source };
+        writeln!(w, "time_us,method,wind_n_mps,wind_e_mps,speed_mps,from_deg,accuracy_mps").map_err(io)?;
+        for e in &report.ours {
+            let m = match e.method as i32 { 1 => "triangle", 2 => "method1", 3 => "method2", _ => "" };
+            writeln!(
+                w,
+                "{},{m},{:.3},{:.3},{:.3},{:.1},{:.3}",
+                e.time_us, e.wind_ne.x, e.wind_ne.y, e.wind_ne.norm(), crate::frames::from_deg(&e.wind_ne), e.accuracy
+            )
+            .map_err(io)?;
+        }
+        w.flush().map_err(io)?;
+        println!("wrote {}", p.display());
+    }
+    if let Some(p) = &a.out {
+        let log = open(&a.tlog)?;
+        let frames = report.ours.iter().map(|e| (e.time_us, e.frame[..e.len].to_vec()));
+        let m = crate::tlog::insert_frames(log, frames, create(p)?).map_err(crate::replay::ReplayError::from)?;
+        println!("wrote {}: {} records copied, {} WIND_COV inserted", p.display(), m.copied, m.inserted);
+    }
+    if let Some(dir) = &a.plot {
+        let t0 = report.flight.span().map(|s| s.0).unwrap_or(0);
+        let rel = |t: u64| t.saturating_sub(t0) as f64 / 1e6;
+        let ours: Vec<_> = report.ours.iter().map(|e| (rel(e.time_us), e.wind_ne)).collect();
+        let theirs: Vec<_> = report.theirs.0.iter().map(|(t, w)| (rel(*t), *w)).collect();
+        for f in crate::plot::replay_figures(dir, report.truth.map(|t| t.0), &ours, &theirs, report.theirs.1)? {
+            println!("wrote {}", f.display());
+        }
+    }
     Ok(())
 }

@@ -235,3 +235,72 @@ pub fn eval_figures(r: &EvalReport, dir: &Path) -> Result<Vec<PathBuf>, PlotErro
     }
     Ok(out)
 }
+
+/// Replay figures: wind direction (from) and speed over time, truth, ours
+/// and the autopilot's. Returns the files written.
+pub fn replay_figures(
+    dir: &Path,
+    truth: Option<nalgebra::Vector2<f64>>,
+    ours: &[(f64, nalgebra::Vector2<f64>)],
+    theirs: &[(f64, nalgebra::Vector2<f64>)],
+    theirs_name: &str,
+) -> Result<Vec<PathBuf>, PlotError> {
+    let err = |path: &Path, e: &dyn std::fmt::Display| PlotError {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    std::fs::create_dir_all(dir).map_err(|e| err(dir, &e))?;
+    let t_max = ours.iter().chain(theirs).map(|p| p.0).fold(1.0, f64::max);
+    let mut out = vec![];
+    type Get = fn(&nalgebra::Vector2<f64>) -> f64;
+    let panels: [(&str, &str, Get, (f64, f64)); 2] = [
+        ("wind_direction.svg", "wind direction, from (deg)", |w| crate::frames::from_deg(w), (0.0, 360.0)),
+        ("wind_speed.svg", "wind speed (m/s)", |w| w.norm(), (0.0, 15.0)),
+    ];
+    for (name, label, get, range) in panels {
+        let path = dir.join(name);
+        let draw = || -> Res {
+            let root = SVGBackend::new(&path, (1000, 500)).into_drawing_area();
+            root.fill(&WHITE)?;
+            let mut chart = ChartBuilder::on(&root)
+                .caption(label, (FONT, 22))
+                .margin(15)
+                .x_label_area_size(45)
+                .y_label_area_size(55)
+                .build_cartesian_2d(0f64..t_max, range.0..range.1)?;
+            chart
+                .configure_mesh()
+                .x_desc("time since the log's first record (s)")
+                .y_desc(label)
+                .label_style((FONT, 15))
+                .draw()?;
+            if let Some(t) = truth {
+                let v = get(&t);
+                chart
+                    .draw_series(LineSeries::new(vec![(0.0, v), (t_max, v)], BLACK.stroke_width(2)))?
+                    .label("truth")
+                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+            }
+            chart
+                .draw_series(theirs.iter().map(|(t, w)| Circle::new((*t, get(w)), 2, RED.mix(0.6).filled())))?
+                .label(theirs_name.to_string())
+                .legend(|(x, y)| Circle::new((x, y), 4, RED.filled()));
+            chart
+                .draw_series(ours.iter().map(|(t, w)| Circle::new((*t, get(w)), 2, BLUE.mix(0.6).filled())))?
+                .label("flowshadow WIND_COV")
+                .legend(|(x, y)| Circle::new((x, y), 4, BLUE.filled()));
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .label_font((FONT, 15))
+                .background_style(WHITE.mix(0.9))
+                .border_style(BLACK)
+                .draw()?;
+            root.present()?;
+            Ok(())
+        };
+        draw().map_err(|e| err(&path, &e))?;
+        out.push(path);
+    }
+    Ok(out)
+}

@@ -1,0 +1,447 @@
+//! `flowshadow replay`: the service against a recorded flight.
+//!
+//! The recorded vehicle is played into the **same service code as `run`**
+//! ([`crate::service::spawn_with`]) over an in-memory transport, on a
+//! virtual clock: a single-threaded tokio runtime with paused time, which
+//! jumps to the next timer whenever every task is idle. So the whole
+//! service (link task, engine with its schedule, sim source at 100 Hz) runs
+//! as fast as the machine allows, deterministically, on the log's clock.
+//!
+//! - The vehicle is the system of the first autopilot HEARTBEAT; only its
+//!   frames are played (a ground station's or a recorder's are not).
+//! - **Truth**: `--wind-ned`, or else ArduPilot SITL's SIM_WIND_SPD and
+//!   SIM_WIND_DIR parameters in the log (PARAM_VALUE; SIM_WIND_DIR is the
+//!   direction the wind comes **from**).
+//! - **The autopilot's own estimate**, when the log has one: ArduPilot's WIND
+//!   (direction **from**, speed) or PX4's WIND_COV (toward north, east).
+//! - **Scores**, over the armed part of the flight (the whole log when it
+//!   never arms): median and p90 direction and speed error against the truth,
+//!   and the time from arming until the estimate stays within 10 deg and
+//!   1 m/s for the rest of the flight.
+//! - `--serve` plays the vehicle live instead, at the recorded pace, as if it
+//!   were the autopilot.
+
+use crate::config::{Config, SourceKind};
+use crate::link::{dialect, parse_frames, raw_bytes, LinkError, MemTransport, Msg, Raw, Transport};
+use crate::service::{self, CancellationToken, Clock};
+use crate::tlog::{TlogReader, TlogRecord, TlogStats};
+use nalgebra::Vector2;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Why a replay failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The tlog.
+    #[error(transparent)]
+    Tlog(#[from] crate::tlog::TlogError),
+    /// Nothing to replay.
+    #[error("{0}")]
+    Empty(String),
+    /// The service would not start.
+    #[error(transparent)]
+    Service(#[from] service::ServiceError),
+    /// I/O.
+    #[error("{0}")]
+    Io(String),
+}
+
+/// A recorded flight, read whole.
+pub struct Flight {
+    /// Every record.
+    pub records: Vec<TlogRecord>,
+    /// What the reader counted and skipped.
+    pub stats: TlogStats,
+    /// The vehicle's system id.
+    pub system: u32,
+}
+
+/// Read a tlog and find the vehicle.
+pub fn load(path: &Path) -> Result<Flight, ReplayError> {
+    let mut reader = TlogReader::open(path)?;
+    let mut records = vec![];
+    while let Some(r) = reader.next_record()? {
+        records.push(r);
+    }
+    let stats = reader.into_stats();
+    let system = records
+        .iter()
+        .find_map(|r| match &r.message {
+            Some(Msg::HEARTBEAT(h))
+                if h.autopilot != dialect::MavAutopilot::MAV_AUTOPILOT_INVALID
+                    && h.mavtype != dialect::MavType::MAV_TYPE_GCS =>
+            {
+                Some(r.header.system_id)
+            }
+            _ => None,
+        })
+        .ok_or_else(|| ReplayError::Empty(format!("{}: no autopilot HEARTBEAT", path.display())))?;
+    Ok(Flight { records, stats, system })
+}
+
+impl Flight {
+    fn vehicle(&self) -> impl Iterator<Item = &TlogRecord> {
+        self.records
+            .iter()
+            .filter(move |r| r.header.system_id == self.system && r.header.component_id != 191)
+    }
+
+    /// The simulated wind from ArduPilot SITL's parameters, toward (N, E).
+    pub fn sim_wind(&self) -> Option<Vector2<f64>> {
+        let (mut spd, mut dir) = (None, None);
+        for r in &self.records {
+            if let Some(Msg::PARAM_VALUE(p)) = &r.message {
+                match p.param_id.to_str().unwrap_or("").trim_end_matches('\0') {
+                    "SIM_WIND_SPD" => spd = Some(p.param_value as f64),
+                    "SIM_WIND_DIR" => dir = Some(p.param_value as f64),
+                    _ => {}
+                }
+            }
+        }
+        Some(crate::frames::wind_from(spd?, dir?))
+    }
+
+    /// The autopilot's own wind estimates: (time us, toward N/E), and whose.
+    pub fn autopilot_wind(&self) -> (Vec<(u64, Vector2<f64>)>, &'static str) {
+        let mut ardu = vec![];
+        let mut px4 = vec![];
+        for r in self.vehicle() {
+            match &r.message {
+                Some(Msg::WIND(w)) => ardu.push((r.time_us, crate::frames::wind_from(w.speed as f64, w.direction as f64))),
+                Some(Msg::WIND_COV(w)) if w.wind_x.is_finite() => {
+                    px4.push((r.time_us, Vector2::new(w.wind_x as f64, w.wind_y as f64)))
+                }
+                _ => {}
+            }
+        }
+        if ardu.len() >= px4.len() {
+            (ardu, "ArduPilot WIND")
+        } else {
+            (px4, "PX4 WIND_COV")
+        }
+    }
+
+    /// First armed and last armed HEARTBEAT times.
+    pub fn armed(&self) -> Option<(u64, u64)> {
+        let mut t: Option<(u64, u64)> = None;
+        for r in self.vehicle() {
+            if let Some(Msg::HEARTBEAT(h)) = &r.message {
+                if h.base_mode.contains(dialect::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED) {
+                    t = Some((t.map_or(r.time_us, |x| x.0), r.time_us));
+                }
+            }
+        }
+        t
+    }
+
+    /// First and last vehicle record times.
+    pub fn span(&self) -> Option<(u64, u64)> {
+        Some((self.vehicle().next()?.time_us, self.vehicle().last()?.time_us))
+    }
+}
+
+/// One of our estimates, as the autopilot received it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Log time, us (Unix).
+    pub time_us: u64,
+    /// Method code (FS_METHOD: 1 triangle, 2 Method 1, 3 Method 2).
+    pub method: f32,
+    /// Wind toward (N, E).
+    pub wind_ne: Vector2<f64>,
+    /// `horiz_accuracy`.
+    pub accuracy: f64,
+    /// The WIND_COV frame.
+    pub frame: [u8; 64],
+    /// Its length.
+    pub len: usize,
+}
+
+/// Errors of a stream of estimates against the truth.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Score {
+    /// Estimates scored.
+    pub n: usize,
+    /// Median direction error, deg.
+    pub dir_median: f64,
+    /// 90th percentile direction error, deg.
+    pub dir_p90: f64,
+    /// Median speed error, m/s.
+    pub speed_median: f64,
+    /// 90th percentile speed error, m/s.
+    pub speed_p90: f64,
+    /// Seconds from the window's start until the estimate stays within
+    /// 10 deg and 1 m/s.
+    pub converge_s: Option<f64>,
+}
+
+fn pct(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Score estimates `(time, wind)` against `truth` within `[t0, t1]`.
+pub fn score(est: &[(u64, Vector2<f64>)], truth: Vector2<f64>, t0: u64, t1: u64) -> Score {
+    let inside: Vec<&(u64, Vector2<f64>)> = est.iter().filter(|e| e.0 >= t0 && e.0 <= t1).collect();
+    let errs: Vec<(u64, f64, f64)> = inside
+        .iter()
+        .map(|(t, w)| {
+            let d = if truth.norm() > 0.5 {
+                crate::angle::diff_deg(crate::frames::toward_deg(w), crate::frames::toward_deg(&truth)).abs()
+            } else {
+                0.0
+            };
+            (*t, d, (w.norm() - truth.norm()).abs())
+        })
+        .collect();
+    let mut dirs: Vec<f64> = errs.iter().map(|e| e.1).collect();
+    let mut spds: Vec<f64> = errs.iter().map(|e| e.2).collect();
+    let last_bad = errs.iter().rposition(|e| e.1 > 10.0 || e.2 > 1.0);
+    let converge_s = match last_bad {
+        None if !errs.is_empty() => Some(errs[0].0.saturating_sub(t0) as f64 / 1e6),
+        Some(i) if i + 1 < errs.len() => Some(errs[i + 1].0.saturating_sub(t0) as f64 / 1e6),
+        _ => None,
+    };
+    Score {
+        n: errs.len(),
+        dir_median: pct(&mut dirs, 0.5),
+        dir_p90: pct(&mut dirs, 0.9),
+        speed_median: pct(&mut spds, 0.5),
+        speed_p90: pct(&mut spds, 0.9),
+        converge_s,
+    }
+}
+
+/// What a replay did.
+pub struct Report {
+    /// The flight.
+    pub flight: Flight,
+    /// The truth, and where it came from.
+    pub truth: Option<(Vector2<f64>, &'static str)>,
+    /// Our estimates.
+    pub ours: Vec<Estimate>,
+    /// The autopilot's, and whose.
+    pub theirs: (Vec<(u64, Vector2<f64>)>, &'static str),
+    /// Our score and theirs, when there is a truth.
+    pub scores: Option<(Score, Option<Score>)>,
+    /// Seconds of log.
+    pub log_s: f64,
+    /// Seconds of wall time.
+    pub wall_s: f64,
+}
+
+/// Settings of an offline replay.
+pub struct ReplayOptions {
+    /// The tlog.
+    pub tlog: PathBuf,
+    /// A recording CSV to use instead of the simulated array.
+    pub array: Option<PathBuf>,
+    /// The wind toward (N, E), overriding the log's truth.
+    pub wind_ned: Option<[f64; 2]>,
+    /// The config.
+    pub config: Config,
+}
+
+/// Replay a recorded flight through the service, offline.
+pub fn run(opts: ReplayOptions) -> Result<Report, ReplayError> {
+    let start = std::time::Instant::now();
+    let flight = load(&opts.tlog)?;
+    let truth = match opts.wind_ned {
+        Some(w) => Some((Vector2::new(w[0], w[1]), "--wind-ned")),
+        None => flight.sim_wind().map(|w| (w, "SIM_WIND_SPD/DIR in the log")),
+    };
+    let mut config = opts.config.clone();
+    match &opts.array {
+        Some(p) => {
+            config.file.source.kind = SourceKind::Replay;
+            config.file.source.path = Some(p.display().to_string());
+        }
+        None => {
+            config.file.source.kind = SourceKind::Sim;
+            let w = truth.map(|t| t.0).unwrap_or_else(Vector2::zeros);
+            config.file.sim.wind_ned = [w.x, w.y];
+        }
+    }
+    let (t0, t1) = flight.span().ok_or_else(|| ReplayError::Empty("no vehicle records".into()))?;
+    let frames: Vec<(u64, Raw)> = flight
+        .vehicle()
+        .filter_map(|r| parse_frames(&r.raw).0.into_iter().next().map(|raw| (r.time_us - t0, raw)))
+        .collect();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .start_paused(true)
+        .build()
+        .map_err(|e| ReplayError::Io(e.to_string()))?;
+    let ours = rt.block_on(async move {
+        let shutdown = CancellationToken::new();
+        let (svc, player) = MemTransport::pair(4096);
+        let mut once = Some(svc);
+        let running = service::spawn_with(&config, Clock::start(), shutdown.clone(), None, move || {
+            let t = once.take();
+            async move { t.ok_or(LinkError::Closed) }
+        })?;
+        let out = play(&player, frames, t0, Clock::start()).await;
+        shutdown.cancel();
+        running.join().await;
+        Ok::<_, ReplayError>(out)
+    })?;
+    let theirs = flight.autopilot_wind();
+    let window = flight.armed().unwrap_or((t0, t1));
+    let scores = truth.map(|(w, _)| {
+        let o: Vec<(u64, Vector2<f64>)> = ours.iter().map(|e| (e.time_us, e.wind_ne)).collect();
+        let a = score(&o, w, window.0, window.1);
+        let b = (!theirs.0.is_empty()).then(|| score(&theirs.0, w, window.0, window.1));
+        (a, b)
+    });
+    Ok(Report {
+        flight,
+        truth,
+        ours,
+        theirs,
+        scores,
+        log_s: (t1 - t0) as f64 / 1e6,
+        wall_s: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Play `frames` (`(offset us, frame)`) into the link at their pace on the
+/// runtime's clock, answering SET_MESSAGE_INTERVAL with COMMAND_ACK, and
+/// collect the WIND_COVs sent back (stamped `t0 + offset`).
+async fn play<T: Transport>(link: &T, frames: Vec<(u64, Raw)>, t0: u64, clock: Clock) -> Vec<Estimate> {
+    let mut ours = vec![];
+    let mut method = f32::NAN;
+    let mut collect = |raw: Raw, ours: &mut Vec<Estimate>| {
+        if let Ok(m) = <Msg as mavlink::Message>::parse(raw.version(), raw.message_id(), raw.payload()) {
+            match m {
+                Msg::WIND_COV(w) if w.wind_x.is_finite() => {
+                    let b = raw_bytes(&raw);
+                    let mut frame = [0u8; 64];
+                    let len = b.len().min(64);
+                    frame[..len].copy_from_slice(&b[..len]);
+                    ours.push(Estimate {
+                        time_us: t0 + clock.now_us(),
+                        method,
+                        wind_ne: Vector2::new(w.wind_x as f64, w.wind_y as f64),
+                        accuracy: w.horiz_accuracy as f64,
+                        frame,
+                        len,
+                    })
+                }
+                Msg::NAMED_VALUE_FLOAT(n) if n.name.to_str().unwrap_or("").starts_with("FS_METHOD") => method = n.value,
+                _ => {}
+            }
+        }
+    };
+    let feed = async {
+        for (off, raw) in &frames {
+            tokio::time::sleep(Duration::from_micros(off.saturating_sub(clock.now_us()))).await;
+            let _ = link.send(raw).await;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    };
+    tokio::pin!(feed);
+    loop {
+        tokio::select! {
+            _ = &mut feed => break,
+            r = link.recv() => match r {
+                Ok(raw) => collect(raw, &mut ours),
+                Err(_) => break,
+            },
+        }
+    }
+    ours
+}
+
+/// `--serve`: play the recorded vehicle live on `link` at `rate` times the
+/// recorded pace, answering SET_MESSAGE_INTERVAL with COMMAND_ACK. Returns
+/// the frames received.
+pub async fn serve<T: Transport>(link: &T, flight: &Flight, rate: f64, shutdown: CancellationToken) -> u64 {
+    let Some((t0, _)) = flight.span() else { return 0 };
+    let start = tokio::time::Instant::now();
+    let mut received = 0u64;
+    let mut seq = 0u8;
+    let vehicle: Vec<&TlogRecord> = flight.vehicle().collect();
+    let mut i = 0;
+    loop {
+        let next = vehicle.get(i).map(|r| start + Duration::from_secs_f64((r.time_us - t0) as f64 / 1e6 / rate));
+        tokio::select! {
+            _ = shutdown.cancelled() => return received,
+            _ = async { match next { Some(t) => tokio::time::sleep_until(t).await, None => std::future::pending().await } } => {
+                if let Some(raw) = parse_frames(&vehicle[i].raw).0.into_iter().next() {
+                    let _ = link.send(&raw).await;
+                }
+                i += 1;
+                if i >= vehicle.len() {
+                    return received;
+                }
+            }
+            r = link.recv() => {
+                let Ok(raw) = r else { continue };
+                received += 1;
+                if let Ok(Msg::COMMAND_LONG(c)) = <Msg as mavlink::Message>::parse(raw.version(), raw.message_id(), raw.payload()) {
+                    if c.command == dialect::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL {
+                        let ack = Msg::COMMAND_ACK(dialect::COMMAND_ACK_DATA {
+                            command: c.command,
+                            result: dialect::MavResult::MAV_RESULT_ACCEPTED,
+                        });
+                        seq = seq.wrapping_add(1);
+                        let h = mavlink::MavHeader { system_id: flight.system, component_id: 1, sequence: seq };
+                        let _ = link.send(&crate::link::codec::encode(h, &ack)).await;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A UDP transport bound to an address of ours (port 0 allowed), answering
+/// whoever sent last: `--serve udpin:HOST:PORT` prints the port it got.
+pub struct UdpServe {
+    socket: tokio::net::UdpSocket,
+    peer: std::sync::Mutex<Option<std::net::SocketAddr>>,
+    pending: tokio::sync::Mutex<std::collections::VecDeque<Raw>>,
+}
+
+impl UdpServe {
+    /// Bind.
+    pub async fn bind(addr: &str) -> std::io::Result<Self> {
+        Ok(Self {
+            socket: tokio::net::UdpSocket::bind(addr).await?,
+            peer: std::sync::Mutex::new(None),
+            pending: tokio::sync::Mutex::new(Default::default()),
+        })
+    }
+
+    /// Where it listens.
+    pub fn local_addr(&self) -> std::io::Result<std::net::SocketAddr> {
+        self.socket.local_addr()
+    }
+}
+
+impl Transport for UdpServe {
+    async fn recv(&self) -> Result<Raw, LinkError> {
+        let mut pending = self.pending.lock().await;
+        let mut buf = vec![0u8; 65_536];
+        loop {
+            if let Some(r) = pending.pop_front() {
+                return Ok(r);
+            }
+            let (n, from) = self.socket.recv_from(&mut buf).await.map_err(|e| LinkError::Recv(e.to_string()))?;
+            if let Ok(mut p) = self.peer.lock() {
+                *p = Some(from);
+            }
+            pending.extend(parse_frames(&buf[..n]).0);
+        }
+    }
+
+    async fn send(&self, frame: &Raw) -> Result<(), LinkError> {
+        let peer = self.peer.lock().ok().and_then(|p| *p);
+        match peer {
+            Some(p) => self.socket.send_to(raw_bytes(frame), p).await.map(|_| ()).map_err(|e| LinkError::Send(e.to_string())),
+            None => Ok(()),
+        }
+    }
+}
