@@ -19,6 +19,8 @@
 //! - [`recording`]: the CSV formats (array recordings, phi1, estimates).
 //! - [`config`]: the TOML config.
 //! - [`synth`]: recordings generated from the paper's own model.
+//! - [`tlog`]: MAVLink telemetry logs (`.tlog`): a streaming reader that
+//!   skips and counts what it cannot check, a writer, and a merge.
 //! - [`cli`]: the command line (the binary is a thin wrapper).
 //! - [`rng`]: the seeded generator every simulation uses.
 
@@ -43,3 +45,4 @@ pub mod shadow;
 pub mod signal;
 pub mod sim;
 pub mod synth;
+pub mod tlog;
