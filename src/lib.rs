@@ -19,8 +19,10 @@
 //! - [`recording`]: the CSV formats (array recordings, phi1, estimates).
 //! - [`config`]: the TOML config.
 //! - [`synth`]: recordings generated from the paper's own model.
-//! - [`sensor`]: the hardware sources: TLE493D driver, TCA9548A mux, the
 //!   I2C array reader thread and probe, the serial bridge.
+//!   skips and counts what it cannot check, a writer, and a merge.
+//! - [`sensor`]: the hardware sources: TLE493D driver, TCA9548A mux, the
+//! - [`tlog`]: MAVLink telemetry logs (`.tlog`): a streaming reader that
 //! - [`cli`]: the command line (the binary is a thin wrapper).
 //! - [`rng`]: the seeded generator every simulation uses.
 
@@ -44,6 +46,7 @@ pub mod offline;
 pub mod pipeline;
 pub mod plot;
 pub mod recording;
+pub mod replay;
 pub mod rng;
 pub mod scenario;
 pub mod sensor;
@@ -53,4 +56,5 @@ pub mod signal;
 pub mod sim;
 pub mod synth;
 pub mod telemetry;
+pub mod tlog;
 pub mod vehicle;
