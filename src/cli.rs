@@ -147,6 +147,9 @@ pub struct RunArgs {
     /// Override `[sim] wind_ned` (toward north, east, m/s).
     #[arg(long, value_name = "N,E", value_parser = parse_pair, allow_hyphen_values = true)]
     pub sim_wind_ned: Option<[f64; 2]>,
+    /// Record everything received and sent to this tlog (flushed every 0.5 s).
+    #[arg(long, value_name = "FILE")]
+    pub record_tlog: Option<PathBuf>,
 }
 
 /// `flowshadow demo`.
@@ -512,7 +515,11 @@ pub fn run_service(a: RunArgs) -> Result<(), CliError> {
     runtime()?.block_on(async {
         let shutdown = signals();
         let clock = crate::service::Clock::start();
-        let running = crate::service::spawn(&config, clock, shutdown.clone(), None)?;
+        let tap = match &a.record_tlog {
+            Some(p) => Some(tlog_tap(p)?),
+            None => None,
+        };
+        let running = crate::service::spawn(&config, clock, shutdown.clone(), tap.clone())?;
         tracing::info!(
             "flowshadow run: link {}, method {}, source {:?}, WIND_COV at {} Hz",
             config.file.link.connect,
@@ -527,8 +534,45 @@ pub fn run_service(a: RunArgs) -> Result<(), CliError> {
         {
             tracing::warn!("some tasks did not stop within 1 s");
         }
+        if let Some(t) = tap {
+            if let Ok(mut f) = t.lock() {
+                // An empty frame is the recorder's cue to flush.
+                f(0, &[]);
+            }
+        }
         Ok(())
     })
+}
+
+/// A tap that writes every frame to a tlog, flushing at least every 0.5 s
+/// (and on an empty frame).
+fn tlog_tap(path: &Path) -> Result<crate::service::link_task::Tap, CliError> {
+    let mut w = crate::tlog::TlogWriter::new(create(path)?);
+    let mut last = std::time::Instant::now();
+    let p = path.display().to_string();
+    let mut failed = false;
+    Ok(std::sync::Arc::new(std::sync::Mutex::new(
+        move |t: u64, bytes: &[u8]| {
+            let r = if bytes.is_empty() {
+                w.flush()
+            } else {
+                w.write_frame(t, bytes).and_then(|_| {
+                    if last.elapsed() >= std::time::Duration::from_millis(500) {
+                        last = std::time::Instant::now();
+                        w.flush()
+                    } else {
+                        Ok(())
+                    }
+                })
+            };
+            if let Err(e) = r {
+                if !failed {
+                    tracing::error!("recording {p}: {e}");
+                    failed = true;
+                }
+            }
+        },
+    )))
 }
 
 /// `flowshadow monitor`.
@@ -872,7 +916,10 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
 }
 
 fn fmt_score(name: &str, s: &crate::replay::Score) -> String {
-    let conv = s.converge_s.map(|c| format!("{c:.1} s")).unwrap_or_else(|| "never".into());
+    let conv = s
+        .converge_s
+        .map(|c| format!("{c:.1} s"))
+        .unwrap_or_else(|| "never".into());
     format!(
         "  {name:<18} {:>5}  {:>8.1} {:>6.1}   {:>8.2} {:>6.2}   {conv:>9}",
         s.n, s.dir_median, s.dir_p90, s.speed_median, s.speed_p90
@@ -889,19 +936,36 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         let flight = crate::replay::load(&a.tlog)?;
         return runtime()?.block_on(async {
             let shutdown = signals();
-            let (log_s, n) = (flight.span().map(|s| (s.1 - s.0) as f64 / 1e6).unwrap_or(0.0), flight.records.len());
+            let (log_s, n) = (
+                flight.span().map(|s| (s.1 - s.0) as f64 / 1e6).unwrap_or(0.0),
+                flight.records.len(),
+            );
             let received = match connect.strip_prefix("udpin:") {
                 Some(addr) => {
-                    let t = crate::replay::UdpServe::bind(addr).await.map_err(|source| CliError::Io { path: addr.into(), source })?;
-                    let at = t.local_addr().map_err(|source| CliError::Io { path: addr.into(), source })?;
-                    println!("serving {} ({n} records, {log_s:.1} s) on udp {at}", a.tlog.display());
+                    let t = crate::replay::UdpServe::bind(addr)
+                        .await
+                        .map_err(|source| CliError::Io {
+                            path: addr.into(),
+                            source,
+                        })?;
+                    let at = t.local_addr().map_err(|source| CliError::Io {
+                        path: addr.into(),
+                        source,
+                    })?;
+                    println!(
+                        "serving {} ({n} records, {log_s:.1} s) on udp {at}",
+                        a.tlog.display()
+                    );
                     use std::io::Write as _;
                     let _ = std::io::stdout().flush();
                     crate::replay::serve(&t, &flight, a.rate, shutdown).await
                 }
                 None => {
                     let t = crate::link::MavlinkTransport::connect(connect).await?;
-                    println!("serving {} ({n} records, {log_s:.1} s) on {connect}", a.tlog.display());
+                    println!(
+                        "serving {} ({n} records, {log_s:.1} s) on {connect}",
+                        a.tlog.display()
+                    );
                     crate::replay::serve(&t, &flight, a.rate, shutdown).await
                 }
             };
@@ -931,20 +995,37 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
             "truth: {:.2} m/s from {:.1} deg ({src}); the array {}",
             w.norm(),
             crate::frames::from_deg(&w),
-            if a.array.is_some() { "from the recording" } else { "simulated in that wind" }
+            if a.array.is_some() {
+                "from the recording"
+            } else {
+                "simulated in that wind"
+            }
         ),
         None => println!("truth: none in the log (give --wind-ned); the array simulated in calm air"),
     }
     println!("{} WIND_COV from flowshadow", report.ours.len());
     if let Some((ours, theirs)) = &report.scores {
-        let window = report.flight.armed().map(|(a, b)| format!("the armed part, {:.1} s", (b - a) as f64 / 1e6)).unwrap_or_else(|| "the whole log".into());
+        let window = report
+            .flight
+            .armed()
+            .map(|(a, b)| format!("the armed part, {:.1} s", (b - a) as f64 / 1e6))
+            .unwrap_or_else(|| "the whole log".into());
         println!("scored over {window}:");
-        println!("  {:<18} {:>5}  {:>8} {:>6}   {:>8} {:>6}   {:>9}", "", "n", "dir med", "p90", "spd med", "p90", "converged");
+        println!(
+            "  {:<18} {:>5}  {:>8} {:>6}   {:>8} {:>6}   {:>9}",
+            "", "n", "dir med", "p90", "spd med", "p90", "converged"
+        );
         println!("{}", fmt_score("flowshadow", ours));
-        if let Some(t) = theirs {
-            println!("{}", fmt_score(report.theirs.1, t));
+        match theirs {
+            Some(t) => println!("{}", fmt_score(report.theirs.1, t)),
+            None if !report.theirs.0.is_empty() => println!(
+                "  {} ({} messages) not scored: the log holds no truth for the autopilot's own wind",
+                report.theirs.1,
+                report.theirs.0.len()
+            ),
+            None => {}
         }
-        println!("  (direction error in deg, speed error in m/s; converged = within 10 deg and 1 m/s from then on)");
+        println!("  (direction error in deg, speed error in m/s; converged = 5 s rolling median errors within 10 deg and 1 m/s from then on)");
     }
     println!(
         "replayed {:.1} s of log in {:.2} s: {:.0}x real time",
@@ -954,14 +1035,31 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     );
     if let Some(p) = &a.estimates {
         let mut w = create(p)?;
-        let io = |source| CliError::Io { path: p.display().to_string(), source };
-        writeln!(w, "time_us,method,wind_n_mps,wind_e_mps,speed_mps,from_deg,accuracy_mps").map_err(io)?;
+        let io = |source| CliError::Io {
+            path: p.display().to_string(),
+            source,
+        };
+        writeln!(
+            w,
+            "time_us,method,wind_n_mps,wind_e_mps,speed_mps,from_deg,accuracy_mps"
+        )
+        .map_err(io)?;
         for e in &report.ours {
-            let m = match e.method as i32 { 1 => "triangle", 2 => "method1", 3 => "method2", _ => "" };
+            let m = match e.method as i32 {
+                1 => "triangle",
+                2 => "method1",
+                3 => "method2",
+                _ => "",
+            };
             writeln!(
                 w,
                 "{},{m},{:.3},{:.3},{:.3},{:.1},{:.3}",
-                e.time_us, e.wind_ne.x, e.wind_ne.y, e.wind_ne.norm(), crate::frames::from_deg(&e.wind_ne), e.accuracy
+                e.time_us,
+                e.wind_ne.x,
+                e.wind_ne.y,
+                e.wind_ne.norm(),
+                crate::frames::from_deg(&e.wind_ne),
+                e.accuracy
             )
             .map_err(io)?;
         }
@@ -971,15 +1069,22 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     if let Some(p) = &a.out {
         let log = open(&a.tlog)?;
         let frames = report.ours.iter().map(|e| (e.time_us, e.frame[..e.len].to_vec()));
-        let m = crate::tlog::insert_frames(log, frames, create(p)?).map_err(crate::replay::ReplayError::from)?;
-        println!("wrote {}: {} records copied, {} WIND_COV inserted", p.display(), m.copied, m.inserted);
+        let m =
+            crate::tlog::insert_frames(log, frames, create(p)?).map_err(crate::replay::ReplayError::from)?;
+        println!(
+            "wrote {}: {} records copied, {} WIND_COV inserted",
+            p.display(),
+            m.copied,
+            m.inserted
+        );
     }
     if let Some(dir) = &a.plot {
         let t0 = report.flight.span().map(|s| s.0).unwrap_or(0);
         let rel = |t: u64| t.saturating_sub(t0) as f64 / 1e6;
         let ours: Vec<_> = report.ours.iter().map(|e| (rel(e.time_us), e.wind_ne)).collect();
         let theirs: Vec<_> = report.theirs.0.iter().map(|(t, w)| (rel(*t), *w)).collect();
-        for f in crate::plot::replay_figures(dir, report.truth.map(|t| t.0), &ours, &theirs, report.theirs.1)? {
+        for f in crate::plot::replay_figures(dir, report.truth.map(|t| t.0), &ours, &theirs, report.theirs.1)?
+        {
             println!("wrote {}", f.display());
         }
     }

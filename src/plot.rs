@@ -254,7 +254,12 @@ pub fn replay_figures(
     let mut out = vec![];
     type Get = fn(&nalgebra::Vector2<f64>) -> f64;
     let panels: [(&str, &str, Get, (f64, f64)); 2] = [
-        ("wind_direction.svg", "wind direction, from (deg)", |w| crate::frames::from_deg(w), (0.0, 360.0)),
+        (
+            "wind_direction.svg",
+            "wind direction, from (deg)",
+            |w| crate::frames::from_deg(w),
+            (0.0, 360.0),
+        ),
         ("wind_speed.svg", "wind speed (m/s)", |w| w.norm(), (0.0, 15.0)),
     ];
     for (name, label, get, range) in panels {
@@ -282,11 +287,18 @@ pub fn replay_figures(
                     .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
             }
             chart
-                .draw_series(theirs.iter().map(|(t, w)| Circle::new((*t, get(w)), 2, RED.mix(0.6).filled())))?
+                .draw_series(
+                    theirs
+                        .iter()
+                        .map(|(t, w)| Circle::new((*t, get(w)), 2, RED.mix(0.6).filled())),
+                )?
                 .label(theirs_name.to_string())
                 .legend(|(x, y)| Circle::new((x, y), 4, RED.filled()));
             chart
-                .draw_series(ours.iter().map(|(t, w)| Circle::new((*t, get(w)), 2, BLUE.mix(0.6).filled())))?
+                .draw_series(
+                    ours.iter()
+                        .map(|(t, w)| Circle::new((*t, get(w)), 2, BLUE.mix(0.6).filled())),
+                )?
                 .label("flowshadow WIND_COV")
                 .legend(|(x, y)| Circle::new((x, y), 4, BLUE.filled()));
             chart

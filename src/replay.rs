@@ -16,8 +16,8 @@
 //!   (direction **from**, speed) or PX4's WIND_COV (toward north, east).
 //! - **Scores**, over the armed part of the flight (the whole log when it
 //!   never arms): median and p90 direction and speed error against the truth,
-//!   and the time from arming until the estimate stays within 10 deg and
-//!   1 m/s for the rest of the flight.
+//!   and the time from arming until the estimate's 5 s rolling median errors
+//!   stay within 10 deg and 1 m/s for the rest of the flight.
 //! - `--serve` plays the vehicle live instead, at the recorded pace, as if it
 //!   were the autopilot.
 
@@ -76,7 +76,11 @@ pub fn load(path: &Path) -> Result<Flight, ReplayError> {
             _ => None,
         })
         .ok_or_else(|| ReplayError::Empty(format!("{}: no autopilot HEARTBEAT", path.display())))?;
-    Ok(Flight { records, stats, system })
+    Ok(Flight {
+        records,
+        stats,
+        system,
+    })
 }
 
 impl Flight {
@@ -107,7 +111,10 @@ impl Flight {
         let mut px4 = vec![];
         for r in self.vehicle() {
             match &r.message {
-                Some(Msg::WIND(w)) => ardu.push((r.time_us, crate::frames::wind_from(w.speed as f64, w.direction as f64))),
+                Some(Msg::WIND(w)) => ardu.push((
+                    r.time_us,
+                    crate::frames::wind_from(w.speed as f64, w.direction as f64),
+                )),
                 Some(Msg::WIND_COV(w)) if w.wind_x.is_finite() => {
                     px4.push((r.time_us, Vector2::new(w.wind_x as f64, w.wind_y as f64)))
                 }
@@ -126,7 +133,9 @@ impl Flight {
         let mut t: Option<(u64, u64)> = None;
         for r in self.vehicle() {
             if let Some(Msg::HEARTBEAT(h)) = &r.message {
-                if h.base_mode.contains(dialect::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED) {
+                if h.base_mode
+                    .contains(dialect::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+                {
                     t = Some((t.map_or(r.time_us, |x| x.0), r.time_us));
                 }
             }
@@ -199,11 +208,21 @@ pub fn score(est: &[(u64, Vector2<f64>)], truth: Vector2<f64>, t0: u64, t1: u64)
         .collect();
     let mut dirs: Vec<f64> = errs.iter().map(|e| e.1).collect();
     let mut spds: Vec<f64> = errs.iter().map(|e| e.2).collect();
-    let last_bad = errs.iter().rposition(|e| e.1 > 10.0 || e.2 > 1.0);
-    let converge_s = match last_bad {
-        None if !errs.is_empty() => Some(errs[0].0.saturating_sub(t0) as f64 / 1e6),
-        Some(i) if i + 1 < errs.len() => Some(errs[i + 1].0.saturating_sub(t0) as f64 / 1e6),
-        _ => None,
+    // Converged: from the first time on which the median errors over every
+    // later 5 s window stay within 10 deg and 1 m/s (single outliers of a
+    // 5 Hz stream do not count, a wrong estimate held for seconds does).
+    let rolling: Vec<(u64, bool)> = (0..errs.len())
+        .map(|i| {
+            let t = errs[i].0;
+            let from = errs.partition_point(|e| e.0 + 5_000_000 < t);
+            let mut d: Vec<f64> = errs[from..=i].iter().map(|e| e.1).collect();
+            let mut v: Vec<f64> = errs[from..=i].iter().map(|e| e.2).collect();
+            (t, pct(&mut d, 0.5) <= 10.0 && pct(&mut v, 0.5) <= 1.0)
+        })
+        .collect();
+    let converge_s = match rolling.iter().rposition(|r| !r.1) {
+        None => rolling.first().map(|r| r.0.saturating_sub(t0) as f64 / 1e6),
+        Some(i) => rolling.get(i + 1).map(|r| r.0.saturating_sub(t0) as f64 / 1e6),
     };
     Score {
         n: errs.len(),
@@ -265,10 +284,18 @@ pub fn run(opts: ReplayOptions) -> Result<Report, ReplayError> {
             config.file.sim.wind_ned = [w.x, w.y];
         }
     }
-    let (t0, t1) = flight.span().ok_or_else(|| ReplayError::Empty("no vehicle records".into()))?;
+    let (t0, t1) = flight
+        .span()
+        .ok_or_else(|| ReplayError::Empty("no vehicle records".into()))?;
     let frames: Vec<(u64, Raw)> = flight
         .vehicle()
-        .filter_map(|r| parse_frames(&r.raw).0.into_iter().next().map(|raw| (r.time_us - t0, raw)))
+        .filter_map(|r| {
+            parse_frames(&r.raw)
+                .0
+                .into_iter()
+                .next()
+                .map(|raw| (r.time_us - t0, raw))
+        })
         .collect();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -290,10 +317,16 @@ pub fn run(opts: ReplayOptions) -> Result<Report, ReplayError> {
     })?;
     let theirs = flight.autopilot_wind();
     let window = flight.armed().unwrap_or((t0, t1));
+    // The autopilot flew in the log's wind: its estimate is scored against
+    // the log's truth only (`--wind-ned` moves our simulated array, not it).
+    let log_truth = flight.sim_wind();
     let scores = truth.map(|(w, _)| {
         let o: Vec<(u64, Vector2<f64>)> = ours.iter().map(|e| (e.time_us, e.wind_ne)).collect();
         let a = score(&o, w, window.0, window.1);
-        let b = (!theirs.0.is_empty()).then(|| score(&theirs.0, w, window.0, window.1));
+        let b = match log_truth {
+            Some(lt) if !theirs.0.is_empty() => Some(score(&theirs.0, lt, window.0, window.1)),
+            _ => None,
+        };
         (a, b)
     });
     Ok(Report {
@@ -330,7 +363,9 @@ async fn play<T: Transport>(link: &T, frames: Vec<(u64, Raw)>, t0: u64, clock: C
                         len,
                     })
                 }
-                Msg::NAMED_VALUE_FLOAT(n) if n.name.to_str().unwrap_or("").starts_with("FS_METHOD") => method = n.value,
+                Msg::NAMED_VALUE_FLOAT(n) if n.name.to_str().unwrap_or("").starts_with("FS_METHOD") => {
+                    method = n.value
+                }
                 _ => {}
             }
         }
@@ -366,7 +401,9 @@ pub async fn serve<T: Transport>(link: &T, flight: &Flight, rate: f64, shutdown:
     let vehicle: Vec<&TlogRecord> = flight.vehicle().collect();
     let mut i = 0;
     loop {
-        let next = vehicle.get(i).map(|r| start + Duration::from_secs_f64((r.time_us - t0) as f64 / 1e6 / rate));
+        let next = vehicle
+            .get(i)
+            .map(|r| start + Duration::from_secs_f64((r.time_us - t0) as f64 / 1e6 / rate));
         tokio::select! {
             _ = shutdown.cancelled() => return received,
             _ = async { match next { Some(t) => tokio::time::sleep_until(t).await, None => std::future::pending().await } } => {
@@ -429,7 +466,11 @@ impl Transport for UdpServe {
             if let Some(r) = pending.pop_front() {
                 return Ok(r);
             }
-            let (n, from) = self.socket.recv_from(&mut buf).await.map_err(|e| LinkError::Recv(e.to_string()))?;
+            let (n, from) = self
+                .socket
+                .recv_from(&mut buf)
+                .await
+                .map_err(|e| LinkError::Recv(e.to_string()))?;
             if let Ok(mut p) = self.peer.lock() {
                 *p = Some(from);
             }
@@ -440,7 +481,12 @@ impl Transport for UdpServe {
     async fn send(&self, frame: &Raw) -> Result<(), LinkError> {
         let peer = self.peer.lock().ok().and_then(|p| *p);
         match peer {
-            Some(p) => self.socket.send_to(raw_bytes(frame), p).await.map(|_| ()).map_err(|e| LinkError::Send(e.to_string())),
+            Some(p) => self
+                .socket
+                .send_to(raw_bytes(frame), p)
+                .await
+                .map(|_| ())
+                .map_err(|e| LinkError::Send(e.to_string())),
             None => Ok(()),
         }
     }
