@@ -2,7 +2,18 @@
 
 use clap::Parser;
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // The message alone (no backtrace): errors here are the user's to fix.
+            eprintln!("flowshadow: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> anyhow::Result<()> {
     let cli = flowshadow::cli::Cli::parse();
     // The demo prints its own lines: only warnings from the log by default.
     let default = match cli.command {

@@ -295,3 +295,135 @@ async fn copes_with_an_autopilot_that_does_not_answer() {
     // WIND_COV carries the learned system id.
     assert!(!sys.is_empty() && sys.iter().skip(2).all(|&s| s == 7), "{sys:?}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn external_wind_estimate_is_sent_when_asked_for() {
+    let shutdown = CancellationToken::new();
+    let mut v = vehicle::spawn(
+        "127.0.0.1:0",
+        VehicleConfig {
+            legs: legs(),
+            ..Default::default()
+        },
+        shutdown.clone(),
+    )
+    .await
+    .unwrap();
+    let mut config = Config::default_config();
+    config.file.link.connect = format!("udpout:{}", v.addr);
+    config.file.sim.wind_ned = [0.0, 5.0];
+    config.file.service.external_wind = true;
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    shutdown.cancel();
+    running.join().await;
+    let mut cmds = vec![];
+    while let Ok((_, raw)) = v.received.try_recv() {
+        let p = raw.payload();
+        if raw.message_id() == 76
+            && p.len() >= 30
+            && u16::from_le_bytes([p[28], p[29]]) == codec::CMD_EXTERNAL_WIND_ESTIMATE
+        {
+            let f = |i: usize| f32::from_le_bytes(p[4 * i..4 * i + 4].try_into().unwrap());
+            cmds.push((f(0), f(1), f(2), f(3)));
+        }
+    }
+    // At most 1 Hz, from the second on; the wind comes FROM the west (270).
+    assert!((2..=5).contains(&cmds.len()), "{cmds:?}");
+    for (speed, acc, from, dir_acc) in cmds {
+        assert!((speed - 5.0).abs() < 1.0, "speed {speed}");
+        assert!((from - 270.0).abs() < 15.0, "from {from}");
+        assert!(acc > 0.0 && dir_acc > 0.0 && dir_acc < 90.0, "{acc} {dir_acc}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn accepts_mavlink1_from_the_peer() {
+    use flowshadow::link::{MavlinkTransport, Transport};
+    // The peer's socket; the transport sends to it first (udpout), then the
+    // peer answers in MAVLink 1.
+    let peer = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let t = MavlinkTransport::connect(&format!("udpout:{}", peer.local_addr().unwrap()))
+        .await
+        .unwrap();
+    let hb = codec::encode(
+        mavlink::MavHeader {
+            system_id: 1,
+            component_id: 191,
+            sequence: 0,
+        },
+        &codec::heartbeat(),
+    );
+    t.send(&hb).await.unwrap();
+    let mut buf = [0u8; 512];
+    let (_, from) = peer.recv_from(&mut buf).await.unwrap();
+    let att = flowshadow::link::Msg::ATTITUDE(flowshadow::link::dialect::ATTITUDE_DATA {
+        yaw: 1.25,
+        ..Default::default()
+    });
+    let mut v1 = Vec::new();
+    mavlink::write_versioned_msg(
+        &mut v1,
+        mavlink::MavlinkVersion::V1,
+        mavlink::MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 3,
+        },
+        &att,
+    )
+    .unwrap();
+    assert_eq!(v1[0], 0xFE);
+    peer.send_to(&v1, from).await.unwrap();
+    let raw = tokio::time::timeout(Duration::from_secs(2), t.recv())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(raw.version(), mavlink::MavlinkVersion::V1);
+    match codec::decode(&raw) {
+        Incoming::Attitude(a) => assert!((a.yaw - 1.25).abs() < 1e-6),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[tokio::test]
+async fn monitor_prints_toward_and_from() {
+    use flowshadow::link::{MemTransport, Transport};
+    let (a, b) = MemTransport::pair(16);
+    let w = codec::WindOut {
+        time_usec: 2_000_000,
+        north: 0.0,
+        east: 5.0,
+        var_horiz: 0.2,
+        horiz_accuracy: 0.5,
+        alt_amsl_m: Some(100.0),
+    };
+    let h = mavlink::MavHeader {
+        system_id: 1,
+        component_id: 191,
+        sequence: 0,
+    };
+    b.send(&codec::encode(h, &codec::wind_cov(&w))).await.unwrap();
+    b.send(&codec::encode(h, &codec::named_value("FS_METHOD", 1.0, 2000)))
+        .await
+        .unwrap();
+    let shutdown = CancellationToken::new();
+    let mut lines = vec![];
+    let sd = shutdown.clone();
+    let run = flowshadow::monitor::run(a, sd, |l| {
+        lines.push(l.to_string());
+        if lines.len() == 2 {
+            shutdown.cancel();
+        }
+    });
+    tokio::time::timeout(Duration::from_secs(2), run)
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(
+        lines[0].contains("5.00 m/s toward 90 deg, from 270 deg"),
+        "{lines:?}"
+    );
+    assert!(lines[0].contains("alt 100.0 m"), "{lines:?}");
+    assert!(lines[1].contains("FS_METHOD = 1.000"), "{lines:?}");
+}

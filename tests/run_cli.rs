@@ -1,0 +1,79 @@
+//! `flowshadow run` as a process: it starts, and stops cleanly within 1 s of
+//! SIGINT or SIGTERM.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn stop_within_a_second(signal: &str) {
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml");
+    // Nobody listens there: the service runs all the same (sending into the void).
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = sock.local_addr().unwrap().port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+        .args([
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--connect",
+            &format!("udpout:127.0.0.1:{port}"),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(child.try_wait().unwrap().is_none(), "run exited early");
+    Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(3),
+            "still running 3 s after {signal}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let took = t.elapsed();
+    assert!(status.success(), "{status:?}");
+    assert!(took < Duration::from_secs(1), "{signal}: stopped after {took:?}");
+}
+
+#[test]
+fn stops_on_sigint_within_one_second() {
+    stop_within_a_second("-INT");
+}
+
+#[test]
+fn stops_on_sigterm_within_one_second() {
+    stop_within_a_second("-TERM");
+}
+
+#[test]
+fn bad_configs_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, "[service]\nwind_cov_hz = 0\n").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+        .args(["run", "--config", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("[service] wind_cov_hz must be in 0.1..=50"), "{err}");
+    std::fs::write(&cfg, "[source]\nkind = \"replay\"\n").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+        .args(["run", "--config", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("[source] path (the recording) is needed"), "{err}");
+    assert!(!err.contains("backtrace"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
