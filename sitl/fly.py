@@ -88,7 +88,8 @@ def main():
     if a.autopilot == "px4":
         # Offboard needs a stream of setpoints first.
         velocity(m, 0, 0, 1)
-        m.mav.set_mode_send(m.target_system, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6)
+        # PX4's custom_mode carries the main mode in bits 16-23: OFFBOARD is 6.
+        m.mav.set_mode_send(m.target_system, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6 << 16)
     for course, speed in LEGS:
         c = math.radians(course)
         velocity(m, speed * math.cos(c), speed * math.sin(c), 12)

@@ -8,9 +8,13 @@
 set -eu
 source "$(dirname "$0")/common.sh"
 if ! ss -uln 2>/dev/null | grep -q ":14580 "; then
-  bin="$PX4_DIR/build/px4_sitl_default/bin/px4"
+  # make px4_sitl sihsim_quadx builds px4_sitl_default; newer trees' make px4_sitl_sih builds px4_sitl_sih.
+  for b in px4_sitl_sih px4_sitl_default; do
+    [ -x "$PX4_DIR/build/$b/bin/px4" ] && { build="$PX4_DIR/build/$b"; break; }
+  done
+  bin="$build/bin/px4"
   echo "starting PX4 from $bin (SIH quad)"
-  (cd "$PX4_DIR/build/px4_sitl_default" && PX4_SYS_AUTOSTART=10040 PX4_SIM_MODEL=sihsim_quadx "$bin" -d >"$out/px4.log" 2>&1 &)
+  (cd "$build" && PX4_SYS_AUTOSTART=10040 PX4_SIM_MODEL=sihsim_quadx "$bin" -d >"$out/px4.log" 2>&1 &)
   sleep 15
 fi
 python3 "$here/fly.py" --autopilot px4 --connect udpin:0.0.0.0:14550 --set-wind "$WIND_N,$WIND_E" --only-params

@@ -769,14 +769,18 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
             }
         };
         tokio::pin!(sleep);
-        // Flushed at least every 0.5 s: a crash or power cut loses less than 1 s.
+        // Flushed and synced every 0.5 s: a crash or power cut loses less than 1 s.
         let mut flush = tokio::time::interval(std::time::Duration::from_millis(500));
         let mut n = 0u64;
         loop {
             tokio::select! {
                 _ = shutdown.cancelled() => break,
                 _ = &mut sleep => break,
-                _ = flush.tick() => w.flush().map_err(OfflineError::Write)?,
+                _ = flush.tick() => {
+                    // Flushed and synced: on disk, not only in the page cache.
+                    w.flush().map_err(OfflineError::Write)?;
+                    w.inner_mut().get_ref().sync_data().map_err(OfflineError::Write)?;
+                }
                 Some(e) = ev_rx.recv() => eprintln!("flowshadow: {e}"),
                 f = rx.recv() => match f {
                     Some(f) => { w.write(&f).map_err(OfflineError::Write)?; n += 1; }
@@ -937,7 +941,10 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         return runtime()?.block_on(async {
             let shutdown = signals();
             let (log_s, n) = (
-                flight.span().map(|s| (s.1 - s.0) as f64 / 1e6).unwrap_or(0.0),
+                flight
+                    .span()
+                    .map(|s| s.1.saturating_sub(s.0) as f64 / 1e6)
+                    .unwrap_or(0.0),
                 flight.records.len(),
             );
             let received = match connect.strip_prefix("udpin:") {
@@ -1008,7 +1015,7 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         let window = report
             .flight
             .armed()
-            .map(|(a, b)| format!("the armed part, {:.1} s", (b - a) as f64 / 1e6))
+            .map(|(a, b)| format!("the armed part, {:.1} s", b.saturating_sub(a) as f64 / 1e6))
             .unwrap_or_else(|| "the whole log".into());
         println!("scored over {window}:");
         println!(

@@ -178,7 +178,7 @@ pub struct LinkConfig {
 impl Default for LinkConfig {
     fn default() -> Self {
         Self {
-            connect: "udpout:127.0.0.1:14540".into(),
+            connect: "udpin:0.0.0.0:14540".into(),
             system_id: 0,
             component_id: 191,
             stream_hz: 25.0,

@@ -83,6 +83,7 @@ struct Lines<R> {
     inner: R,
     path: String,
     line: u64,
+    bytes: Vec<u8>,
     buf: String,
 }
 
@@ -92,17 +93,19 @@ impl<R: BufRead> Lines<R> {
             inner,
             path: path.to_string(),
             line: 0,
+            bytes: Vec::new(),
             buf: String::new(),
         }
     }
 
-    /// Next content line (without comments, blank lines or line ends).
+    /// Next content line (without comments, blank lines or line ends). A
+    /// line that is not UTF-8 is a malformed line, with its number.
     fn next_line(&mut self) -> Result<Option<&str>, RecordingError> {
         loop {
-            self.buf.clear();
+            self.bytes.clear();
             let n = self
                 .inner
-                .read_line(&mut self.buf)
+                .read_until(b'\n', &mut self.bytes)
                 .map_err(|source| RecordingError::Io {
                     path: self.path.clone(),
                     source,
@@ -111,11 +114,15 @@ impl<R: BufRead> Lines<R> {
                 return Ok(None);
             }
             self.line += 1;
+            self.buf.clear();
+            match std::str::from_utf8(&self.bytes) {
+                Ok(t) => self.buf.push_str(t),
+                Err(_) => return Err(self.malformed("the line is not UTF-8 text")),
+            }
             let t = self.buf.trim();
             if t.is_empty() || t.starts_with('#') {
                 continue;
             }
-            // Borrow dance: return the trimmed slice of buf.
             let start = self.buf.len() - self.buf.trim_start().len();
             let end = start + t.len();
             return Ok(Some(&self.buf[start..end]));
@@ -378,6 +385,11 @@ impl<W: Write> ArrayWriter<W> {
     pub fn into_inner(self) -> W {
         self.out
     }
+
+    /// The inner writer, mutably (e.g. to sync a file to disk).
+    pub fn inner_mut(&mut self) -> &mut W {
+        &mut self.out
+    }
 }
 
 /// One row of a phi1 input.
@@ -522,7 +534,22 @@ impl<W: Write> EstimateWriter<W> {
     /// Write one estimate.
     pub fn write(&mut self, time_us: u64, e: &Estimate, geometry: &Geometry) -> std::io::Result<()> {
         write!(self.out, "{time_us},{}", e.method.name())?;
-        for v in [e.phi1_deg, e.phi2_deg, e.v1_mps, e.v2_mps] {
+        // Headings rounded to 3 decimals stay in (-180, 180]: -179.9996
+        // rounds to 180.000, not -180.000.
+        let heading = |h: f64| {
+            let r = (h * 1000.0).round() / 1000.0;
+            if r <= -180.0 {
+                r + 360.0
+            } else {
+                r
+            }
+        };
+        for v in [
+            e.phi1_deg.map(heading),
+            e.phi2_deg.map(heading),
+            e.v1_mps,
+            e.v2_mps,
+        ] {
             match v {
                 Some(v) => write!(self.out, ",{v:.3}")?,
                 None => write!(self.out, ",")?,
@@ -602,6 +629,36 @@ mod tests {
         let text = format!("{HEADER}20,1,2,3,4,5,6,7,8,9,10,11,12\n10,1,2,3,4,5,6,7,8,9,10,11,12\n");
         let e = read_all(&mut reader(&text, false).unwrap()).unwrap_err();
         assert_eq!(e.to_string(), "rec.csv:3: time goes backwards (10 after 20)");
+    }
+
+    #[test]
+    fn non_utf8_is_a_bad_row_with_its_line() {
+        let mut bytes = format!("{HEADER}0,1,2,3,4,5,6,7,8,9,10,11,12\n").into_bytes();
+        bytes.extend_from_slice(b"10,1,2,\xff,4,5,6,7,8,9,10,11,12\n20,1,2,3,4,5,6,7,8,9,10,11,12\n");
+        let g = Geometry::default_2x2();
+        let mut r = ArrayReader::new(&bytes[..], "rec.csv", &g, false).unwrap();
+        let e = read_all(&mut r).unwrap_err();
+        assert_eq!(e.to_string(), "rec.csv:3: the line is not UTF-8 text");
+        let mut r = ArrayReader::new(&bytes[..], "rec.csv", &g, true).unwrap();
+        assert_eq!(read_all(&mut r).unwrap().len(), 2);
+        assert_eq!(r.skipped().count, 1);
+    }
+
+    #[test]
+    fn headings_stay_in_range_when_rounded() {
+        let g = Geometry::default_2x2();
+        let mut w = EstimateWriter::new(Vec::new(), false).unwrap();
+        let e = Estimate {
+            method: crate::estimator::Method::Single,
+            phi1_deg: Some(-179.9996),
+            phi2_deg: None,
+            v1_mps: None,
+            v2_mps: None,
+            used: Default::default(),
+        };
+        w.write(1, &e, &g).unwrap();
+        let text = String::from_utf8(w.out).unwrap();
+        assert!(text.ends_with("1,single,180.000,,,\n"), "{text}");
     }
 
     #[test]

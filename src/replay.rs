@@ -143,9 +143,12 @@ impl Flight {
         t
     }
 
-    /// First and last vehicle record times.
+    /// Earliest and latest vehicle record times (a damaged log may hold a
+    /// record out of order: times are never assumed sorted).
     pub fn span(&self) -> Option<(u64, u64)> {
-        Some((self.vehicle().next()?.time_us, self.vehicle().last()?.time_us))
+        let t0 = self.vehicle().map(|r| r.time_us).min()?;
+        let t1 = self.vehicle().map(|r| r.time_us).max()?;
+        Some((t0, t1))
     }
 }
 
@@ -294,7 +297,7 @@ pub fn run(opts: ReplayOptions) -> Result<Report, ReplayError> {
                 .0
                 .into_iter()
                 .next()
-                .map(|raw| (r.time_us - t0, raw))
+                .map(|raw| (r.time_us.saturating_sub(t0), raw))
         })
         .collect();
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -335,14 +338,15 @@ pub fn run(opts: ReplayOptions) -> Result<Report, ReplayError> {
         ours,
         theirs,
         scores,
-        log_s: (t1 - t0) as f64 / 1e6,
+        log_s: t1.saturating_sub(t0) as f64 / 1e6,
         wall_s: start.elapsed().as_secs_f64(),
     })
 }
 
 /// Play `frames` (`(offset us, frame)`) into the link at their pace on the
-/// runtime's clock, answering SET_MESSAGE_INTERVAL with COMMAND_ACK, and
-/// collect the WIND_COVs sent back (stamped `t0 + offset`).
+/// runtime's clock (a frame out of order goes at once), and collect the
+/// WIND_COVs sent back (stamped `t0 + offset`). The recorded rates stay as
+/// recorded, so SET_MESSAGE_INTERVAL is left unanswered, as some links do.
 async fn play<T: Transport>(link: &T, frames: Vec<(u64, Raw)>, t0: u64, clock: Clock) -> Vec<Estimate> {
     let mut ours = vec![];
     let mut method = f32::NAN;
@@ -403,7 +407,7 @@ pub async fn serve<T: Transport>(link: &T, flight: &Flight, rate: f64, shutdown:
     loop {
         let next = vehicle
             .get(i)
-            .map(|r| start + Duration::from_secs_f64((r.time_us - t0) as f64 / 1e6 / rate));
+            .map(|r| start + Duration::from_secs_f64(r.time_us.saturating_sub(t0) as f64 / 1e6 / rate));
         tokio::select! {
             _ = shutdown.cancelled() => return received,
             _ = async { match next { Some(t) => tokio::time::sleep_until(t).await, None => std::future::pending().await } } => {

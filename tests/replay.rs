@@ -64,8 +64,19 @@ fn ardupilot_fixture_within_10_deg_and_1_mps_of_sim_wind() {
     );
     assert!(s[0] > 700.0, "{text}");
     assert!(s[1] < 10.0 && s[3] < 1.0, "{text}");
-    // ArduPilot's own estimate is scored beside ours.
-    assert!(text.contains("ArduPilot WIND"), "{text}");
+    // ArduPilot's own estimate is scored beside ours, against the same truth
+    // read from the log: its WIND ("from") and SIM_WIND_DIR ("from") agree.
+    let ardu = text
+        .lines()
+        .find(|l| l.starts_with("  ArduPilot WIND"))
+        .unwrap_or_else(|| panic!("{text}"));
+    let v: Vec<f64> = ardu
+        .split_whitespace()
+        .skip(2)
+        .take(5)
+        .map(|x| x.parse().unwrap())
+        .collect();
+    assert!(v[1] < 10.0 && v[3] < 1.0, "{ardu}");
     assert!(text.contains("x real time"), "{text}");
     // The estimates CSV.
     let csv = std::fs::read_to_string(&est).unwrap();
@@ -141,9 +152,23 @@ fn corrupted_copies_replay_without_a_panic_and_count_what_they_skip() {
         let i = (rng.next_u64() as usize) % flipped.len();
         flipped[i] ^= 0xA5;
     }
+    // Bit 24 of the timestamp of the 5th vehicle record: a record 16 s early.
+    let mut early = bytes.clone();
+    let mut r = TlogReader::new(&bytes[..]);
+    let mut k = 0;
+    while let Some(rec) = r.next_record().unwrap() {
+        if rec.header.system_id == 1 {
+            k += 1;
+            if k == 5 {
+                early[rec.offset as usize + 4] ^= 0x01;
+                break;
+            }
+        }
+    }
     let cases = [
         ("flipped.tlog", flipped),
         ("truncated.tlog", bytes[..bytes.len() - 1000].to_vec()),
+        ("early.tlog", early),
     ];
     for (name, data) in cases {
         let p = dir.path().join(name);
@@ -158,7 +183,9 @@ fn corrupted_copies_replay_without_a_panic_and_count_what_they_skip() {
             "{name}: {out}\n{}",
             String::from_utf8_lossy(&o.stderr)
         );
-        assert!(out.contains("skipped:"), "{name}: {out}");
+        if name != "early.tlog" {
+            assert!(out.contains("skipped:"), "{name}: {out}");
+        }
         assert!(!String::from_utf8_lossy(&o.stderr).contains("panicked"));
     }
     // Not a tlog at all: a clear error, not a panic.

@@ -13,7 +13,7 @@
 //!   (`speed`, and `auto` with v1) the readings stay in calibrated units and
 //!   `A1 = (v1 / speed_mps)^2` through the speed law, which is what flow 1
 //!   alone would make an unshadowed whisker read. `auto` (default) uses
-//!   `speed` when v1 is known, else `unit`.
+//!   `speed` when v1 is known, else `matched` (below).
 //! - **Step 3** ([`Step3`]). Occlusion from flow 2 is not known before phi2
 //!   is, so the `%occ` of step 3 is flow 1's. The literal reading
 //!   (`drop_unshadowed`, default) drops the whiskers flow 1 leaves

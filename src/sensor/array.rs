@@ -583,7 +583,7 @@ impl Default for ProbeConfig {
             mux_address: super::mux::ADDRESS,
             sensor: Tle493dConfig::default(),
             channels: (0..CHANNELS).collect(),
-            rate_duration_us: 1_000_000,
+            rate_duration_us: 2_000_000,
             max_reads: 100_000,
             min_rate_hz: 200.0,
         }

@@ -23,8 +23,9 @@
 //! companion's monotonic clock.
 //!
 //! ## Config
-//! [`SensorConfig`] is the `[sensor]` table (see `README-snippet.md` beside
-//! this file); it is not yet part of [`ConfigFile`](crate::config::ConfigFile).
+//! [`SensorConfig`] is the `[sensor]` table of the config
+//! ([`ConfigFile::sensor`](crate::config::ConfigFile)); which source runs is
+//! `[source] kind`. The README's hardware section lists the keys.
 
 pub mod array;
 pub mod fake;

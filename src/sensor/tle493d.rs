@@ -598,6 +598,7 @@ pub struct Tle493d {
     config: Tle493dConfig,
     info: Option<SensorInfo>,
     last_frame: Option<u8>,
+    last_raw: Option<[u8; reg::SAMPLE_LEN]>,
     same_frame: u32,
     reinits: u64,
 }
@@ -609,6 +610,7 @@ impl Tle493d {
             config,
             info: None,
             last_frame: None,
+            last_raw: None,
             same_frame: 0,
             reinits: 0,
         }
@@ -743,7 +745,13 @@ impl Tle493d {
         let mut s = [0u8; reg::SAMPLE_LEN];
         i2c.read(self.config.address, &mut s).map_err(self.bus())?;
         let sample = decode_sample(&s, self.config.range)?;
-        if self.last_frame == Some(sample.frame) {
+        // Free-running (low-power) conversions outpace the reads, so the
+        // 2-bit counter can come round to the same value between two reads;
+        // there only a repeat with identical data counts as a hang.
+        let free_running = self.config.mode == Mode::LowPower;
+        let identical = self.last_raw == Some(s);
+        self.last_raw = Some(s);
+        if self.last_frame == Some(sample.frame) && (!free_running || identical) {
             self.same_frame += 1;
             let repeats = self.same_frame;
             if repeats >= self.config.stuck_limit.max(1) {

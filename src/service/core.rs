@@ -293,7 +293,8 @@ impl Core {
     fn method2(&mut self, t: u64, rs: &[Reading]) -> Option<WindEstimate> {
         let e = self.m2.estimate(rs, None).ok()?;
         let phi2 = e.phi2_deg?;
-        let v2 = e.v2_mps.unwrap_or(0.0);
+        // No speed (the literal `unit` amplitude gives none): no wind to send.
+        let v2 = e.v2_mps?;
         let wind_ne = match self.telemetry.last_attitude() {
             Some(att) => {
                 let w_a = crate::angle::unit(phi2.to_radians()) * v2;
@@ -426,33 +427,64 @@ mod tests {
 
     #[test]
     fn method1_in_velocity_units_reduces_to_the_triangle() {
-        // A uniform flow: the paper's Method 1 given phi1 and v1 and asked for
-        // flow 2 subtracts flow 1's *response*; in velocity units, the
-        // triangle subtracts flow 1's *velocity*: w = r + v. Hover (v = 0):
-        // flow 1 vanishes, both reduce to the relative airflow, and agree.
-        let wind = Vector3::new(-3.0, 4.0, 0.0);
+        // One air mass, a moving vehicle: the array feels r = w - v. The
+        // paper's Method 1 would subtract flow 1's expected *response* from
+        // the readings; done in *velocity* units instead, it subtracts flow
+        // 1's velocity, f1 = -R^T v, from the measured relative airflow:
+        // w_a = r_a - f1. Rotated to NED that is the triangle, w = R r + v.
+        let config = Config::default_config();
+        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 8);
+        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+        let model = Pipeline::model(&config, &cal);
         let att = Attitude::deg(0.0, 0.0, 30.0);
-        let mut tri = run(
-            ServiceMethod::Triangle,
-            att,
-            Vector3::new(0.001, 0.0, 0.0),
-            wind,
-            true,
-        );
-        let a = tri.wind_out(2_990_000).unwrap();
-        // The triangle's own subtraction, done in velocity units, for any v:
-        let v = Vector3::new(3.0, 1.0, 0.0);
-        let r_ned = wind - v;
         let rot = att.r_na(0.0);
-        let r_a = crate::frames::relative_array(&rot, &wind, &v);
-        let back = wind_ned(&rot, &r_a, &v).unwrap();
-        assert!(
-            (back - Vector2::new(wind.x, wind.y)).norm() < 1e-9,
-            "{back} {r_ned}"
+        let (wind, v) = (Vector3::new(-3.0, 4.0, 0.0), Vector3::new(3.0, 1.0, 0.0));
+        let r = crate::frames::relative_array(&rot, &wind, &v);
+        let flows = [Flow {
+            heading_rad: r.y.atan2(r.x),
+            speed_mps: r.norm(),
+        }];
+        sim.settle(&flows);
+        let mut front = Front::new(cal, config.file.signal.window);
+        let mut single = Single::new(model.clone());
+        let mut m1 = Method1::new(model, config.file.estimator.options());
+        let f1 = flow1_array(&rot, &v);
+        let (mut n, mut tri_err, mut m1_err) = (0, 0.0, 0.0);
+        for k in 0..300u64 {
+            let mut f = sim.step(&flows);
+            f.time_us = k * 10_000;
+            let Some(rs) = front.push(&f).map(|r| r.to_vec()) else {
+                continue;
+            };
+            let e = single.estimate(&rs, None).unwrap();
+            let r_a = crate::angle::unit(e.phi1_deg.unwrap().to_radians()) * e.v1_mps.unwrap();
+            // The triangle.
+            let w_tri = wind_ned(&rot, &r_a, &v).unwrap();
+            // Method 1 in velocity units.
+            let w_a = r_a - f1;
+            let w_m1 = rot * Vector3::new(w_a.x, w_a.y, 0.0);
+            assert!(
+                (w_tri - Vector2::new(w_m1.x, w_m1.y)).norm() < 1e-9,
+                "{w_tri} vs {w_m1}"
+            );
+            tri_err += (w_tri - Vector2::new(wind.x, wind.y)).norm();
+            // The paper's Method 1 in response units, on the same readings.
+            let hint = Flow1 {
+                phi1_rad: f1.y.atan2(f1.x),
+                v1_mps: Some(f1.norm()),
+            };
+            let p = m1.estimate(&rs, Some(hint)).unwrap();
+            let w2 = crate::angle::unit(p.phi2_deg.unwrap().to_radians()) * p.v2_mps.unwrap();
+            let w2 = rot * Vector3::new(w2.x, w2.y, 0.0);
+            m1_err += (Vector2::new(w2.x, w2.y) - Vector2::new(wind.x, wind.y)).norm();
+            n += 1;
+        }
+        let (tri_err, m1_err) = (tri_err / n as f64, m1_err / n as f64);
+        eprintln!(
+            "uniform flow: triangle error {tri_err:.2} m/s, Method 1 in response units {m1_err:.2} m/s"
         );
-        assert!(
-            (Vector2::new(a.north, a.east) - Vector2::new(-3.0, 4.0)).norm() < 1.0,
-            "{a:?}"
-        );
+        assert!(tri_err < 1.0, "{tri_err}");
+        // Subtracting responses of one air mass as if two flows is wrong.
+        assert!(m1_err > 2.0 * tri_err, "{m1_err} vs {tri_err}");
     }
 }

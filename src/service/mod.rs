@@ -168,7 +168,7 @@ pub fn spawn_source(
 ) -> Result<Option<Calibration>, ServiceError> {
     let calibration = match config.file.source.kind {
         SourceKind::Sim => {
-            let (src, cal) = source::SimSource::new(config, clock, state_rx);
+            let (src, cal) = source::SimSource::new(config, clock, state_rx)?;
             let sd = shutdown.clone();
             tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, sd)));
             Some(cal)
@@ -203,7 +203,11 @@ pub fn spawn_source(
                     tasks.push(tokio::spawn(async move {
                         while let Some(e) = rx.recv().await {
                             if let crate::sensor::serial::SerialEvent::Status(st) = &e {
-                                let _ = ev_tx.send(format!("flowshadow: array {st:?}")).await;
+                                let who = st
+                                    .id
+                                    .map(|i| format!("whisker {i}"))
+                                    .unwrap_or_else(|| "array".into());
+                                let _ = ev_tx.send(format!("flowshadow: {who}: {}", st.text)).await;
                             } else {
                                 tracing::debug!("serial: {e:?}");
                             }

@@ -79,7 +79,7 @@ impl SimSource {
         config: &Config,
         clock: Clock,
         state: watch::Receiver<Option<VehicleState>>,
-    ) -> (Self, Calibration) {
+    ) -> Result<(Self, Calibration), crate::calibration::CalibrationError> {
         let s = &config.file.sim;
         // The simulator steps at the source's rate.
         let params = crate::sim::SimParams {
@@ -90,8 +90,7 @@ impl SimSource {
         let cal = Calibration::from_file(
             &sim.calibrate(crate::scenario::CALIBRATION_SAMPLES),
             &config.geometry,
-        )
-        .expect("a simulated calibration is valid");
+        )?;
         tracing::info!(
             "sim source: seed {}, wind toward N {} E {} m/s, {:?} mode",
             s.seed,
@@ -108,7 +107,7 @@ impl SimSource {
             clock,
             state,
         };
-        (src, cal)
+        Ok((src, cal))
     }
 }
 
