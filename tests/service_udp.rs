@@ -427,3 +427,31 @@ async fn monitor_prints_toward_and_from() {
     assert!(lines[0].contains("alt 100.0 m"), "{lines:?}");
     assert!(lines[1].contains("FS_METHOD = 1.000"), "{lines:?}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reconnects_with_backoff_when_a_tcp_link_drops() {
+    use tokio::io::AsyncReadExt;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let shutdown = CancellationToken::new();
+    let mut config = Config::default_config();
+    config.file.link.connect = format!("tcpout:127.0.0.1:{port}");
+    config.file.link.reconnect_max_s = 0.5;
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let mut buf = [0u8; 64];
+    for round in 0..2 {
+        let (mut s, _) = tokio::time::timeout(Duration::from_secs(5), listener.accept())
+            .await
+            .unwrap_or_else(|_| panic!("no connection in round {round}"))
+            .unwrap();
+        // Our HEARTBEAT arrives, as MAVLink 2.
+        let n = tokio::time::timeout(Duration::from_secs(3), s.read(&mut buf))
+            .await
+            .unwrap()
+            .unwrap();
+        assert!(n > 0 && buf[0] == 0xFD, "round {round}: {:?}", &buf[..n]);
+        drop(s); // the autopilot goes away; the service must come back
+    }
+    shutdown.cancel();
+    running.join().await;
+}
