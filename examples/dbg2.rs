@@ -8,6 +8,8 @@ fn main() {
         geometry: Geometry::default_2x2(),
         shadow: ShadowModel::default(),
         speed_law: SpeedLaw::default(),
+        wake: ModelParams::default(),
+        fit: FitOptions::default(),
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let amplitude = if args[0] == "unit" {

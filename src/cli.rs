@@ -177,10 +177,20 @@ pub struct EvalArgs {
     /// Write SVG figures into this directory.
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
-    /// Estimator settings (`[estimator]`, `[shadow]`, `[signal]`) for the
-    /// methods; the array is the paper's 2x2 whatever the file says.
+    /// Estimator settings (`[estimator]`, `[shadow]`, `[signal]`, `[fit]`)
+    /// for the methods; the array is the paper's 2x2 whatever the file says.
     #[arg(long, value_name = "cfg.toml")]
     pub config: Option<PathBuf>,
+    /// Also compare the 2x2, a 3x3 and a 7-whisker hexagon on the same flows.
+    #[arg(long)]
+    pub geometry: bool,
+    /// Trials per cell of the geometry comparison.
+    #[arg(long, default_value_t = 3)]
+    pub geometry_trials: usize,
+    /// Run the fits with the config's `[model]` instead of the wake fitted
+    /// to this run's occlusion and spacing runs.
+    #[arg(long)]
+    pub config_model: bool,
 }
 
 /// `flowshadow estimate`.
@@ -198,7 +208,8 @@ pub struct EstimateArgs {
     /// Flow 1 headings: time_us,phi1_deg[,v1_mps].
     #[arg(long, value_name = "phi1.csv")]
     pub phi1: Option<PathBuf>,
-    /// auto | single | method1 | method2 (default: the config's, else auto).
+    /// auto | single | method1 | method2 | fit0 | fit1 | fit2 (default: the
+    /// config's, else auto). method1 and fit1 need --phi1.
     #[arg(long, value_parser = parse_method)]
     pub method: Option<Method>,
     /// Where to write the estimates (default: standard output).
@@ -213,7 +224,9 @@ pub struct EstimateArgs {
 }
 
 fn parse_method(s: &str) -> Result<Method, String> {
-    Method::parse(s).ok_or_else(|| format!("unknown method {s:?}: expected auto, single, method1 or method2"))
+    Method::parse(s).ok_or_else(|| {
+        format!("unknown method {s:?}: expected auto, single, method1, method2, fit0, fit1 or fit2")
+    })
 }
 
 /// Why a command failed.
@@ -314,8 +327,11 @@ pub fn estimate(a: EstimateArgs) -> Result<(), CliError> {
     let config = load_config(a.config.as_deref())?;
     let calibration = Calibration::load(&a.calibration, &config.geometry)?;
     let method = a.method.unwrap_or(config.file.estimator.method);
-    if method == Method::Method1 && a.phi1.is_none() {
-        return Err(CliError::Usage("--method method1 needs --phi1 phi1.csv".into()));
+    if method.needs_phi1() && a.phi1.is_none() {
+        return Err(CliError::Usage(format!(
+            "--method {} needs --phi1 phi1.csv",
+            method.name()
+        )));
     }
     let mut phi1 = match &a.phi1 {
         Some(p) => {
@@ -399,6 +415,8 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
         trials: a.trials,
         seed: a.seed,
         config,
+        calibrate_wake: !a.config_model,
+        geometry_trials: a.geometry.then_some(a.geometry_trials.max(1)),
         ..Default::default()
     };
     eprintln!("flowshadow eval: seed {}", a.seed);
@@ -573,7 +591,7 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
                 Some(e) => format!("{:4.1} m/s from {:3.0} (+-{:.1})", e.norm(), crate::frames::from_deg(&e), acc),
                 None => "      (none yet)       ".into(),
             };
-            let m = match method as i32 { 1 => "triangle", 2 => "method1", 3 => "method2", _ => "-" };
+            let m = match method as i32 { 1 => "triangle", 2 => "method1", 3 => "method2", 4 => "fit1", 5 => "fit2", _ => "-" };
             println!(
                 "{s:4}  {:3.1} m/s to {:3.0}   {:4.1} m/s from {:3.0}   {est}   {m}",
                 t.v_ned.norm(), course, w.norm(), crate::frames::from_deg(&w)

@@ -3,6 +3,9 @@
 //! ```toml
 //! [array]
 //! diameter_mm = 15.0
+//! # either an explicit list of whiskers, or a layout:
+//! #   layout = { kind = "grid", rows = 3, cols = 3, spacing_mm = 35.0 }
+//! #   layout = { kind = "hex", spacing_mm = 35.0 }       (7 whiskers)
 //! whiskers = [
 //!   { id = 1, x_mm = -17.5, y_mm = 17.5 },
 //!   { id = 2, x_mm = 17.5, y_mm = 17.5 },
@@ -18,11 +21,17 @@
 //! speed_exponent = 2.0       # |b| = (v / speed_mps)^exponent
 //!
 //! [estimator]
-//! method = "auto"            # auto | single | method1 | method2
+//! method = "auto"            # auto | single | method1 | method2 | fit0 | fit1 | fit2
 //! step3 = "drop_unshadowed"  # method1 step 3: drop_unshadowed | keep_all
 //! amplitude = "auto"         # auto | unit | speed | matched
 //! labels = "outlier"         # method2: outlier | weaker
 //! refine = 1                 # method2 refinement passes
+//!
+//! [model]                    # the fit methods' wake model (see estimator::forward)
+//! deficit = ...              # fitted from the occlusion and spacing runs
+//!
+//! [fit]                      # the fit methods (see estimator::fit)
+//! grid_deg = 5.0
 //! ```
 //! Every table and key is optional; the defaults are the values above.
 //! Unknown keys are errors.
@@ -40,9 +49,57 @@ pub struct ArrayConfig {
     /// Cylinder diameter, mm.
     #[serde(default = "default_diameter")]
     pub diameter_mm: f64,
-    /// Whisker ids and positions.
+    /// Whisker ids and positions (ignored when `layout` is given, which
+    /// must then be the only one of the two).
     #[serde(default = "default_whiskers")]
     pub whiskers: Vec<WhiskerPos>,
+    /// A generated layout instead of the list.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout: Option<Layout>,
+}
+
+/// A generated array layout (`[array] layout = { kind = ... }`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Layout {
+    /// `rows` x `cols` at `spacing_mm` (see [`Geometry::grid`]).
+    Grid {
+        /// Rows (across, along y).
+        rows: usize,
+        /// Columns (along x).
+        cols: usize,
+        /// Spacing, mm.
+        spacing_mm: f64,
+    },
+    /// Seven whiskers: one at the centre, six around (see [`Geometry::hex7`]).
+    Hex {
+        /// Neighbour spacing, mm.
+        spacing_mm: f64,
+    },
+}
+
+impl ArrayConfig {
+    /// The geometry this table describes.
+    pub fn geometry(&self) -> Result<Geometry, GeometryError> {
+        match self.layout {
+            None => Geometry::new(self.diameter_mm, self.whiskers.clone()),
+            Some(Layout::Grid {
+                rows,
+                cols,
+                spacing_mm,
+            }) => Geometry::grid(rows, cols, spacing_mm, self.diameter_mm),
+            Some(Layout::Hex { spacing_mm }) => Geometry::hex7(spacing_mm, self.diameter_mm),
+        }
+    }
+
+    /// The table of an explicit geometry.
+    pub fn from_geometry(g: &Geometry) -> Self {
+        Self {
+            diameter_mm: g.diameter_mm(),
+            whiskers: g.whiskers().to_vec(),
+            layout: None,
+        }
+    }
 }
 
 fn default_diameter() -> f64 {
@@ -58,6 +115,7 @@ impl Default for ArrayConfig {
         Self {
             diameter_mm: default_diameter(),
             whiskers: default_whiskers(),
+            layout: None,
         }
     }
 }
@@ -144,6 +202,14 @@ pub enum ServiceMethod {
     Method1,
     /// The paper's Method 2, always.
     Method2,
+    /// The model fit, flow 1 (phi1, v1) from telemetry; `fit2` while stale.
+    Fit1,
+    /// The model fit, blind, always.
+    Fit2,
+    /// The rule: one flow (the one-flow fit explains the array) means one
+    /// air mass and the wind triangle; two flows mean two sources and
+    /// `fit1` (`fit2` while stale). See [`crate::service::core`].
+    Fit,
 }
 
 impl ServiceMethod {
@@ -154,6 +220,9 @@ impl ServiceMethod {
             ServiceMethod::Triangle => "triangle",
             ServiceMethod::Method1 => "method1",
             ServiceMethod::Method2 => "method2",
+            ServiceMethod::Fit1 => "fit1",
+            ServiceMethod::Fit2 => "fit2",
+            ServiceMethod::Fit => "fit",
         }
     }
 }
@@ -191,7 +260,7 @@ impl Default for LinkConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ServiceConfig {
-    /// auto | triangle | method1 | method2.
+    /// auto | triangle | method1 | method2 | fit1 | fit2 | fit.
     pub method: ServiceMethod,
     /// WIND_COV rate, Hz.
     pub wind_cov_hz: f64,
@@ -317,6 +386,12 @@ pub struct ConfigFile {
     /// `[estimator]`.
     #[serde(default)]
     pub estimator: EstimatorConfig,
+    /// `[model]`: the wake model of the fit methods.
+    #[serde(default)]
+    pub model: crate::estimator::ModelParams,
+    /// `[fit]`: the fit methods.
+    #[serde(default)]
+    pub fit: crate::estimator::FitOptions,
     /// `[link]`.
     #[serde(default)]
     pub link: LinkConfig,
@@ -383,17 +458,19 @@ pub enum ConfigError {
 impl Config {
     /// Validate a parsed file; `path` names it in errors.
     pub fn from_file(file: ConfigFile, path: &str) -> Result<Self, ConfigError> {
-        let geometry =
-            Geometry::new(file.array.diameter_mm, file.array.whiskers.clone()).map_err(|source| {
-                ConfigError::Geometry {
-                    path: path.to_string(),
-                    source,
-                }
-            })?;
         let value = |message: String| ConfigError::Value {
             path: path.to_string(),
             message,
         };
+        if file.array.layout.is_some() && file.array.whiskers != default_whiskers() {
+            return Err(value("[array]: give either whiskers or layout, not both".into()));
+        }
+        let geometry = file.array.geometry().map_err(|source| ConfigError::Geometry {
+            path: path.to_string(),
+            source,
+        })?;
+        file.model.validate().map_err(value)?;
+        file.fit.validate().map_err(value)?;
         if !(1..=1000).contains(&file.signal.window) {
             return Err(value(format!(
                 "[signal] window must be 1..=1000, got {}",
@@ -498,6 +575,44 @@ mod tests {
         assert_eq!(c.file.estimator.method, Method::Method2);
         let back = Config::parse(&c.to_toml(), "y.toml").unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn layouts_make_grids_and_hexagons() {
+        let c = Config::parse(
+            "[array]\nlayout = { kind = \"grid\", rows = 3, cols = 3, spacing_mm = 35.0 }\n",
+            "x.toml",
+        )
+        .unwrap();
+        assert_eq!(c.geometry, Geometry::grid(3, 3, 35.0, 15.0).unwrap());
+        let back = Config::parse(&c.to_toml(), "y.toml").unwrap();
+        assert_eq!(back.geometry, c.geometry);
+        let c = Config::parse(
+            "[array]\nlayout = { kind = \"hex\", spacing_mm = 35.0 }\n",
+            "x.toml",
+        )
+        .unwrap();
+        assert_eq!(c.geometry.len(), 7);
+        let e = Config::parse(
+            "[array]\nlayout = { kind = \"hex\", spacing_mm = 35.0 }\nwhiskers = [ { id = 1, x_mm = 0.0, y_mm = 0.0 }, { id = 2, x_mm = 40.0, y_mm = 0.0 } ]\n",
+            "x.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("not both"), "{e}");
+        let e = Config::parse(
+            "[array]\nlayout = { kind = \"grid\", rows = 1, cols = 1, spacing_mm = 35.0 }\n",
+            "x.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("needs 2 to 64"), "{e}");
+        let c = Config::parse(
+            "[estimator]\nmethod = \"fit2\"\n[service]\nmethod = \"fit\"\n[fit]\ngrid_deg = 10.0\n",
+            "x.toml",
+        )
+        .unwrap();
+        assert_eq!(c.file.estimator.method, Method::Fit2);
+        assert_eq!(c.file.service.method, ServiceMethod::Fit);
+        assert_eq!(c.file.fit.grid_deg, 10.0);
     }
 
     #[test]

@@ -24,9 +24,13 @@
 use crate::angle::{diff_deg, heading_deg};
 use crate::calibration::Calibration;
 use crate::config::Config;
-use crate::estimator::{Flow1, Method};
+use crate::estimator::fit::fisher;
+use crate::estimator::{
+    Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, ModelParams, Reading,
+    SpeedPoint, WakePoint,
+};
 use crate::geometry::Geometry;
-use crate::pipeline::{Frame, Pipeline, Step};
+use crate::pipeline::{Frame, Front, Pipeline};
 use crate::rng::Rng;
 use crate::scenario::{
     pair_geometry, sensor_geometry, spacing_geometry, table1_cells, CALIBRATION_SAMPLES, SPACINGS,
@@ -38,9 +42,6 @@ use serde::Serialize;
 
 /// A whisker's position (mm) and mean calibrated vector.
 pub type WhiskerVector = ((f64, f64), (f64, f64));
-
-/// Errors of one Table I group: M1 phi2, M2 phi1, M2 phi2.
-type GroupErrors = ((f64, f64), [Vec<f64>; 3]);
 
 /// Samples scored per trial (the paper's 50).
 pub const SAMPLES: usize = 50;
@@ -61,6 +62,12 @@ pub struct EvalOptions {
     pub sim: SimParams,
     /// Estimator settings (its geometry must be the 2x2).
     pub config: Config,
+    /// Fit the forward model's wake to this run's occlusion and spacing
+    /// runs (else use the config's `[model]`).
+    pub calibrate_wake: bool,
+    /// Run the geometry comparison (`--geometry`) with this many trials
+    /// per cell.
+    pub geometry_trials: Option<usize>,
 }
 
 impl Default for EvalOptions {
@@ -70,6 +77,8 @@ impl Default for EvalOptions {
             seed: 1,
             sim: SimParams::default(),
             config: Config::default_config(),
+            calibrate_wake: true,
+            geometry_trials: None,
         }
     }
 }
@@ -99,6 +108,8 @@ pub struct OcclusionResult {
     pub slope: f64,
     /// Fitted intercept.
     pub intercept: f64,
+    /// The same points as bench measurements for the wake fit.
+    pub wake_points: Vec<WakePoint>,
 }
 
 /// Spacing point.
@@ -127,6 +138,114 @@ pub struct Table1Row {
     pub m2_phi2: f64,
     /// The paper's figures for the same columns (none at alpha = 45).
     pub paper: Option<[f64; 3]>,
+    /// The fits, same trials.
+    pub fit: FitRow,
+}
+
+/// The fit columns of a Table I row (RMSE in deg and m/s).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct FitRow {
+    /// fit1 phi2 RMSE.
+    pub fit1_phi2: f64,
+    /// fit1 v2 RMSE.
+    pub fit1_v2: f64,
+    /// fit2 phi1 RMSE (labels: flow 1 the weaker).
+    pub fit2_phi1: f64,
+    /// fit2 phi2 RMSE.
+    pub fit2_phi2: f64,
+    /// fit2 v1 RMSE.
+    pub fit2_v1: f64,
+    /// fit2 v2 RMSE.
+    pub fit2_v2: f64,
+    /// Share of fit2 estimates that selected two flows.
+    pub fit2_two: f64,
+    /// Cramer-Rao bound of phi2 with phi1, v1 known (fit1's setting), deg.
+    pub crb1_phi2: f64,
+    /// Cramer-Rao bound of v2 in fit1's setting, m/s.
+    pub crb1_v2: f64,
+    /// Cramer-Rao bound of phi1, blind (fit2's setting), deg.
+    pub crb2_phi1: f64,
+    /// Cramer-Rao bound of phi2, blind, deg.
+    pub crb2_phi2: f64,
+}
+
+/// Coverage of the fits' 95 % intervals (|error| < 1.96 sigma) over Table I.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Coverage {
+    /// fit1 phi2.
+    pub fit1_phi2: f64,
+    /// fit1 v2.
+    pub fit1_v2: f64,
+    /// fit2 phi1.
+    pub fit2_phi1: f64,
+    /// fit2 phi2.
+    pub fit2_phi2: f64,
+    /// fit2 v1.
+    pub fit2_v1: f64,
+    /// fit2 v2.
+    pub fit2_v2: f64,
+    /// Estimates counted.
+    pub samples: usize,
+}
+
+/// The forward model's calibration from this run's bench data.
+#[derive(Debug, Clone, Serialize)]
+pub struct WakeFit {
+    /// The fitted wake.
+    pub fitted: ModelParams,
+    /// RMS residual of the fit (ratio units).
+    pub rms: f64,
+    /// Points used.
+    pub points: usize,
+    /// The wake the fits ran with.
+    pub used: ModelParams,
+    /// The speed sweep the compression was fitted to.
+    pub sweep: Vec<SpeedPoint>,
+}
+
+/// Mean cost of one estimate, microseconds (wall clock inside `eval`).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Cost {
+    /// Method 1.
+    pub method1_us: f64,
+    /// Method 2.
+    pub method2_us: f64,
+    /// fit1.
+    pub fit1_us: f64,
+    /// fit2 (both models and the selection).
+    pub fit2_us: f64,
+}
+
+/// One geometry at one |alpha| in the comparison.
+#[derive(Debug, Clone, Serialize)]
+pub struct GeometryCell {
+    /// |alpha|, deg.
+    pub alpha_deg: f64,
+    /// Method 1 phi2 RMSE.
+    pub m1_phi2: f64,
+    /// Method 2 phi1, phi2 RMSE.
+    pub m2: (f64, f64),
+    /// fit1 phi2 RMSE.
+    pub fit1_phi2: f64,
+    /// fit2 phi1, phi2 RMSE.
+    pub fit2: (f64, f64),
+    /// Share of fit2 estimates with two flows.
+    pub fit2_two: f64,
+    /// fit2 v2 RMSE.
+    pub fit2_v2: f64,
+}
+
+/// One geometry in the comparison.
+#[derive(Debug, Clone, Serialize)]
+pub struct GeometryResult {
+    /// Name.
+    pub name: String,
+    /// Whiskers.
+    pub whiskers: usize,
+    /// Per |alpha|.
+    pub cells: Vec<GeometryCell>,
+    /// Smallest |alpha| from which on fit2 resolves every larger one.
+    pub smallest_alpha_deg: Option<f64>,
 }
 
 /// Everything `eval` measured.
@@ -144,6 +263,14 @@ pub struct EvalReport {
     pub spacing: Vec<SpacingPoint>,
     /// Table I.
     pub table1: Vec<Table1Row>,
+    /// The forward model's wake calibration.
+    pub wake: WakeFit,
+    /// Coverage of the fits' intervals, every Table I cell.
+    pub coverage: Coverage,
+    /// Cost per estimate.
+    pub cost: Cost,
+    /// The geometry comparison (`--geometry`).
+    pub geometry: Vec<GeometryResult>,
     /// (true, estimated) headings of Table I, for plots: (method, truth, est).
     #[serde(skip)]
     pub table1_points: Vec<(&'static str, f64, f64)>,
@@ -266,6 +393,7 @@ fn occlusion(opts: &EvalOptions, rng: &mut Rng, spacing_mm: f64) -> OcclusionRes
     let (mut sim, cal) = calibrated(pair_geometry(spacing_mm), opts.sim, rng);
     let d = sim.geometry().diameter_mm();
     let mut points = vec![];
+    let mut wake_points = vec![];
     for k in -6..=6 {
         let phi = 5.0 * k as f64;
         let occ = pair_occlusion(spacing_mm, phi.to_radians(), d);
@@ -279,6 +407,11 @@ fn occlusion(opts: &EvalOptions, rng: &mut Rng, spacing_mm: f64) -> OcclusionRes
                 });
             }
             points.push((occ, sd / su));
+            wake_points.push(WakePoint {
+                spacing_mm,
+                angle_deg: phi,
+                ratio: sd / su,
+            });
         }
     }
     let (a, b) = fit_line(&points);
@@ -287,6 +420,7 @@ fn occlusion(opts: &EvalOptions, rng: &mut Rng, spacing_mm: f64) -> OcclusionRes
         points,
         slope: -b,
         intercept: a,
+        wake_points,
     }
 }
 
@@ -333,71 +467,422 @@ fn vectors(opts: &EvalOptions, rng: &mut Rng) -> [Vec<WhiskerVector>; 2] {
     })
 }
 
-fn table1(opts: &EvalOptions, rng: &mut Rng) -> (Vec<Table1Row>, Vec<(&'static str, f64, f64)>) {
-    let config = &opts.config;
-    let (mut sim, cal) = calibrated(config.geometry.clone(), opts.sim, rng);
-    let window = config.file.signal.window;
-    // (|alpha|, group) -> errors
-    let mut groups: Vec<GroupErrors> = vec![];
-    let mut points = vec![];
-    let n = config.geometry.len();
+/// The estimators every two-flow experiment runs, side by side.
+struct Engines {
+    m1: Method1,
+    m2: Method2,
+    fit1: Fit,
+    fit2: Fit,
+    forward: ForwardModel,
+}
+
+impl Engines {
+    fn new(config: &Config, cal: &Calibration, wake: ModelParams) -> Self {
+        let mut model = Pipeline::model(config, cal);
+        model.wake = wake;
+        let forward = ForwardModel::new(model.geometry.clone(), wake, model.speed_law);
+        let opts = config.file.estimator.options();
+        Self {
+            m1: Method1::new(model.clone(), opts),
+            m2: Method2::new(model.clone(), opts),
+            fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
+            fit2: Fit::with_forward(FitKind::Two, forward.clone(), model.fit),
+            forward,
+        }
+    }
+}
+
+/// Errors collected over one group of cells.
+#[derive(Debug, Default, Clone)]
+struct Acc {
+    m1_phi2: Vec<f64>,
+    m2_phi1: Vec<f64>,
+    m2_phi2: Vec<f64>,
+    f1_phi2: Vec<f64>,
+    f1_v2: Vec<f64>,
+    f2_phi1: Vec<f64>,
+    f2_phi2: Vec<f64>,
+    f2_v1: Vec<f64>,
+    f2_v2: Vec<f64>,
+    f2_two: usize,
+    /// Per cell: CRB variances of fit1 phi2 (deg^2), fit1 v2, fit2 phi1, fit2 phi2.
+    crb: Vec<[f64; 4]>,
+    /// Coverage hits and counts: fit1 phi2, v2, fit2 phi1, phi2, v1, v2.
+    hits: [usize; 6],
+    counted: [usize; 6],
+}
+
+/// Time spent per estimator, ns, and calls.
+#[derive(Debug, Default, Clone, Copy)]
+struct CostAcc {
+    ns: [u128; 4],
+    calls: [u64; 4],
+}
+
+impl CostAcc {
+    fn time<T>(&mut self, k: usize, f: impl FnOnce() -> T) -> T {
+        let t = std::time::Instant::now();
+        let out = f();
+        self.ns[k] += t.elapsed().as_nanos();
+        self.calls[k] += 1;
+        out
+    }
+    fn us(&self, k: usize) -> f64 {
+        if self.calls[k] == 0 {
+            return f64::NAN;
+        }
+        self.ns[k] as f64 / self.calls[k] as f64 / 1000.0
+    }
+}
+
+/// The truth of one two-flow cell: degrees and m/s.
+#[derive(Debug, Clone, Copy)]
+struct Cell {
+    phi1: f64,
+    phi2: f64,
+    v1: f64,
+    v2: f64,
+}
+
+fn cover(acc: &mut Acc, k: usize, err: f64, sigma: f64) {
+    acc.counted[k] += 1;
+    if err.abs() < 1.96 * sigma {
+        acc.hits[k] += 1;
+    }
+}
+
+/// Run `trials` settled trials of one cell, scoring every `stride`-th
+/// sample with every estimator; `crb` also measures the readings' noise
+/// covariance and the Cramer-Rao bounds.
+#[allow(clippy::too_many_arguments)]
+fn run_cell(
+    sim: &mut ArraySim,
+    cal: &Calibration,
+    window: usize,
+    eng: &mut Engines,
+    cell: Cell,
+    trials: usize,
+    stride: usize,
+    crb: bool,
+    acc: &mut Acc,
+    cost: &mut CostAcc,
+    mut points: Option<&mut Vec<(&'static str, f64, f64)>>,
+) {
+    let flows = [Flow::deg(cell.phi1, cell.v1), Flow::deg(cell.phi2, cell.v2)];
+    let hint = Some(Flow1 {
+        phi1_rad: cell.phi1.to_radians(),
+        v1_mps: Some(cell.v1),
+    });
+    let n = sim.geometry().len();
     let mut frame = Frame::new(n);
-    for (phi1, alpha, v1, v2) in table1_cells() {
-        let phi2 = crate::angle::wrap_deg(phi1 + alpha);
-        let flows = [Flow::deg(phi1, v1), Flow::deg(phi2, v2)];
-        let key = (alpha.abs(), ratio_group(v1, v2));
-        let idx = match groups.iter().position(|g| g.0 == key) {
-            Some(i) => i,
-            None => {
-                groups.push((key, [vec![], vec![], vec![]]));
-                groups.len() - 1
+    let mut obs: Vec<Vec<f64>> = vec![];
+    for _ in 0..trials.max(1) {
+        sim.settle(&flows);
+        let mut front = Front::new(cal.clone(), window);
+        for k in 0..(window - 1 + SAMPLES) {
+            sim.step_into(&flows, &mut frame);
+            let Some(rs) = front.push(&frame) else { continue };
+            if k + 1 < window || (k + 1 - window) % stride != 0 || rs.len() < n {
+                continue;
             }
-        };
-        let hint = Some(Flow1 {
-            phi1_rad: phi1.to_radians(),
-            v1_mps: Some(v1),
-        });
-        for _ in 0..opts.trials.max(1) {
-            sim.settle(&flows);
-            let mut m1 = Pipeline::new(config, cal.clone(), Method::Method1);
-            let mut m2 = Pipeline::new(config, cal.clone(), Method::Method2);
-            for k in 0..(window - 1 + SAMPLES) {
-                sim.step_into(&flows, &mut frame);
-                let a = m1.push(&frame, hint);
-                let b = m2.push(&frame, None);
-                if k + 1 < window {
-                    continue;
+            let rs: Vec<Reading> = rs.to_vec();
+            if crb {
+                obs.push(rs.iter().flat_map(|r| [r.b.x, r.b.y]).collect());
+            }
+            if let Ok(e) = cost.time(0, || eng.m1.estimate(&rs, hint)) {
+                let p2 = e.phi2_deg.expect("method1 gives phi2");
+                acc.m1_phi2.push(diff_deg(p2, cell.phi2));
+                if let Some(p) = points.as_deref_mut() {
+                    p.push(("method1 phi2", cell.phi2, p2));
                 }
-                let errs = &mut groups[idx].1;
-                if let Step::Estimate(e) = a {
-                    let est = e.phi2_deg.expect("method1 gives phi2");
-                    errs[0].push(diff_deg(est, phi2));
-                    points.push(("method1 phi2", phi2, est));
+            }
+            if let Ok(e) = cost.time(1, || eng.m2.estimate(&rs, None)) {
+                let (p1, p2) = (e.phi1_deg.expect("phi1"), e.phi2_deg.expect("phi2"));
+                acc.m2_phi1.push(diff_deg(p1, cell.phi1));
+                acc.m2_phi2.push(diff_deg(p2, cell.phi2));
+                if let Some(p) = points.as_deref_mut() {
+                    p.push(("method2 phi1", cell.phi1, p1));
+                    p.push(("method2 phi2", cell.phi2, p2));
                 }
-                if let Step::Estimate(e) = b {
-                    let (p1, p2) = (e.phi1_deg.expect("phi1"), e.phi2_deg.expect("phi2"));
-                    errs[1].push(diff_deg(p1, phi1));
-                    errs[2].push(diff_deg(p2, phi2));
-                    points.push(("method2 phi1", phi1, p1));
-                    points.push(("method2 phi2", phi2, p2));
+            }
+            if let Ok(e) = cost.time(2, || eng.fit1.estimate(&rs, hint)) {
+                score_fit1(acc, &e, cell);
+                if let Some(p) = points.as_deref_mut() {
+                    p.push(("fit1 phi2", cell.phi2, e.phi2_deg.unwrap_or(f64::NAN)));
+                }
+            }
+            if let Ok(e) = cost.time(3, || eng.fit2.estimate(&rs, None)) {
+                let (p1, p2) = score_fit2(acc, &e, cell);
+                if let Some(p) = points.as_deref_mut() {
+                    p.push(("fit2 phi1", cell.phi1, p1));
+                    p.push(("fit2 phi2", cell.phi2, p2));
                 }
             }
         }
     }
+    if crb {
+        acc.crb.push(cramer_rao(&eng.forward, cell, &obs));
+    }
+}
+
+fn score_fit1(acc: &mut Acc, e: &Estimate, cell: Cell) {
+    let (Some(p2), Some(v2), Some(u)) = (e.phi2_deg, e.v2_mps, e.uncertainty) else {
+        return;
+    };
+    let (ep, ev) = (diff_deg(p2, cell.phi2), v2 - cell.v2);
+    acc.f1_phi2.push(ep);
+    acc.f1_v2.push(ev);
+    cover(acc, 0, ep, u.sigma_phi2_deg());
+    cover(acc, 1, ev, u.sigma_v2_mps());
+}
+
+/// Score fit2 with its own labels (flow 1 the weaker). One flow selected:
+/// both headings are that flow's, v2 its speed and v1 zero.
+fn score_fit2(acc: &mut Acc, e: &Estimate, cell: Cell) -> (f64, f64) {
+    let (Some(p1), Some(v1), Some(u)) = (e.phi1_deg, e.v1_mps, e.uncertainty) else {
+        return (f64::NAN, f64::NAN);
+    };
+    let (p2, v2, v1) = match (e.phi2_deg, e.v2_mps) {
+        (Some(p2), Some(v2)) => (p2, v2, v1),
+        _ => (p1, v1, 0.0),
+    };
+    let errs = [
+        diff_deg(p1, cell.phi1),
+        diff_deg(p2, cell.phi2),
+        v1 - cell.v1,
+        v2 - cell.v2,
+    ];
+    acc.f2_phi1.push(errs[0]);
+    acc.f2_phi2.push(errs[1]);
+    acc.f2_v1.push(errs[2]);
+    acc.f2_v2.push(errs[3]);
+    if u.flows == 2 {
+        acc.f2_two += 1;
+        let sig = [
+            u.sigma_phi1_deg(),
+            u.sigma_phi2_deg(),
+            u.sigma_v1_mps(),
+            u.sigma_v2_mps(),
+        ];
+        for k in 0..4 {
+            cover(acc, 2 + k, errs[k], sig[k]);
+        }
+    }
+    (p1, p2)
+}
+
+/// Cramer-Rao bounds at a cell: the Fisher information of the forward model
+/// at the true flows under the noise covariance measured from the
+/// readings (calibrated units, every sample of every trial about their
+/// mean: it holds the Hall noise, the turbulence, and the gusts and heading
+/// wobble of each flow as they move the whole array).
+/// Returns variances: fit1's phi2 (deg^2) and v2, fit2's phi1 and phi2.
+fn cramer_rao(model: &ForwardModel, cell: Cell, obs: &[Vec<f64>]) -> [f64; 4] {
+    let nan = [f64::NAN; 4];
+    let m = match obs.first() {
+        Some(o) => o.len(),
+        None => return nan,
+    };
+    if obs.len() <= m {
+        return nan;
+    }
+    let mut mean = nalgebra::DVector::zeros(m);
+    for o in obs {
+        mean += nalgebra::DVector::from_column_slice(o);
+    }
+    mean /= obs.len() as f64;
+    let mut cov = nalgebra::DMatrix::zeros(m, m);
+    for o in obs {
+        let d = nalgebra::DVector::from_column_slice(o) - &mean;
+        cov += &d * d.transpose();
+    }
+    cov /= (obs.len() - 1) as f64;
+    let flows = [
+        (cell.phi1.to_radians(), cell.v1),
+        (cell.phi2.to_radians(), cell.v2),
+    ];
+    let d2 = (180.0 / std::f64::consts::PI).powi(2);
+    let mut out = nan;
+    if let Some(inv) = fisher(model, &flows, &[false, true], &cov).and_then(|i| i.try_inverse()) {
+        out[0] = inv[(0, 0)] * d2;
+        out[1] = inv[(1, 1)];
+    }
+    if let Some(inv) = fisher(model, &flows, &[true, true], &cov).and_then(|i| i.try_inverse()) {
+        out[2] = inv[(0, 0)] * d2;
+        out[3] = inv[(2, 2)] * d2;
+    }
+    out
+}
+
+fn root_mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    (v.iter().sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// Table I with every method; returns rows, plot points, coverage and cost.
+fn table1(
+    opts: &EvalOptions,
+    rng: &mut Rng,
+    wake: ModelParams,
+) -> (Vec<Table1Row>, Vec<(&'static str, f64, f64)>, Coverage, Cost) {
+    let config = &opts.config;
+    let (mut sim, cal) = calibrated(config.geometry.clone(), opts.sim, rng);
+    let window = config.file.signal.window;
+    let mut eng = Engines::new(config, &cal, wake);
+    let mut groups: Vec<((f64, f64), Acc)> = vec![];
+    let mut points = vec![];
+    let mut cost = CostAcc::default();
+    for (phi1, alpha, v1, v2) in table1_cells() {
+        let phi2 = crate::angle::wrap_deg(phi1 + alpha);
+        let key = (alpha.abs(), ratio_group(v1, v2));
+        let idx = match groups.iter().position(|g| g.0 == key) {
+            Some(i) => i,
+            None => {
+                groups.push((key, Acc::default()));
+                groups.len() - 1
+            }
+        };
+        let cell = Cell { phi1, phi2, v1, v2 };
+        run_cell(
+            &mut sim,
+            &cal,
+            window,
+            &mut eng,
+            cell,
+            opts.trials,
+            1,
+            true,
+            &mut groups[idx].1,
+            &mut cost,
+            Some(&mut points),
+        );
+    }
     groups.sort_by(|a, b| a.0 .0.total_cmp(&b.0 .0).then(b.0 .1.total_cmp(&a.0 .1)));
+    let mut all = Acc::default();
+    for (_, a) in &groups {
+        for k in 0..6 {
+            all.hits[k] += a.hits[k];
+            all.counted[k] += a.counted[k];
+        }
+    }
+    let frac = |k: usize| all.hits[k] as f64 / all.counted[k].max(1) as f64;
+    let coverage = Coverage {
+        fit1_phi2: frac(0),
+        fit1_v2: frac(1),
+        fit2_phi1: frac(2),
+        fit2_phi2: frac(3),
+        fit2_v1: frac(4),
+        fit2_v2: frac(5),
+        samples: all.counted[0],
+    };
     let rows = groups
         .into_iter()
-        .map(|((alpha, ratio), e)| Table1Row {
-            alpha_deg: alpha,
-            ratio,
-            samples: e[0].len(),
-            m1_phi2: rms(&e[0]),
-            m2_phi1: rms(&e[1]),
-            m2_phi2: rms(&e[2]),
-            paper: paper_table1(alpha, ratio),
+        .map(|((alpha, ratio), e)| {
+            let crb = |k: usize| root_mean(&e.crb.iter().map(|c| c[k]).collect::<Vec<_>>());
+            Table1Row {
+                alpha_deg: alpha,
+                ratio,
+                samples: e.m1_phi2.len(),
+                m1_phi2: rms(&e.m1_phi2),
+                m2_phi1: rms(&e.m2_phi1),
+                m2_phi2: rms(&e.m2_phi2),
+                paper: paper_table1(alpha, ratio),
+                fit: FitRow {
+                    fit1_phi2: rms(&e.f1_phi2),
+                    fit1_v2: rms(&e.f1_v2),
+                    fit2_phi1: rms(&e.f2_phi1),
+                    fit2_phi2: rms(&e.f2_phi2),
+                    fit2_v1: rms(&e.f2_v1),
+                    fit2_v2: rms(&e.f2_v2),
+                    fit2_two: e.f2_two as f64 / e.f2_phi1.len().max(1) as f64,
+                    crb1_phi2: crb(0),
+                    crb1_v2: crb(1),
+                    crb2_phi1: crb(2),
+                    crb2_phi2: crb(3),
+                },
+            }
         })
         .collect();
-    (rows, points)
+    let c = Cost {
+        method1_us: cost.us(0),
+        method2_us: cost.us(1),
+        fit1_us: cost.us(2),
+        fit2_us: cost.us(3),
+    };
+    (rows, points, coverage, c)
+}
+
+/// The |alpha| values of the geometry comparison, deg.
+pub const GEOMETRY_ALPHAS: [f64; 8] = [10.0, 15.0, 20.0, 30.0, 45.0, 60.0, 90.0, 135.0];
+
+/// "Resolvable": fit2's RMSE of both headings under this, deg.
+pub const RESOLVED_DEG: f64 = 10.0;
+
+/// The arrays compared by `--geometry`.
+pub fn compared_geometries() -> Vec<(String, Geometry)> {
+    vec![
+        ("2x2".into(), Geometry::default_2x2()),
+        ("3x3".into(), Geometry::grid(3, 3, 35.0, 15.0).expect("valid")),
+        ("hex7".into(), Geometry::hex7(35.0, 15.0).expect("valid")),
+    ]
+}
+
+/// Compare arrays on the same flows: phi1 in {0, 15}, +-alpha for every
+/// [`GEOMETRY_ALPHAS`], (v1, v2) in {(5.2, 8.3), (6.5, 7.3)}; every 5th
+/// sample scored (non-overlapping filter windows).
+fn geometry(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams, trials: usize) -> Vec<GeometryResult> {
+    let mut out = vec![];
+    for (name, g) in compared_geometries() {
+        let mut config = opts.config.clone();
+        config.geometry = g.clone();
+        let (mut sim, cal) = calibrated(g.clone(), opts.sim, rng);
+        let window = config.file.signal.window;
+        let mut eng = Engines::new(&config, &cal, wake);
+        let mut cost = CostAcc::default();
+        let mut cells = vec![];
+        for alpha in GEOMETRY_ALPHAS {
+            let mut acc = Acc::default();
+            for phi1 in [0.0, 15.0] {
+                for sign in [1.0, -1.0] {
+                    for (v1, v2) in [(5.2, 8.3), (6.5, 7.3)] {
+                        let phi2 = crate::angle::wrap_deg(phi1 + sign * alpha);
+                        let cell = Cell { phi1, phi2, v1, v2 };
+                        run_cell(
+                            &mut sim, &cal, window, &mut eng, cell, trials, 5, false, &mut acc, &mut cost,
+                            None,
+                        );
+                    }
+                }
+            }
+            cells.push(GeometryCell {
+                alpha_deg: alpha,
+                m1_phi2: rms(&acc.m1_phi2),
+                m2: (rms(&acc.m2_phi1), rms(&acc.m2_phi2)),
+                fit1_phi2: rms(&acc.f1_phi2),
+                fit2: (rms(&acc.f2_phi1), rms(&acc.f2_phi2)),
+                fit2_two: acc.f2_two as f64 / acc.f2_phi1.len().max(1) as f64,
+                fit2_v2: rms(&acc.f2_v2),
+            });
+        }
+        let ok = |c: &GeometryCell| c.fit2.0 < RESOLVED_DEG && c.fit2.1 < RESOLVED_DEG;
+        let mut smallest = None;
+        for c in cells.iter().rev() {
+            if ok(c) {
+                smallest = Some(c.alpha_deg);
+            } else {
+                break;
+            }
+        }
+        out.push(GeometryResult {
+            name,
+            whiskers: g.len(),
+            cells,
+            smallest_alpha_deg: smallest,
+        });
+    }
+    out
 }
 
 /// Run every experiment.
@@ -411,8 +896,14 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
     let sensor = sensor(opts, &mut r1);
     let occlusion = vec![occlusion(opts, &mut r2, 35.0), occlusion(opts, &mut r2, 30.0)];
     let spacing = spacing(opts, &mut r3);
-    let (table1, table1_points) = table1(opts, &mut r4);
+    let sweep = sweep(opts, &mut rng.fork(7));
+    let wake = calibrate_wake(opts, &occlusion, &spacing, &sweep);
+    let (table1, table1_points, coverage, cost) = table1(opts, &mut r4, wake.used);
     let vectors = vectors(opts, &mut rng.fork(5));
+    let geometry = match opts.geometry_trials {
+        Some(t) => geometry(opts, &mut rng.fork(6), wake.used, t),
+        None => vec![],
+    };
     EvalReport {
         seed: opts.seed,
         trials: opts.trials,
@@ -420,15 +911,205 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
         occlusion,
         spacing,
         table1,
+        wake,
+        coverage,
+        cost,
+        geometry,
         table1_points,
         vectors,
         wall_s: start.elapsed().as_secs_f64(),
     }
 }
 
+/// The bench points of the occlusion and spacing runs.
+pub fn wake_points(occlusion: &[OcclusionResult], spacing: &[SpacingPoint]) -> Vec<WakePoint> {
+    let mut pts: Vec<WakePoint> = occlusion.iter().flat_map(|o| o.wake_points.clone()).collect();
+    pts.extend(spacing.iter().map(|p| WakePoint {
+        spacing_mm: p.spacing_mm,
+        angle_deg: 0.0,
+        ratio: p.ratio,
+    }));
+    pts
+}
+
+/// Speed of the occlusion and spacing runs, m/s (the paper's 6.5).
+pub const BENCH_SPEED: f64 = 6.5;
+
+/// Speeds of the speed sweep, m/s.
+pub const SWEEP_SPEEDS: [f64; 7] = [2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0];
+
+/// The speed sweep: one whisker alone (the sensor geometry), flow toward
+/// 0 deg at each of [`SWEEP_SPEEDS`], mean calibrated magnitude, as a wind
+/// tunnel with an anemometer measures it.
+fn sweep(opts: &EvalOptions, rng: &mut Rng) -> Vec<SpeedPoint> {
+    let (mut sim, cal) = calibrated(sensor_geometry(), opts.sim, rng);
+    SWEEP_SPEEDS
+        .iter()
+        .map(|&v| {
+            let (mut sum, mut n) = (0.0, 0.0);
+            for _ in 0..opts.trials.max(1) {
+                trial(&mut sim, &cal, &[Flow::deg(0.0, v)], 5, |avg| {
+                    sum += avg[0].norm() + avg[1].norm();
+                    n += 2.0;
+                });
+            }
+            SpeedPoint {
+                speed_mps: v,
+                magnitude: sum / n,
+            }
+        })
+        .collect()
+}
+
+fn calibrate_wake(
+    opts: &EvalOptions,
+    occlusion: &[OcclusionResult],
+    spacing: &[SpacingPoint],
+    sweep: &[SpeedPoint],
+) -> WakeFit {
+    let pts = wake_points(occlusion, spacing);
+    let d = opts.config.geometry.diameter_mm();
+    let law = crate::signal::SpeedLaw {
+        exponent: opts.config.file.signal.speed_exponent,
+        speed_mps: opts.sim.calibration_speed_mps,
+    };
+    let base = opts.config.file.model;
+    let with_c = ModelParams {
+        compression: base.calibrate_compression(sweep, &law),
+        ..base
+    };
+    let fitted = with_c
+        .calibrate_from(&pts, d, &law, BENCH_SPEED)
+        .unwrap_or(with_c);
+    let rms = (pts
+        .iter()
+        .map(|p| (fitted.pair_ratio(p.spacing_mm, p.angle_deg, d, &law, BENCH_SPEED) - p.ratio).powi(2))
+        .sum::<f64>()
+        / pts.len().max(1) as f64)
+        .sqrt();
+    WakeFit {
+        fitted,
+        rms,
+        points: pts.len(),
+        used: if opts.calibrate_wake { fitted } else { base },
+        sweep: sweep.to_vec(),
+    }
+}
+
 fn paper_cell(p: Option<[f64; 3]>, k: usize) -> String {
     p.map(|v| format!("{:5.1}", v[k]))
         .unwrap_or_else(|| "    -".into())
+}
+
+fn ratio(a: f64, b: f64) -> String {
+    if b > 0.0 && a.is_finite() {
+        format!("{:4.2}", a / b)
+    } else {
+        "   -".into()
+    }
+}
+
+/// Sections 5-8: the fits beside the paper's methods.
+fn fit_text(r: &EvalReport) -> String {
+    let mut s = String::new();
+    let w = &r.wake;
+    let p = &w.fitted;
+    s += "5. Forward model, calibrated as a bench user would: compression from a speed sweep (one whisker\n   alone, 2-14 m/s), then the wake from the occlusion and spacing runs above\n   sweep (m/s: magnitude):";
+    for q in &w.sweep {
+        s += &format!(" {:.0}: {:.3}", q.speed_mps, q.magnitude);
+    }
+    s += &format!(
+        "\n   compression {:.4}  deficit {:.3}  width {:.3} d  decay {:.3}  max_deficit {:.3}  (growth {:.2}, ref {:.0} mm assumed)\n   RMS residual of the ratios {:.4} over {} points\n",
+        p.compression, p.deficit, p.width, p.decay, p.max_deficit, p.growth, p.ref_mm, w.rms, w.points
+    );
+    let u = &w.used;
+    s += &format!(
+        "   the fits below ran with: compression {:.4}  deficit {:.3}  width {:.3}  decay {:.3}  max_deficit {:.3}\n\n",
+        u.compression, u.deficit, u.width, u.decay, u.max_deficit
+    );
+    s += "6. Table I, the fits beside the paper's methods (same trials): heading RMSE deg, CRB = Cramer-Rao bound\n";
+    s += "   fit1: phi1 and v1 known (as Method 1); fit2: blind (as Method 2), labels: flow 1 = the weaker flow\n";
+    s += "   alpha  v1/v2 |   M1 phi2  fit1 phi2 ratio   CRB  fit/CRB |  M2 phi1  fit2 phi1 ratio   CRB  fit/CRB |  M2 phi2  fit2 phi2 ratio   CRB  fit/CRB | two-flow\n";
+    for row in &r.table1 {
+        let f = &row.fit;
+        s += &format!(
+            "   {:5.0}  {:5.1} | {:9.1} {:10.1} {} {:5.1}  {} | {:8.1} {:10.1} {} {:5.1}  {} | {:8.1} {:10.1} {} {:5.1}  {} | {:5.1} %\n",
+            row.alpha_deg,
+            row.ratio,
+            row.m1_phi2,
+            f.fit1_phi2,
+            ratio(f.fit1_phi2, row.m1_phi2),
+            f.crb1_phi2,
+            ratio(f.fit1_phi2, f.crb1_phi2),
+            row.m2_phi1,
+            f.fit2_phi1,
+            ratio(f.fit2_phi1, row.m2_phi1),
+            f.crb2_phi1,
+            ratio(f.fit2_phi1, f.crb2_phi1),
+            row.m2_phi2,
+            f.fit2_phi2,
+            ratio(f.fit2_phi2, row.m2_phi2),
+            f.crb2_phi2,
+            ratio(f.fit2_phi2, f.crb2_phi2),
+            100.0 * f.fit2_two,
+        );
+    }
+    s += "   (ratio = fit / paper's method; fit/CRB = fit RMSE / CRB; two-flow = share of fit2 estimates that chose two flows)\n\n";
+    s += "7. Speeds, RMSE m/s (true v1 5.2 or 6.5, v2 7.3 or 8.3)\n";
+    s += "   alpha  v1/v2 | fit1 v2   CRB | fit2 v1 fit2 v2\n";
+    for row in &r.table1 {
+        let f = &row.fit;
+        s += &format!(
+            "   {:5.0}  {:5.1} | {:7.2} {:5.2} | {:7.2} {:7.2}\n",
+            row.alpha_deg, row.ratio, f.fit1_v2, f.crb1_v2, f.fit2_v1, f.fit2_v2
+        );
+    }
+    let c = &r.coverage;
+    s += &format!(
+        "\n8. Coverage of the fits' 95 % intervals (|error| < 1.96 sigma), every Table I estimate ({} each)\n   fit1 phi2 {:.3}  v2 {:.3} | fit2 (two flows chosen) phi1 {:.3}  phi2 {:.3}  v1 {:.3}  v2 {:.3}\n\n",
+        c.samples, c.fit1_phi2, c.fit1_v2, c.fit2_phi1, c.fit2_phi2, c.fit2_v1, c.fit2_v2
+    );
+    let k = &r.cost;
+    s += &format!(
+        "   cost per estimate inside eval: Method 1 {:.2} us, Method 2 {:.2} us, fit1 {:.1} us, fit2 {:.1} us\n\n",
+        k.method1_us, k.method2_us, k.fit1_us, k.fit2_us
+    );
+    if !r.geometry.is_empty() {
+        s += &format!(
+            "9. Geometry: the same flows on each array (phi1 0 and 15, +-alpha, v1/v2 5.2/8.3 and 6.5/7.3); heading RMSE deg\n   resolvable: fit2 RMSE of both headings < {RESOLVED_DEG} deg\n"
+        );
+        s += "   array  n | alpha |  M1 phi2  fit1 phi2 |  M2 phi1  M2 phi2 | fit2 phi1 fit2 phi2 two-flow  fit2 v2\n";
+        for g in &r.geometry {
+            for c in &g.cells {
+                s += &format!(
+                    "   {:5} {:2} | {:5.0} | {:8.1} {:10.1} | {:8.1} {:8.1} | {:9.1} {:9.1} {:6.1} % {:7.2}\n",
+                    g.name,
+                    g.whiskers,
+                    c.alpha_deg,
+                    c.m1_phi2,
+                    c.fit1_phi2,
+                    c.m2.0,
+                    c.m2.1,
+                    c.fit2.0,
+                    c.fit2.1,
+                    100.0 * c.fit2_two,
+                    c.fit2_v2
+                );
+            }
+        }
+        s += "   smallest alpha resolved (and every larger one):";
+        for g in &r.geometry {
+            s += &format!(
+                "  {} {}",
+                g.name,
+                g.smallest_alpha_deg
+                    .map(|a| format!("{a:.0} deg"))
+                    .unwrap_or_else(|| "none".into())
+            );
+        }
+        s += "\n\n";
+    }
+    s
 }
 
 /// The report as text, each figure beside the paper's.
@@ -476,6 +1157,7 @@ pub fn text(r: &EvalReport) -> String {
         );
     }
     s += "   (the paper left alpha = 45 out; v1/v2 grouped to its 0.6, 0.7, 0.9)\n\n";
+    s += &fit_text(r);
     s += &format!("wall time {:.2} s\n", r.wall_s);
     s
 }

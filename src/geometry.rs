@@ -107,6 +107,52 @@ impl Geometry {
         .expect("the default geometry is valid")
     }
 
+    /// A `rows` x `cols` grid at `spacing_mm`, centred on the origin,
+    /// numbered as the paper numbers its 2x2: row by row from +y (right) to
+    /// -y, each row from -x (aft) to +x. `grid(2, 2, 35.0, 15.0)` is the
+    /// paper's array. The first eight whiskers get mux channels 0..7.
+    pub fn grid(rows: usize, cols: usize, spacing_mm: f64, diameter_mm: f64) -> Result<Self, GeometryError> {
+        let mut w = Vec::with_capacity(rows * cols);
+        let (y0, x0) = (
+            (rows as f64 - 1.0) / 2.0 * spacing_mm,
+            -(cols as f64 - 1.0) / 2.0 * spacing_mm,
+        );
+        for r in 0..rows {
+            for c in 0..cols {
+                let k = w.len();
+                w.push(WhiskerPos {
+                    id: k as u32 + 1,
+                    x_mm: x0 + c as f64 * spacing_mm,
+                    y_mm: y0 - r as f64 * spacing_mm,
+                    channel: (k < 8).then_some(k as u8),
+                });
+            }
+        }
+        Self::new(diameter_mm, w)
+    }
+
+    /// A 7-whisker hexagon: whisker 1 at the origin, 2..7 on a ring of
+    /// radius `spacing_mm` at 0, 60, ..., 300 deg (heading convention: from
+    /// +x toward +y), so every neighbour pair is `spacing_mm` apart.
+    pub fn hex7(spacing_mm: f64, diameter_mm: f64) -> Result<Self, GeometryError> {
+        let mut w = vec![WhiskerPos {
+            id: 1,
+            x_mm: 0.0,
+            y_mm: 0.0,
+            channel: Some(0),
+        }];
+        for k in 0..6 {
+            let a = (60.0 * k as f64).to_radians();
+            w.push(WhiskerPos {
+                id: k + 2,
+                x_mm: spacing_mm * a.cos(),
+                y_mm: spacing_mm * a.sin(),
+                channel: Some(k as u8 + 1),
+            });
+        }
+        Self::new(diameter_mm, w)
+    }
+
     /// Cylinder diameter, mm.
     pub fn diameter_mm(&self) -> f64 {
         self.diameter_mm
@@ -227,6 +273,27 @@ mod tests {
             Geometry::new(15.0, vec![w(1, f64::NAN, 0.0), w(2, 30.0, 0.0)]),
             Err(GeometryError::NonFinite(1))
         );
+    }
+
+    #[test]
+    fn grid_and_hex_layouts() {
+        assert_eq!(Geometry::grid(2, 2, 35.0, 15.0).unwrap(), Geometry::default_2x2());
+        let g = Geometry::grid(3, 3, 35.0, 15.0).unwrap();
+        assert_eq!(g.len(), 9);
+        assert_eq!(g.position(4), Vector2::new(0.0, 0.0));
+        assert_eq!(g.position(0), Vector2::new(-35.0, 35.0));
+        assert_eq!(g.whiskers()[8].channel, None);
+        let h = Geometry::hex7(35.0, 15.0).unwrap();
+        assert_eq!(h.len(), 7);
+        for i in 1..7 {
+            assert!((h.position(i).norm() - 35.0).abs() < 1e-9);
+            let next = if i == 6 { 1 } else { i + 1 };
+            assert!(((h.position(i) - h.position(next)).norm() - 35.0).abs() < 1e-9);
+        }
+        assert!(matches!(
+            Geometry::grid(2, 2, 10.0, 15.0),
+            Err(GeometryError::Overlap(..))
+        ));
     }
 
     #[test]

@@ -113,6 +113,8 @@ impl Pipeline {
                 exponent: config.file.signal.speed_exponent,
                 speed_mps: calibration.speed_mps,
             },
+            wake: config.file.model,
+            fit: config.file.fit,
         }
     }
 

@@ -258,7 +258,9 @@ impl Scenario {
             message,
         };
         let file: ScenarioFile = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
-        let geometry = Geometry::new(file.array.diameter_mm, file.array.whiskers)
+        let geometry = file
+            .array
+            .geometry()
             .map_err(|e| invalid(format!("[array]: {e}")))?;
         file.sim.validate().map_err(|e| invalid(e.to_string()))?;
         if file.segment.is_empty() {
@@ -296,10 +298,7 @@ impl Scenario {
     /// The config that goes with the scenario's recording.
     pub fn config(&self) -> Config {
         let file = ConfigFile {
-            array: ArrayConfig {
-                diameter_mm: self.geometry.diameter_mm(),
-                whiskers: self.geometry.whiskers().to_vec(),
-            },
+            array: ArrayConfig::from_geometry(&self.geometry),
             ..Default::default()
         };
         Config::from_file(file, &self.name).expect("a scenario's geometry is a valid config")

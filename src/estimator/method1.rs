@@ -187,6 +187,7 @@ impl Estimator for Method1 {
             v1_mps: f1.v1_mps,
             v2_mps,
             used,
+            uncertainty: None,
         })
     }
 }

@@ -165,6 +165,7 @@ impl Estimator for Method2 {
             v1_mps: v1,
             v2_mps: v2,
             used,
+            uncertainty: None,
         })
     }
 }

@@ -9,9 +9,13 @@
 //! - [`single`]: one flow; heading and speed from the least-shadowed whiskers.
 //! - [`method1`]: the paper's Method 1, phi1 known (and v1 when known).
 //! - [`method2`]: the paper's Method 2, blind, with its refinement step.
+//! - [`fit`]: beyond the paper, `fit0` / `fit1` / `fit2`: nonlinear least
+//!   squares on the physical [`forward`] model, with a covariance.
 //!
 //! `auto` is method1 when flow 1 is known for the sample, else method2.
 
+pub mod fit;
+pub mod forward;
 pub mod method1;
 pub mod method2;
 pub mod single;
@@ -22,6 +26,8 @@ use crate::signal::SpeedLaw;
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
+pub use fit::{Fit, FitKind, FitOptions, Uncertainty};
+pub use forward::{ForwardModel, ModelParams, SpeedPoint, WakePoint};
 pub use method1::Method1;
 pub use method2::Method2;
 pub use single::Single;
@@ -57,6 +63,12 @@ pub enum Method {
     /// Method 1 when flow 1 is known, else Method 2.
     #[default]
     Auto,
+    /// Model fit, one flow.
+    Fit0,
+    /// Model fit, flow 1 known (phi1, and v1 when known).
+    Fit1,
+    /// Model fit, blind: one or two flows, flow 1 the weaker.
+    Fit2,
 }
 
 impl Method {
@@ -67,14 +79,31 @@ impl Method {
             Method::Method1 => "method1",
             Method::Method2 => "method2",
             Method::Auto => "auto",
+            Method::Fit0 => "fit0",
+            Method::Fit1 => "fit1",
+            Method::Fit2 => "fit2",
         }
+    }
+
+    /// Every method, in the order the docs list them.
+    pub const ALL: [Method; 7] = [
+        Method::Auto,
+        Method::Single,
+        Method::Method1,
+        Method::Method2,
+        Method::Fit0,
+        Method::Fit1,
+        Method::Fit2,
+    ];
+
+    /// Whether the method needs flow 1's heading.
+    pub fn needs_phi1(&self) -> bool {
+        matches!(self, Method::Method1 | Method::Fit1)
     }
 
     /// Parse a name as written in configs and on the command line.
     pub fn parse(s: &str) -> Option<Self> {
-        [Method::Single, Method::Method1, Method::Method2, Method::Auto]
-            .into_iter()
-            .find(|m| m.name() == s)
+        Method::ALL.into_iter().find(|m| m.name() == s)
     }
 }
 
@@ -93,6 +122,8 @@ pub struct Estimate {
     pub v2_mps: Option<f64>,
     /// The whiskers whose data went into the estimate.
     pub used: WhiskerSet,
+    /// Covariance of the outputs (the `fit` methods; `None` for the others).
+    pub uncertainty: Option<Uncertainty>,
 }
 
 /// Why no estimate could be made.
@@ -125,6 +156,10 @@ pub struct ArrayModel {
     pub shadow: ShadowModel,
     /// Calibrated magnitude to speed.
     pub speed_law: SpeedLaw,
+    /// The physical wake model of the `fit` methods.
+    pub wake: ModelParams,
+    /// Settings of the `fit` methods.
+    pub fit: FitOptions,
 }
 
 /// Method 1, step 3: "remove whisker data where %occ = 0".
@@ -230,6 +265,9 @@ pub fn build(method: Method, model: ArrayModel, options: MethodOptions) -> Box<d
             m1: Method1::new(model.clone(), options),
             m2: Method2::new(model, options),
         }),
+        Method::Fit0 => Box::new(Fit::new(FitKind::Zero, model)),
+        Method::Fit1 => Box::new(Fit::new(FitKind::One, model)),
+        Method::Fit2 => Box::new(Fit::new(FitKind::Two, model)),
     }
 }
 
@@ -324,6 +362,8 @@ pub(crate) mod testutil {
             geometry: Geometry::default_2x2(),
             shadow: ShadowModel::default(),
             speed_law: SpeedLaw::default(),
+            wake: ModelParams::default(),
+            fit: FitOptions::default(),
         }
     }
 }

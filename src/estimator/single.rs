@@ -68,6 +68,7 @@ impl Estimator for Single {
             v1_mps: Some(m.speed_law.speed(mag)),
             v2_mps: None,
             used,
+            uncertainty: None,
         })
     }
 }

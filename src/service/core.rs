@@ -15,6 +15,19 @@
 //! - **Method 2** (stale telemetry under `auto` and `method1`, or always
 //!   under `method2`): blind; flow 2 rotated to NED with the newest
 //!   attitude known. Its accuracy says how little that is worth.
+//! - **fit1** (`fit1`, fresh telemetry): the model fit with flow 1 from
+//!   `-R^T v_ground` (phi1 and v1); the wind is flow 2.
+//! - **fit2** (stale telemetry under `fit1` and `fit`, or always under
+//!   `fit2`): the blind model fit; the wind is flow 2, the stronger flow,
+//!   rotated to NED with the newest attitude known.
+//! - **The rule** (`fit`, fresh telemetry): every frame the blind fit asks
+//!   whether two flows explain the array clearly better than one (its
+//!   F statistic against `[fit] two_flow_f`, see [`crate::estimator::fit`]).
+//!   The share of frames that say "two" is smoothed over about a second
+//!   (an exponential average, time constant [`RULE_TAU_S`]); above
+//!   [`RULE_ON`] the core treats the air as two sources and uses `fit1`,
+//!   below [`RULE_OFF`] as one air mass and uses the triangle (hysteresis,
+//!   so it does not flicker). It starts at one air mass.
 //!
 //! ## Accuracy (`horiz_accuracy`)
 //! The 1-sigma variability over the output window, combined in quadrature
@@ -23,11 +36,17 @@
 //! single-sensor heading RMSE of 5 deg and the speed law's spread);
 //! Method 1 `30 %` of the wind speed (its phi2 RMSE of 10-17 deg);
 //! Method 2 the wind speed itself, at least 1 m/s (its headings are off by
-//! 40-90 deg RMS).
+//! 40-90 deg RMS). For `fit1` and `fit2` the per-estimate 1-sigma comes from
+//! the fit's covariance instead: `sigma = sqrt(trace(J C J^T))` of the wind
+//! vector `v2 u(phi2)` (C the covariance of phi2 and v2); `var_horiz` is the
+//! RMS of it over the window, and `horiz_accuracy` combines it with the
+//! spread in quadrature.
 
 use crate::calibration::Calibration;
 use crate::config::{Config, ServiceMethod};
-use crate::estimator::{Estimator, Flow1, Method1, Method2, Reading, Single};
+use crate::estimator::{
+    Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, Reading, Single,
+};
 use crate::frames::{flow1_array, wind_ned, Attitude};
 use crate::link::codec::{Incoming, WindOut};
 use crate::pipeline::{Frame, Front, Pipeline};
@@ -44,7 +63,18 @@ pub enum InUse {
     Method1,
     /// The paper's Method 2 (blind).
     Method2,
+    /// The model fit, flow 1 from telemetry.
+    Fit1,
+    /// The model fit, blind.
+    Fit2,
 }
+
+/// Time constant of the rule's smoothing, s.
+pub const RULE_TAU_S: f64 = 0.5;
+/// The rule switches to two sources above this share of "two" frames.
+pub const RULE_ON: f64 = 0.7;
+/// The rule switches back to one air mass below this share.
+pub const RULE_OFF: f64 = 0.3;
 
 impl InUse {
     /// Name for logs and CSV.
@@ -53,6 +83,8 @@ impl InUse {
             InUse::Triangle => "triangle",
             InUse::Method1 => "method1",
             InUse::Method2 => "method2",
+            InUse::Fit1 => "fit1",
+            InUse::Fit2 => "fit2",
         }
     }
 
@@ -62,6 +94,8 @@ impl InUse {
             InUse::Triangle => 1.0,
             InUse::Method1 => 2.0,
             InUse::Method2 => 3.0,
+            InUse::Fit1 => 4.0,
+            InUse::Fit2 => 5.0,
         }
     }
 }
@@ -81,8 +115,11 @@ pub struct WindEstimate {
     pub phi1_deg: Option<f64>,
     /// Flow 2 heading in the array frame, deg.
     pub phi2_deg: Option<f64>,
-    /// The accuracy floor of the method for this estimate, m/s.
+    /// The accuracy floor of the method for this estimate, m/s (for the
+    /// fits: the 1-sigma from the covariance).
     pub floor_mps: f64,
+    /// Whether `floor_mps` came from a fit's covariance.
+    pub from_cov: bool,
 }
 
 /// Something worth saying once (log and STATUSTEXT).
@@ -118,6 +155,12 @@ pub struct Core {
     single: Single,
     m1: Method1,
     m2: Method2,
+    fit1: Fit,
+    fit2: Fit,
+    /// The rule's smoothed share of "two flows" frames, and its state.
+    rule_share: f64,
+    rule_two: bool,
+    last_t: Option<u64>,
     telemetry: Telemetry,
     method: ServiceMethod,
     stale_us: u64,
@@ -134,12 +177,18 @@ impl Core {
     /// A core for this config and calibration.
     pub fn new(config: &Config, calibration: Calibration) -> Self {
         let model = Pipeline::model(config, &calibration);
+        let forward = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
         let opts = config.file.estimator.options();
         let s = &config.file.service;
         Self {
             single: Single::new(model.clone()),
             m1: Method1::new(model.clone(), opts),
-            m2: Method2::new(model, opts),
+            m2: Method2::new(model.clone(), opts),
+            fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
+            fit2: Fit::with_forward(FitKind::Two, forward, model.fit),
+            rule_share: 0.0,
+            rule_two: false,
+            last_t: None,
             front: Front::new(calibration, config.file.signal.window),
             telemetry: Telemetry::new(),
             method: s.method,
@@ -167,6 +216,12 @@ impl Core {
     /// The method in use now, once there has been an estimate.
     pub fn in_use(&self) -> Option<InUse> {
         self.in_use
+    }
+
+    /// The rule's state (`fit`): whether it holds the air to be two
+    /// sources, and its smoothed share of "two flows" frames.
+    pub fn rule(&self) -> (bool, f64) {
+        (self.rule_two, self.rule_share)
     }
 
     /// Feed a decoded message that arrived at `t_us`.
@@ -219,6 +274,30 @@ impl Core {
                 self.set_in_use(InUse::Method2, "configured");
                 self.method2(t, &readings)
             }
+            (ServiceMethod::Fit1, Some(s)) => {
+                self.set_in_use(InUse::Fit1, "telemetry fresh");
+                self.fit1(t, &readings, &s.attitude, &s.v_ned)
+            }
+            (ServiceMethod::Fit2, _) => {
+                self.set_in_use(InUse::Fit2, "configured");
+                self.fit2(t, &readings).map(|(w, _)| w)
+            }
+            (ServiceMethod::Fit, Some(s)) => {
+                let blind = self.fit2(t, &readings);
+                let two = blind.is_some_and(|(_, e)| e.uncertainty.is_some_and(|u| u.flows == 2));
+                self.update_rule(t, two);
+                if self.rule_two {
+                    self.set_in_use(InUse::Fit1, "two flows");
+                    self.fit1(t, &readings, &s.attitude, &s.v_ned)
+                } else {
+                    self.set_in_use(InUse::Triangle, "one air mass");
+                    self.triangle(t, &readings, &s.attitude, &s.v_ned)
+                }
+            }
+            (ServiceMethod::Fit1 | ServiceMethod::Fit, None) => {
+                self.set_in_use(InUse::Fit2, "telemetry stale");
+                self.fit2(t, &readings).map(|(w, _)| w)
+            }
             (_, None) => {
                 self.set_in_use(InUse::Method2, "telemetry stale");
                 self.method2(t, &readings)
@@ -237,6 +316,78 @@ impl Core {
                 None
             }
         }
+    }
+
+    fn update_rule(&mut self, t: u64, two: bool) {
+        let dt = match self.last_t {
+            Some(p) => (t.saturating_sub(p) as f64 * 1e-6).min(1.0),
+            None => 0.01,
+        };
+        self.last_t = Some(t);
+        let a = 1.0 - (-dt / RULE_TAU_S).exp();
+        self.rule_share += a * (if two { 1.0 } else { 0.0 } - self.rule_share);
+        if self.rule_two && self.rule_share < RULE_OFF {
+            self.rule_two = false;
+        } else if !self.rule_two && self.rule_share > RULE_ON {
+            self.rule_two = true;
+        }
+    }
+
+    /// 1-sigma of the wind vector `v u(phi)` from a fit's covariance of
+    /// flow 2 (phi2 in deg, v2).
+    fn fit_sigma(e: &Estimate) -> f64 {
+        let (Some(u), Some(v)) = (e.uncertainty, e.v2_mps) else {
+            return f64::INFINITY;
+        };
+        let s_phi = u.sigma_phi2_deg().to_radians();
+        (v * v * s_phi * s_phi + u.cov[(3, 3)].max(0.0)).sqrt()
+    }
+
+    fn fit1(&mut self, t: u64, rs: &[Reading], att: &Attitude, v: &Vector3<f64>) -> Option<WindEstimate> {
+        let f1 = flow1_array(&att.r_na(self.mount_yaw), v);
+        let hint = Flow1 {
+            phi1_rad: f1.y.atan2(f1.x),
+            v1_mps: Some(f1.norm()),
+        };
+        let e = self.fit1.estimate(rs, Some(hint)).ok()?;
+        let (phi2, v2) = (e.phi2_deg?, e.v2_mps?);
+        let w_a = crate::angle::unit(phi2.to_radians()) * v2;
+        let w = self.rotate(att, &w_a, &Vector3::zeros())?;
+        Some(WindEstimate {
+            time_us: t,
+            method: InUse::Fit1,
+            wind_ne: Some(w),
+            phi1_deg: e.phi1_deg,
+            phi2_deg: Some(phi2),
+            floor_mps: Self::fit_sigma(&e),
+            from_cov: true,
+        })
+    }
+
+    /// The blind fit; the wind is flow 2 (the stronger). With one flow
+    /// selected there is no second source: no wind, but the estimate (for
+    /// the rule) is returned.
+    fn fit2(&mut self, t: u64, rs: &[Reading]) -> Option<(WindEstimate, Estimate)> {
+        let e = self.fit2.estimate(rs, None).ok()?;
+        let wind_ne = match (e.phi2_deg, e.v2_mps, self.telemetry.last_attitude()) {
+            (Some(phi2), Some(v2), Some(att)) => {
+                let w_a = crate::angle::unit(phi2.to_radians()) * v2;
+                self.rotate(&att, &w_a, &Vector3::zeros())
+            }
+            _ => None,
+        };
+        Some((
+            WindEstimate {
+                time_us: t,
+                method: InUse::Fit2,
+                wind_ne,
+                phi1_deg: e.phi1_deg,
+                phi2_deg: e.phi2_deg,
+                floor_mps: Self::fit_sigma(&e),
+                from_cov: true,
+            },
+            e,
+        ))
     }
 
     fn rotate(&mut self, att: &Attitude, r_a: &Vector2<f64>, v: &Vector3<f64>) -> Option<Vector2<f64>> {
@@ -267,6 +418,7 @@ impl Core {
             phi1_deg: Some(phi),
             phi2_deg: None,
             floor_mps: 0.3 + 0.1 * speed,
+            from_cov: false,
         })
     }
 
@@ -287,6 +439,7 @@ impl Core {
             phi1_deg: e.phi1_deg,
             phi2_deg: Some(phi2),
             floor_mps: 0.3 * v2,
+            from_cov: false,
         })
     }
 
@@ -308,6 +461,7 @@ impl Core {
             phi1_deg: e.phi1_deg,
             phi2_deg: Some(phi2),
             floor_mps: v2.max(1.0),
+            from_cov: false,
         })
     }
 
@@ -334,11 +488,13 @@ impl Core {
             / n as f64;
         let floor2 = self.recent.iter().map(|e| e.floor_mps * e.floor_mps).sum::<f64>() / n as f64;
         let spread = var.sqrt();
+        // The fits' own covariance, when every estimate in the window has one.
+        let from_cov = self.recent.iter().all(|e| e.from_cov);
         Some(WindOut {
             time_usec: self.recent.back().map(|e| e.time_us).unwrap_or(now_us),
             north: mean.x,
             east: mean.y,
-            var_horiz: spread,
+            var_horiz: if from_cov { floor2.sqrt() } else { spread },
             horiz_accuracy: (var + floor2).sqrt(),
             alt_amsl_m: self.telemetry.altitude(),
         })
@@ -454,5 +610,98 @@ mod tests {
             (Vector2::new(a.north, a.east) - Vector2::new(-3.0, 4.0)).norm() < 1.0,
             "{a:?}"
         );
+    }
+    /// A core fed by the simulator under `flows` with fresh telemetry.
+    fn run_flows(method: ServiceMethod, att: Attitude, v: Vector3<f64>, flows: &[Flow], seed: u64) -> Core {
+        let mut config = Config::default_config();
+        config.file.service.method = method;
+        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), seed);
+        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+        let mut core = Core::new(&config, cal);
+        sim.settle(flows);
+        for k in 0..300u64 {
+            let t = k * 10_000;
+            core.on_incoming(t, &Incoming::Attitude(att));
+            core.on_incoming(t, &Incoming::LocalVelocity(v));
+            let mut f = sim.step(flows);
+            f.time_us = t;
+            core.on_frame(&f);
+        }
+        core
+    }
+
+    fn flow_of(r: Vector2<f64>) -> Flow {
+        Flow {
+            heading_rad: r.y.atan2(r.x),
+            speed_mps: r.norm(),
+        }
+    }
+
+    #[test]
+    fn fit_rule_tells_one_air_mass_from_two_sources() {
+        // The simulator in the service's two modes (see service::source):
+        // `flight`, one relative airflow w - v; `two_sources`, flow 1 = -v
+        // and the wind crossing it.
+        let att = Attitude::deg(0.0, 0.0, 0.0);
+        let wind = Vector3::new(0.0, 7.5, 0.0);
+        let mut one_ok = 0;
+        let mut two_ok = 0;
+        let cases = [(5.5, 1u64), (6.5, 2), (4.5, 3)];
+        for (speed, seed) in cases {
+            let v = Vector3::new(speed, 0.0, 0.0);
+            let r = att.r_na(0.0);
+            let flight = [flow_of(crate::frames::relative_array(&r, &wind, &v))];
+            let mut core = run_flows(ServiceMethod::Fit, att, v, &flight, seed);
+            let (two, share) = core.rule();
+            if !two && core.in_use() == Some(InUse::Triangle) {
+                one_ok += 1;
+            }
+            eprintln!("flight {speed} m/s: two = {two}, share {share:.2}");
+            // One air mass: the triangle's wind.
+            let w = core.wind_out(2_990_000).unwrap();
+            assert!(
+                (Vector2::new(w.north, w.east) - Vector2::new(0.0, 7.5)).norm() < 1.5,
+                "{w:?}"
+            );
+            let sources = [
+                flow_of(crate::frames::flow1_array(&r, &v)),
+                flow_of(crate::frames::relative_array(&r, &wind, &Vector3::zeros())),
+            ];
+            let mut core = run_flows(ServiceMethod::Fit, att, v, &sources, seed);
+            let (two, share) = core.rule();
+            eprintln!("two sources {speed} m/s: two = {two}, share {share:.2}");
+            if two && core.in_use() == Some(InUse::Fit1) {
+                two_ok += 1;
+                // Two sources: flow 2 is the wind, toward +y (east) at 7.5 m/s,
+                // and the accuracy comes from the fit's covariance.
+                let w = core.wind_out(2_990_000).unwrap();
+                assert!(
+                    (Vector2::new(w.north, w.east) - Vector2::new(0.0, 7.5)).norm() < 2.0,
+                    "{w:?}"
+                );
+                assert!(w.var_horiz > 0.0 && w.var_horiz.is_finite() && w.horiz_accuracy >= w.var_horiz);
+            }
+        }
+        assert_eq!(one_ok, cases.len(), "one air mass taken for two sources");
+        assert_eq!(two_ok, cases.len(), "two sources taken for one air mass");
+    }
+
+    #[test]
+    fn fit2_is_blind_and_reports_its_covariance() {
+        let att = Attitude::deg(0.0, 0.0, 0.0);
+        let v = Vector3::new(6.0, 0.0, 0.0);
+        let r = att.r_na(0.0);
+        let sources = [
+            flow_of(crate::frames::flow1_array(&r, &v)),
+            flow_of(crate::frames::relative_array(
+                &r,
+                &Vector3::new(0.0, 8.0, 0.0),
+                &Vector3::zeros(),
+            )),
+        ];
+        let mut core = run_flows(ServiceMethod::Fit2, att, v, &sources, 5);
+        assert_eq!(core.in_use(), Some(InUse::Fit2));
+        let w = core.wind_out(2_990_000).unwrap();
+        assert!(w.var_horiz.is_finite() && w.var_horiz > 0.0, "{w:?}");
     }
 }

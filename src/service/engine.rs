@@ -218,6 +218,10 @@ impl Engine {
                             MavSeverity::MAV_SEVERITY_WARNING,
                             format!("flowshadow: {reason}, Method 2 (blind)"),
                         ),
+                        InUse::Fit2 => (
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            format!("flowshadow: {reason}, fit2 (blind)"),
+                        ),
                         m => (
                             MavSeverity::MAV_SEVERITY_INFO,
                             format!("flowshadow: {reason}, wind by {}", m.name()),

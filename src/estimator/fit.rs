@@ -1,0 +1,1075 @@
+//! `fit0`, `fit1`, `fit2`: nonlinear least squares on the physical
+//! [forward model](super::forward), with a covariance for every output.
+//!
+//! ## The fit
+//! 1. **Coarse global search** in velocity space (`w_n`, m/s, the readings
+//!    through the inverse response curve), where the model is
+//!    `w_n = sum_f v_f F_n(phi_f) u(phi_f)`: linear in the speeds at fixed
+//!    headings. Over a grid of headings (`grid_deg`, 5 deg; every pair of
+//!    them for two flows) the speeds are the linear least-squares solution
+//!    and the residual is exact. This avoids the local minima a shadowed
+//!    array has plenty of.
+//! 2. **Levenberg-Marquardt** in reading space (calibrated units, where the
+//!    sensor's compression is modelled exactly) from the best few distinct
+//!    grid points, on headings and speeds together, with the analytic
+//!    Jacobian of the tabulated model; speeds are kept >= 0.
+//!
+//! Variants:
+//! - `fit0`: one flow, `(phi1, v1)`.
+//! - `fit1`: flow 1 known (`phi1`, and `v1`, e.g. from telemetry), flow 2
+//!   fitted, `(phi2, v2)`. Without v1 it fits v1 too.
+//! - `fit2`: blind, `(phi1, phi2, v1, v2)`. **Labels**: flow 1 is the weaker
+//!   flow (`v1 <= v2`), as in the paper's tests where the drone's motion was
+//!   the weaker flow.
+//!
+//! ## One flow or two (`fit2`)
+//! `fit2` also fits one flow and keeps the two-flow model only when it
+//! explains clearly more than the extra parameters would by chance: the
+//! F statistic `F = ((RSS1 - RSS2) / 2) / (RSS2 / (m - 4))` (`m` = 2 x the
+//! whiskers used) must exceed `two_flow_f`. Otherwise the estimate is one
+//! flow (`phi1`, `v1`; `phi2`, `v2` empty), so a single flow is not split in
+//! two. The threshold was set on the simulator (see the README).
+//!
+//! ## Uncertainty
+//! The Gauss-Newton covariance `s^2 (J^T J)^-1` with `s^2 = RSS / (m - p)`
+//! from the fit's own residual, inflated by `cov_scale` and combined in
+//! quadrature with floors for what a residual cannot see (a whole flow's
+//! heading wobbling, gusts moving a whole flow's speed): `heading_floor_deg`
+//! and `speed_floor` (a fraction of the speed). All three were fitted on the
+//! simulator so that the 95 % interval covers the truth 95 % of the time
+//! (see the README; `cargo test coverage`). Known inputs (fit1's phi1, v1)
+//! have zero variance.
+
+use super::forward::ForwardModel;
+use super::{check, ArrayModel, Estimate, EstimateError, Estimator, Flow1, Method, Reading};
+use crate::angle::{unit, wrap_deg};
+use crate::geometry::WhiskerSet;
+use nalgebra::{Matrix4, Vector2, Vector4};
+use serde::{Deserialize, Serialize};
+use std::f64::consts::{PI, TAU};
+
+/// Settings of the fit estimators (`[fit]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FitOptions {
+    /// Coarse grid step, deg.
+    pub grid_deg: f64,
+    /// Inflation of the Gauss-Newton covariance (fitted on the simulator).
+    pub cov_scale: f64,
+    /// Heading floor, deg (1 sigma), added in quadrature.
+    pub heading_floor_deg: f64,
+    /// Speed floor, fraction of the speed (1 sigma), added in quadrature.
+    pub speed_floor: f64,
+    /// `fit2` reports two flows when the F statistic exceeds this.
+    pub two_flow_f: f64,
+    /// `fit2`: choose between one and two flows (else always two).
+    pub select: bool,
+    /// Noise floor of a reading, calibrated units (1 sigma per axis).
+    pub noise: f64,
+    /// Relative error of the model's local speed (1 sigma): a reading's
+    /// sigma is `sqrt(noise^2 + (speed_error * s * g'(s))^2)` at the model's
+    /// local speed `s`, so readings past the response's peak, where `g`
+    /// is steep and falling, weigh little.
+    pub speed_error: f64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            grid_deg: 5.0,
+            cov_scale: 1.3,
+            heading_floor_deg: 3.0,
+            speed_floor: 0.07,
+            two_flow_f: 5.0,
+            select: true,
+            noise: 0.03,
+            speed_error: 0.0,
+        }
+    }
+}
+
+impl FitOptions {
+    /// Check ranges (for configs).
+    pub fn validate(&self) -> Result<(), String> {
+        let ok = |v: f64, lo: f64, hi: f64| v.is_finite() && (lo..=hi).contains(&v);
+        for (name, v, lo, hi) in [
+            ("grid_deg", self.grid_deg, 0.5, 30.0),
+            ("cov_scale", self.cov_scale, 0.01, 100.0),
+            ("heading_floor_deg", self.heading_floor_deg, 0.0, 90.0),
+            ("speed_floor", self.speed_floor, 0.0, 1.0),
+            ("two_flow_f", self.two_flow_f, 0.0, 1e6),
+            ("noise", self.noise, 1e-6, 10.0),
+            ("speed_error", self.speed_error, 0.0, 10.0),
+        ] {
+            if !ok(v, lo, hi) {
+                return Err(format!("[fit] {name} must be in {lo}..={hi}, got {v}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The uncertainty of a fit estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Uncertainty {
+    /// Covariance of `(phi1 deg, phi2 deg, v1 m/s, v2 m/s)`, inflated and
+    /// floored as documented; rows of what the estimate does not give, or
+    /// was given, are zero.
+    pub cov: Matrix4<f64>,
+    /// Flows in the selected model (1 or 2).
+    pub flows: u8,
+    /// Residual sum of squares of the selected model, (m/s)^2.
+    pub rss: f64,
+    /// Observations minus parameters.
+    pub dof: u32,
+    /// `fit2`: the F statistic of two flows over one.
+    pub two_flow_f: Option<f64>,
+}
+
+impl Uncertainty {
+    /// 1-sigma of phi1, deg.
+    pub fn sigma_phi1_deg(&self) -> f64 {
+        self.cov[(0, 0)].max(0.0).sqrt()
+    }
+    /// 1-sigma of phi2, deg.
+    pub fn sigma_phi2_deg(&self) -> f64 {
+        self.cov[(1, 1)].max(0.0).sqrt()
+    }
+    /// 1-sigma of v1, m/s.
+    pub fn sigma_v1_mps(&self) -> f64 {
+        self.cov[(2, 2)].max(0.0).sqrt()
+    }
+    /// 1-sigma of v2, m/s.
+    pub fn sigma_v2_mps(&self) -> f64 {
+        self.cov[(3, 3)].max(0.0).sqrt()
+    }
+}
+
+/// Multiples of the velocity-space speeds tried in reading space by the
+/// coarse search: beyond the response's peak a reading understates its
+/// speed.
+const SCALES: [f64; 6] = [0.7, 1.0, 1.3, 1.7, 2.2, 2.8];
+
+/// Which fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FitKind {
+    /// One flow.
+    Zero,
+    /// Flow 1 known.
+    One,
+    /// Both blind.
+    Two,
+}
+
+/// A solved fit, in fit order (not yet labelled).
+#[derive(Debug, Clone, Copy)]
+struct Solution {
+    /// `[phi_a, v_a, phi_b, v_b]` of the free flows (b unused for one).
+    theta: Vector4<f64>,
+    /// Weighted residual sum of squares (chi^2).
+    rss: f64,
+    /// `J^T J` at the solution (unused rows identity).
+    jtj: Matrix4<f64>,
+    /// Negative log-likelihood (x2, less constants): `rss + sum ln sigma^2`.
+    nll: f64,
+}
+
+/// The fit estimators.
+#[derive(Debug, Clone)]
+pub struct Fit {
+    kind: FitKind,
+    model: ForwardModel,
+    options: FitOptions,
+    /// Observations (calibrated readings), `[bx, by]` per used whisker.
+    obs: Vec<f64>,
+    /// The same in velocity space (coarse search).
+    vobs: Vec<f64>,
+    /// Velocity of the known flows at each used whisker.
+    fixed: Vec<Vector2<f64>>,
+    /// Whisker index of each observation pair.
+    idx: Vec<usize>,
+    /// Grid columns: `cols[g * m + k]`.
+    cols: Vec<f64>,
+    /// `a_g . y` and `|a_g|^2`.
+    cy: Vec<f64>,
+    nn: Vec<f64>,
+    pred: Vec<f64>,
+    /// Weighted residuals.
+    res: Vec<f64>,
+    jac: Vec<[f64; 4]>,
+    /// Weight (1 / sigma) of each used whisker.
+    wt: Vec<f64>,
+    /// Sum of `ln sigma^2` over the observations.
+    ln_var: f64,
+}
+
+impl Fit {
+    /// A fit estimator for this array.
+    pub fn new(kind: FitKind, model: ArrayModel) -> Self {
+        let forward = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
+        Self::with_forward(kind, forward, model.fit)
+    }
+
+    /// A fit estimator on an existing forward model.
+    pub fn with_forward(kind: FitKind, model: ForwardModel, options: FitOptions) -> Self {
+        Self {
+            kind,
+            model,
+            options,
+            obs: vec![],
+            vobs: vec![],
+            fixed: vec![],
+            idx: vec![],
+            cols: vec![],
+            cy: vec![],
+            nn: vec![],
+            pred: vec![],
+            res: vec![],
+            jac: vec![],
+            wt: vec![],
+            ln_var: 0.0,
+        }
+    }
+
+    /// The forward model.
+    pub fn forward(&self) -> &ForwardModel {
+        &self.model
+    }
+
+    /// The options.
+    pub fn options(&self) -> &FitOptions {
+        &self.options
+    }
+
+    fn grid_len(&self) -> usize {
+        ((360.0 / self.options.grid_deg).round() as usize).max(8)
+    }
+
+    fn prepare(&mut self, readings: &[Reading]) {
+        self.obs.clear();
+        self.vobs.clear();
+        self.idx.clear();
+        self.fixed.clear();
+        for r in readings {
+            let w = self.model.velocity_of(&r.b);
+            self.obs.push(r.b.x);
+            self.obs.push(r.b.y);
+            self.vobs.push(w.x);
+            self.vobs.push(w.y);
+            self.idx.push(r.index);
+            self.fixed.push(Vector2::zeros());
+        }
+        let m = self.obs.len();
+        self.pred.resize(m, 0.0);
+        self.res.resize(m, 0.0);
+        self.jac.resize(m, [0.0; 4]);
+        let w = 1.0 / self.options.noise;
+        self.wt = vec![w; m / 2];
+        self.ln_var = 0.0;
+    }
+
+    /// Variance of a reading at local speed `s`.
+    fn var_at(&self, s: f64) -> f64 {
+        let o = &self.options;
+        let dg = self.model.curve(s).1;
+        o.noise * o.noise + (o.speed_error * s * dg).powi(2)
+    }
+
+    /// Local velocity of the model at used whisker `j`.
+    fn velocity(&self, j: usize, theta: &Vector4<f64>, free: usize) -> Vector2<f64> {
+        let i = self.idx[j];
+        let mut v = self.fixed[j];
+        for f in 0..free {
+            let (phi, sp) = (theta[2 * f], theta[2 * f + 1]);
+            v += unit(phi) * (sp * self.model.factor(i, phi).0);
+        }
+        v
+    }
+
+    /// Weights from the model's local speeds at `theta`.
+    fn set_weights(&mut self, theta: &Vector4<f64>, free: usize) {
+        self.ln_var = 0.0;
+        for j in 0..self.idx.len() {
+            let var = self.var_at(self.velocity(j, theta, free).norm());
+            self.wt[j] = 1.0 / var.sqrt();
+            self.ln_var += 2.0 * var.ln();
+        }
+    }
+
+    /// A known flow: part of the model, and subtracted from the velocity
+    /// space observations of the coarse search.
+    fn subtract(&mut self, phi: f64, v: f64) {
+        let u = unit(phi);
+        for (k, &i) in self.idx.iter().enumerate() {
+            let f = self.model.factor(i, phi).0 * v;
+            self.vobs[2 * k] -= f * u.x;
+            self.vobs[2 * k + 1] -= f * u.y;
+            self.fixed[k] += u * f;
+        }
+    }
+
+    fn grid_columns(&mut self) {
+        let g = self.grid_len();
+        let m = self.obs.len();
+        self.cols.resize(g * m, 0.0);
+        self.cy.resize(g, 0.0);
+        self.nn.resize(g, 0.0);
+        for k in 0..g {
+            let phi = k as f64 * TAU / g as f64;
+            let u = unit(phi);
+            let (mut cy, mut nn) = (0.0, 0.0);
+            for (j, &i) in self.idx.iter().enumerate() {
+                let f = self.model.factor(i, phi).0;
+                let (ax, ay) = (f * u.x, f * u.y);
+                self.cols[k * m + 2 * j] = ax;
+                self.cols[k * m + 2 * j + 1] = ay;
+                cy += ax * self.vobs[2 * j] + ay * self.vobs[2 * j + 1];
+                nn += ax * ax + ay * ay;
+            }
+            self.cy[k] = cy;
+            self.nn[k] = nn;
+        }
+    }
+
+    /// Residual sum of squares in reading space and (optionally) the
+    /// Jacobian of the model at `theta` with `free` free flows on top of
+    /// the known ones.
+    fn evaluate(&mut self, theta: &Vector4<f64>, free: usize, with_jac: bool) -> f64 {
+        let mut rss = 0.0;
+        for (j, &i) in self.idx.iter().enumerate() {
+            let mut vel = self.fixed[j];
+            // dV/dtheta, columns per parameter.
+            let mut dvx = [0.0; 4];
+            let mut dvy = [0.0; 4];
+            for f in 0..free {
+                let (phi, v) = (theta[2 * f], theta[2 * f + 1]);
+                let (fa, dfa) = self.model.factor(i, phi);
+                let (s, c) = phi.sin_cos();
+                vel += Vector2::new(c, s) * (fa * v);
+                if with_jac {
+                    dvx[2 * f] = v * (dfa * c - fa * s);
+                    dvy[2 * f] = v * (dfa * s + fa * c);
+                    dvx[2 * f + 1] = fa * c;
+                    dvy[2 * f + 1] = fa * s;
+                }
+            }
+            let sp = vel.norm();
+            let (g, dg) = self.model.curve(sp);
+            let (px, py) = if sp > 1e-12 {
+                (vel.x * g / sp, vel.y * g / sp)
+            } else {
+                (0.0, 0.0)
+            };
+            self.pred[2 * j] = px;
+            self.pred[2 * j + 1] = py;
+            let w = self.wt[j];
+            if with_jac {
+                // db/dV = (g/s) I + (g' - g/s) n n^T, n = V/|V|.
+                let (a, bb, n) = if sp > 1e-9 {
+                    (g / sp, dg - g / sp, vel / sp)
+                } else {
+                    (0.0, 0.0, Vector2::zeros())
+                };
+                let m = [
+                    [a + bb * n.x * n.x, bb * n.x * n.y],
+                    [bb * n.x * n.y, a + bb * n.y * n.y],
+                ];
+                let mut jx = [0.0; 4];
+                let mut jy = [0.0; 4];
+                for k in 0..2 * free {
+                    jx[k] = w * (m[0][0] * dvx[k] + m[0][1] * dvy[k]);
+                    jy[k] = w * (m[1][0] * dvx[k] + m[1][1] * dvy[k]);
+                }
+                self.jac[2 * j] = jx;
+                self.jac[2 * j + 1] = jy;
+            }
+            let (rx, ry) = (w * (self.obs[2 * j] - px), w * (self.obs[2 * j + 1] - py));
+            self.res[2 * j] = rx;
+            self.res[2 * j + 1] = ry;
+            rss += rx * rx + ry * ry;
+        }
+        rss
+    }
+
+    fn normal_equations(&self, free: usize) -> (Matrix4<f64>, Vector4<f64>) {
+        let p = 2 * free;
+        let mut jtj = Matrix4::identity();
+        let mut g = Vector4::zeros();
+        for a in 0..p {
+            for b in 0..p {
+                jtj[(a, b)] = 0.0;
+            }
+        }
+        for (k, row) in self.jac.iter().enumerate() {
+            let r = self.res[k];
+            for a in 0..p {
+                g[a] += row[a] * r;
+                for b in a..p {
+                    jtj[(a, b)] += row[a] * row[b];
+                }
+            }
+        }
+        for a in 0..p {
+            for b in 0..a {
+                jtj[(a, b)] = jtj[(b, a)];
+            }
+        }
+        (jtj, g)
+    }
+
+    /// Levenberg-Marquardt from `theta`.
+    fn refine(&mut self, theta: Vector4<f64>, free: usize) -> Solution {
+        self.set_weights(&theta, free);
+        let mut s = self.lm(theta, free);
+        if self.options.speed_error > 0.0 {
+            self.set_weights(&s.theta, free);
+            s = self.lm(s.theta, free);
+        }
+        Solution {
+            nll: s.rss + self.ln_var,
+            ..s
+        }
+    }
+
+    /// Levenberg-Marquardt at fixed weights.
+    fn lm(&mut self, mut theta: Vector4<f64>, free: usize) -> Solution {
+        let p = 2 * free;
+        let mut rss = self.evaluate(&theta, free, true);
+        let mut lambda = 1e-3;
+        for _ in 0..40 {
+            let (jtj, g) = self.normal_equations(free);
+            let mut accepted = false;
+            let mut small = false;
+            for _ in 0..12 {
+                let mut a = jtj;
+                for k in 0..p {
+                    a[(k, k)] += lambda * jtj[(k, k)].max(1e-9);
+                }
+                let Some(step) = a.cholesky().map(|c| c.solve(&g)) else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let mut t = theta + step;
+                for f in 0..free {
+                    t[2 * f + 1] = t[2 * f + 1].max(0.0);
+                }
+                let rn = self.evaluate(&t, free, false);
+                if rn <= rss {
+                    small = rss - rn <= 1e-12 * rss.max(1e-300) || step.norm() < 1e-10;
+                    theta = t;
+                    lambda = (lambda / 3.0).max(1e-10);
+                    accepted = true;
+                    break;
+                }
+                lambda *= 8.0;
+            }
+            // Refresh the Jacobian (and the prediction) at the new point.
+            rss = self.evaluate(&theta, free, true);
+            if !accepted || small {
+                break;
+            }
+        }
+        let (jtj, _) = self.normal_equations(free);
+        Solution {
+            theta,
+            rss,
+            jtj,
+            nll: rss + self.ln_var,
+        }
+    }
+
+    /// Reading-space negative log-likelihood (x2) of the known flows plus
+    /// `v_a` times grid column `a` plus `v_b` times column `b` (coarse
+    /// search).
+    fn coarse_rss(&self, a: usize, va: f64, b: Option<(usize, f64)>) -> f64 {
+        let m = self.obs.len();
+        let ca = &self.cols[a * m..(a + 1) * m];
+        let mut rss = 0.0;
+        for j in 0..m / 2 {
+            let mut v = self.fixed[j] + Vector2::new(ca[2 * j], ca[2 * j + 1]) * va;
+            if let Some((b, vb)) = b {
+                v += Vector2::new(self.cols[b * m + 2 * j], self.cols[b * m + 2 * j + 1]) * vb;
+            }
+            let s = v.norm();
+            let g = if s > 1e-12 { self.model.curve(s).0 / s } else { 0.0 };
+            let (rx, ry) = (self.obs[2 * j] - v.x * g, self.obs[2 * j + 1] - v.y * g);
+            let var = self.var_at(s);
+            rss += (rx * rx + ry * ry) / var + 2.0 * var.ln();
+        }
+        rss
+    }
+
+    /// One free flow: at every grid heading the velocity-space speed and
+    /// multiples of it ([`SCALES`], for readings beyond the response peak)
+    /// scored in reading space; then LM from the best 3 distinct headings.
+    fn solve_one(&mut self) -> Solution {
+        self.grid_columns();
+        let g = self.grid_len();
+        let mut scored: Vec<(f64, usize, f64)> = Vec::with_capacity(g);
+        for k in 0..g {
+            if !(self.nn[k] > 0.0 && self.cy[k] > 0.0) {
+                continue;
+            }
+            let v0 = self.cy[k] / self.nn[k];
+            let best = SCALES
+                .iter()
+                .map(|&sc| (self.coarse_rss(k, v0 * sc, None), v0 * sc))
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .expect("scales");
+            scored.push((best.0, k, best.1));
+        }
+        scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut starts: Vec<(usize, f64)> = vec![];
+        for &(_, k, v) in &scored {
+            let far = starts.iter().all(|&(s, _)| {
+                let d = s.abs_diff(k);
+                d.min(g - d) > 2
+            });
+            if far {
+                starts.push((k, v));
+            }
+            if starts.len() == 3 {
+                break;
+            }
+        }
+        if starts.is_empty() {
+            starts.push((0, 0.0));
+        }
+        let mut best: Option<Solution> = None;
+        for (k, v) in starts {
+            let theta = Vector4::new(k as f64 * TAU / g as f64, v, 0.0, 0.0);
+            let s = self.refine(theta, 1);
+            if best.is_none_or(|b| s.nll < b.nll) {
+                best = Some(s);
+            }
+        }
+        best.expect("at least one start")
+    }
+
+    /// Two free flows: grid over pairs, then LM from the best few.
+    fn solve_two(&mut self) -> Solution {
+        self.grid_columns();
+        let yy: f64 = self.vobs.iter().map(|v| v * v).sum();
+        let g = self.grid_len();
+        let m = self.obs.len();
+        const KEEP: usize = 6;
+        let mut top: [(f64, usize, usize, f64, f64); KEEP] = [(f64::INFINITY, 0, 0, 0.0, 0.0); KEEP];
+        for a in 0..g {
+            let (na, ca) = (self.nn[a], self.cy[a]);
+            let ca_col = &self.cols[a * m..(a + 1) * m];
+            for b in (a + 1)..g {
+                let cb_col = &self.cols[b * m..(b + 1) * m];
+                let mab: f64 = ca_col.iter().zip(cb_col).map(|(x, y)| x * y).sum();
+                let (nb, cb) = (self.nn[b], self.cy[b]);
+                let det = na * nb - mab * mab;
+                if !(det > 1e-9 * na * nb) {
+                    continue;
+                }
+                let va = (nb * ca - mab * cb) / det;
+                let vb = (na * cb - mab * ca) / det;
+                if va < 0.0 || vb < 0.0 {
+                    continue;
+                }
+                let r = yy - va * ca - vb * cb;
+                if r < top[KEEP - 1].0 {
+                    // Keep distinct candidates: replace a near neighbour if better.
+                    let near = |t: &(f64, usize, usize, f64, f64)| {
+                        let d = |x: usize, y: usize| {
+                            let d = x.abs_diff(y);
+                            d.min(g - d)
+                        };
+                        d(t.1, a) <= 2 && d(t.2, b) <= 2
+                    };
+                    let pos = top.iter().position(near);
+                    match pos {
+                        Some(p) if top[p].0 <= r => continue,
+                        Some(p) => top[p] = (r, a, b, va, vb),
+                        None => top[KEEP - 1] = (r, a, b, va, vb),
+                    }
+                    top.sort_by(|x, y| x.0.total_cmp(&y.0));
+                }
+            }
+        }
+        let step = TAU / g as f64;
+        let mut best: Option<Solution> = None;
+        for t in top.iter().filter(|t| t.0.is_finite()) {
+            // Speeds: the velocity-space ones, or multiples (beyond the peak).
+            let mut sp = (f64::INFINITY, t.3, t.4);
+            for &sa in &SCALES {
+                for &sb in &SCALES {
+                    let r = self.coarse_rss(t.1, t.3 * sa, Some((t.2, t.4 * sb)));
+                    if r < sp.0 {
+                        sp = (r, t.3 * sa, t.4 * sb);
+                    }
+                }
+            }
+            let theta = Vector4::new(t.1 as f64 * step, sp.1, t.2 as f64 * step, sp.2);
+            let s = self.refine(theta, 2);
+            if best.is_none_or(|b| s.nll < b.nll) {
+                best = Some(s);
+            }
+        }
+        match best {
+            Some(b) => b,
+            // No pair with both speeds positive: one flow and a zero one.
+            None => {
+                let s = self.solve_one();
+                let theta = Vector4::new(s.theta[0], s.theta[1], s.theta[0] + PI / 2.0, 0.0);
+                self.refine(theta, 2)
+            }
+        }
+    }
+
+    /// Covariance of the fitted parameters, `[phi_a, v_a, phi_b, v_b]`, in
+    /// rad and m/s, raw (not inflated): `s^2 (J^T J)^-1`.
+    fn raw_cov(&self, s: &Solution, free: usize) -> Matrix4<f64> {
+        let p = 2 * free;
+        let m = self.obs.len();
+        let s2 = if m > p { s.rss / (m - p) as f64 } else { 0.0 };
+        let mut out = Matrix4::zeros();
+        if let Some(inv) = s.jtj.try_inverse() {
+            for a in 0..p {
+                for b in 0..p {
+                    out[(a, b)] = inv[(a, b)] * s2;
+                }
+            }
+        } else {
+            for a in 0..p {
+                out[(a, a)] = f64::INFINITY;
+            }
+        }
+        out
+    }
+
+    /// Inflate and floor a covariance in output order `(phi1 deg, phi2
+    /// deg, v1, v2)`; `present` says which outputs were fitted.
+    fn finish_cov(&self, mut c: Matrix4<f64>, present: [bool; 4], speeds: [f64; 2]) -> Matrix4<f64> {
+        let o = &self.options;
+        c *= o.cov_scale * o.cov_scale;
+        for k in 0..4 {
+            if !present[k] {
+                for j in 0..4 {
+                    c[(k, j)] = 0.0;
+                    c[(j, k)] = 0.0;
+                }
+                continue;
+            }
+            c[(k, k)] += if k < 2 {
+                o.heading_floor_deg * o.heading_floor_deg
+            } else {
+                (o.speed_floor * speeds[k - 2]).powi(2)
+            };
+        }
+        c
+    }
+
+    fn used(&self) -> WhiskerSet {
+        let mut used = WhiskerSet::default();
+        self.idx.iter().for_each(|&i| used.insert(i));
+        used
+    }
+
+    fn one_flow_estimate(&self, method: Method, s: &Solution) -> Estimate {
+        let raw = self.raw_cov(s, 1);
+        // theta (phi, v) -> output (phi1 deg, v1).
+        let mut c = Matrix4::zeros();
+        let map = [(0usize, 0usize, 180.0 / PI), (1, 2, 1.0)];
+        for &(a, oa, ka) in &map {
+            for &(b, ob, kb) in &map {
+                c[(oa, ob)] = raw[(a, b)] * ka * kb;
+            }
+        }
+        let cov = self.finish_cov(c, [true, false, true, false], [s.theta[1], 0.0]);
+        let m = self.obs.len();
+        Estimate {
+            method,
+            phi1_deg: Some(wrap_deg(s.theta[0].to_degrees())),
+            phi2_deg: None,
+            v1_mps: Some(s.theta[1]),
+            v2_mps: None,
+            used: self.used(),
+            uncertainty: Some(Uncertainty {
+                cov,
+                flows: 1,
+                rss: s.rss,
+                dof: (m - 2) as u32,
+                two_flow_f: None,
+            }),
+        }
+    }
+
+    fn fit0(&mut self, readings: &[Reading]) -> Result<Estimate, EstimateError> {
+        self.prepare(readings);
+        if self.obs.iter().all(|v| *v == 0.0) {
+            return Err(EstimateError::NoSignal);
+        }
+        let s = self.solve_one();
+        Ok(self.one_flow_estimate(Method::Fit0, &s))
+    }
+
+    fn fit1(&mut self, readings: &[Reading], f1: Flow1) -> Result<Estimate, EstimateError> {
+        self.prepare(readings);
+        let m = self.obs.len();
+        let phi1 = f1.phi1_rad;
+        let (s, cov, v1) = match f1.v1_mps {
+            Some(v1) => {
+                self.subtract(phi1, v1);
+                let s = self.solve_one();
+                let raw = self.raw_cov(&s, 1);
+                let mut c = Matrix4::zeros();
+                let map = [(0usize, 1usize, 180.0 / PI), (1, 3, 1.0)];
+                for &(a, oa, ka) in &map {
+                    for &(b, ob, kb) in &map {
+                        c[(oa, ob)] = raw[(a, b)] * ka * kb;
+                    }
+                }
+                let cov = self.finish_cov(c, [false, true, false, true], [v1, s.theta[1]]);
+                (s, cov, v1)
+            }
+            None => {
+                // v1 unknown: fit (v1, phi2, v2) with phi1 held, as a
+                // two-flow fit whose phi1 step is pinned.
+                let sol = self.solve_pinned(phi1);
+                let raw = self.raw_cov(&sol, 2);
+                let mut c = Matrix4::zeros();
+                let map = [(1usize, 2usize, 1.0), (2, 1, 180.0 / PI), (3, 3, 1.0)];
+                for &(a, oa, ka) in &map {
+                    for &(b, ob, kb) in &map {
+                        c[(oa, ob)] = raw[(a, b)] * ka * kb;
+                    }
+                }
+                let cov = self.finish_cov(c, [false, true, true, true], [sol.theta[1], sol.theta[3]]);
+                let v1 = sol.theta[1];
+                let sol = Solution {
+                    theta: Vector4::new(sol.theta[2], sol.theta[3], 0.0, 0.0),
+                    ..sol
+                };
+                (sol, cov, v1)
+            }
+        };
+        Ok(Estimate {
+            method: Method::Fit1,
+            phi1_deg: Some(wrap_deg(phi1.to_degrees())),
+            phi2_deg: Some(wrap_deg(s.theta[0].to_degrees())),
+            v1_mps: Some(v1),
+            v2_mps: Some(s.theta[1]),
+            used: self.used(),
+            uncertainty: Some(Uncertainty {
+                cov,
+                flows: 2,
+                rss: s.rss,
+                dof: (m - if f1.v1_mps.is_some() { 2 } else { 3 }) as u32,
+                two_flow_f: None,
+            }),
+        })
+    }
+
+    /// fit1 without v1: flow 1's heading pinned, its speed and flow 2 free.
+    /// Returns the solution in two-flow order `[phi1, v1, phi2, v2]`.
+    fn solve_pinned(&mut self, phi1: f64) -> Solution {
+        // Flow 1's speed: near the velocity-space least-squares value, and
+        // a ladder of speeds; at each, flow 2 as in fit1 with v1 known; the
+        // best start goes to LM with v1 free.
+        let (orig, fixed0) = (self.vobs.clone(), self.fixed.clone());
+        let u = unit(phi1);
+        let (mut n1, mut c1) = (0.0, 0.0);
+        for (j, &i) in self.idx.iter().enumerate() {
+            let f = self.model.factor(i, phi1).0;
+            let (ax, ay) = (f * u.x, f * u.y);
+            n1 += ax * ax + ay * ay;
+            c1 += ax * orig[2 * j] + ay * orig[2 * j + 1];
+        }
+        let v1_ls = (c1 / n1.max(1e-300)).max(0.1);
+        let mut best: Option<(f64, f64, Solution)> = None;
+        let tries = [0.7, 1.0, 1.4].map(|sc| v1_ls * sc);
+        for v1 in tries.into_iter().chain([2.0, 4.0, 6.0, 8.0, 11.0]) {
+            self.vobs.clone_from(&orig);
+            self.fixed.clone_from(&fixed0);
+            self.subtract(phi1, v1);
+            let s = self.solve_one();
+            if best.as_ref().is_none_or(|b| s.nll < b.0) {
+                best = Some((s.nll, v1, s));
+            }
+        }
+        self.vobs = orig;
+        self.fixed = fixed0;
+        let (_, v1, s1) = best.expect("scales");
+        let theta = Vector4::new(phi1, v1, s1.theta[0], s1.theta[1]);
+        // LM with phi1 pinned: zero its Jacobian column each evaluation.
+        let mut theta = theta;
+        self.set_weights(&theta, 2);
+        let mut rss = self.evaluate(&theta, 2, true);
+        let mut lambda = 1e-3;
+        for _ in 0..40 {
+            self.jac.iter_mut().for_each(|r| r[0] = 0.0);
+            let (mut jtj, g) = self.normal_equations(2);
+            jtj[(0, 0)] = 1.0;
+            let mut accepted = false;
+            let mut small = false;
+            for _ in 0..12 {
+                let mut a = jtj;
+                for k in 1..4 {
+                    a[(k, k)] += lambda * jtj[(k, k)].max(1e-9);
+                }
+                let Some(step) = a.cholesky().map(|c| c.solve(&g)) else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let mut t = theta + step;
+                t[0] = phi1;
+                t[1] = t[1].max(0.0);
+                t[3] = t[3].max(0.0);
+                let rn = self.evaluate(&t, 2, false);
+                if rn <= rss {
+                    small = rss - rn <= 1e-12 * rss.max(1e-300) || step.norm() < 1e-10;
+                    theta = t;
+                    lambda = (lambda / 3.0).max(1e-10);
+                    accepted = true;
+                    break;
+                }
+                lambda *= 8.0;
+            }
+            rss = self.evaluate(&theta, 2, true);
+            if !accepted || small {
+                break;
+            }
+        }
+        self.jac.iter_mut().for_each(|r| r[0] = 0.0);
+        let (mut jtj, _) = self.normal_equations(2);
+        jtj[(0, 0)] = 1.0;
+        Solution {
+            theta,
+            rss,
+            jtj,
+            nll: rss + self.ln_var,
+        }
+    }
+
+    fn fit2(&mut self, readings: &[Reading]) -> Result<Estimate, EstimateError> {
+        if readings.len() < 3 {
+            return Err(EstimateError::TooFewWhiskers(readings.len()));
+        }
+        self.prepare(readings);
+        if self.obs.iter().all(|v| *v == 0.0) {
+            return Err(EstimateError::NoSignal);
+        }
+        let m = self.obs.len();
+        let one = self.solve_one();
+        let two = self.solve_two();
+        // Both residuals under the two-flow solution's weights.
+        self.set_weights(&two.theta, 2);
+        let rss1 = self.evaluate(&one.theta, 1, false);
+        let rss2 = self.evaluate(&two.theta, 2, false);
+        let f_stat = ((rss1 - rss2).max(0.0) / 2.0) / (rss2 / (m - 4) as f64).max(1e-300);
+        if self.options.select && !(f_stat > self.options.two_flow_f) {
+            let mut e = self.one_flow_estimate(Method::Fit2, &one);
+            if let Some(u) = e.uncertainty.as_mut() {
+                u.two_flow_f = Some(f_stat);
+            }
+            return Ok(e);
+        }
+        let raw = self.raw_cov(&two, 2);
+        // Labels: flow 1 is the weaker flow.
+        let swap = two.theta[1] > two.theta[3];
+        let (ia, ib) = if swap { (2, 0) } else { (0, 2) };
+        // theta index -> output index and scale.
+        let map = [
+            (ia, 0usize, 180.0 / PI),
+            (ib, 1, 180.0 / PI),
+            (ia + 1, 2, 1.0),
+            (ib + 1, 3, 1.0),
+        ];
+        let mut c = Matrix4::zeros();
+        for &(a, oa, ka) in &map {
+            for &(b, ob, kb) in &map {
+                c[(oa, ob)] = raw[(a, b)] * ka * kb;
+            }
+        }
+        let (v1, v2) = (two.theta[ia + 1], two.theta[ib + 1]);
+        let cov = self.finish_cov(c, [true; 4], [v1, v2]);
+        Ok(Estimate {
+            method: Method::Fit2,
+            phi1_deg: Some(wrap_deg(two.theta[ia].to_degrees())),
+            phi2_deg: Some(wrap_deg(two.theta[ib].to_degrees())),
+            v1_mps: Some(v1),
+            v2_mps: Some(v2),
+            used: self.used(),
+            uncertainty: Some(Uncertainty {
+                cov,
+                flows: 2,
+                rss: two.rss,
+                dof: (m - 4) as u32,
+                two_flow_f: Some(f_stat),
+            }),
+        })
+    }
+}
+
+impl Estimator for Fit {
+    fn method(&self) -> Method {
+        match self.kind {
+            FitKind::Zero => Method::Fit0,
+            FitKind::One => Method::Fit1,
+            FitKind::Two => Method::Fit2,
+        }
+    }
+
+    fn estimate(&mut self, readings: &[Reading], flow1: Option<Flow1>) -> Result<Estimate, EstimateError> {
+        check(readings)?;
+        match self.kind {
+            FitKind::Zero => self.fit0(readings),
+            FitKind::One => {
+                let f1 = flow1.ok_or(EstimateError::NeedsPhi1)?;
+                self.fit1(readings, f1)
+            }
+            FitKind::Two => self.fit2(readings),
+        }
+    }
+}
+
+/// Fisher information of the forward model's readings (calibrated units)
+/// for the flows `(heading_rad, speed)`, parameters ordered
+/// `[phi_1, v_1, phi_2, v_2, ...]` over the flows whose `free` flag is set,
+/// under a noise covariance `noise` (2N x 2N, whisker-major `[bx, by]`):
+/// `J^T noise^-1 J`. `None` when `noise` is singular.
+pub fn fisher(
+    model: &ForwardModel,
+    flows: &[(f64, f64)],
+    free: &[bool],
+    noise: &nalgebra::DMatrix<f64>,
+) -> Option<nalgebra::DMatrix<f64>> {
+    let n = model.geometry().len();
+    let p = 2 * free.iter().filter(|f| **f).count();
+    let mut j = nalgebra::DMatrix::zeros(2 * n, p);
+    for i in 0..n {
+        let vel: Vector2<f64> = flows
+            .iter()
+            .map(|&(phi, v)| unit(phi) * (v * model.factor(i, phi).0))
+            .sum();
+        let sp = vel.norm();
+        let (g, dg) = model.curve(sp);
+        let (a, b, nv) = if sp > 1e-9 {
+            (g / sp, dg - g / sp, vel / sp)
+        } else {
+            (0.0, 0.0, Vector2::zeros())
+        };
+        let m = nalgebra::Matrix2::new(
+            a + b * nv.x * nv.x,
+            b * nv.x * nv.y,
+            b * nv.x * nv.y,
+            a + b * nv.y * nv.y,
+        );
+        let mut col = 0;
+        for (f, &(phi, v)) in flows.iter().enumerate() {
+            if !free[f] {
+                continue;
+            }
+            let (s, c) = phi.sin_cos();
+            let (fa, dfa) = model.factor(i, phi);
+            let dphi = m * Vector2::new(v * (dfa * c - fa * s), v * (dfa * s + fa * c));
+            let dv = m * Vector2::new(fa * c, fa * s);
+            j[(2 * i, col)] = dphi.x;
+            j[(2 * i + 1, col)] = dphi.y;
+            j[(2 * i, col + 1)] = dv.x;
+            j[(2 * i + 1, col + 1)] = dv.y;
+            col += 2;
+        }
+    }
+    let inv = noise.clone().try_inverse()?;
+    Some(j.transpose() * inv * j)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::angle::diff_deg;
+    use crate::estimator::testutil::default_model;
+
+    fn readings(model: &ForwardModel, flows: &[(f64, f64)]) -> Vec<Reading> {
+        let f: Vec<(f64, f64)> = flows.iter().map(|&(d, v)| (d.to_radians(), v)).collect();
+        model
+            .response(&f)
+            .into_iter()
+            .enumerate()
+            .map(|(index, b)| Reading { index, b })
+            .collect()
+    }
+
+    #[test]
+    fn golden_exact_recovery_on_the_forward_model() {
+        let am = default_model();
+        let mut f0 = Fit::new(FitKind::Zero, am.clone());
+        let mut f1 = Fit::new(FitKind::One, am.clone());
+        let mut f2 = Fit::new(FitKind::Two, am.clone());
+        let fm = f0.forward().clone();
+        for phi in (0..360).step_by(20) {
+            let phi = phi as f64 + 3.0;
+            let rs = readings(&fm, &[(phi, 6.5)]);
+            let e = f0.estimate(&rs, None).unwrap();
+            assert!(diff_deg(e.phi1_deg.unwrap(), phi).abs() < 1e-4, "{phi} {e:?}");
+            assert!((e.v1_mps.unwrap() - 6.5).abs() < 1e-5);
+            // fit2 does not split one flow in two.
+            let e = f2.estimate(&rs, None).unwrap();
+            assert_eq!(e.uncertainty.unwrap().flows, 1, "{phi} {e:?}");
+            assert!(e.phi2_deg.is_none());
+            for alpha in [45.0, -45.0, 90.0, -90.0, 135.0, -135.0] {
+                let phi2 = phi + alpha;
+                let rs = readings(&fm, &[(phi, 5.2), (phi2, 8.3)]);
+                let f = Flow1 {
+                    phi1_rad: phi.to_radians(),
+                    v1_mps: Some(5.2),
+                };
+                let e = f1.estimate(&rs, Some(f)).unwrap();
+                assert!(
+                    diff_deg(e.phi2_deg.unwrap(), phi2).abs() < 1e-4,
+                    "{phi} {alpha} {e:?}"
+                );
+                assert!((e.v2_mps.unwrap() - 8.3).abs() < 1e-4, "{e:?}");
+                // Without v1, and blind: speeds whose sum stays below the
+                // response's peak (11 m/s here); beyond it these searches
+                // can miss.
+                let rs = readings(&fm, &[(phi, 4.0), (phi2, 6.0)]);
+                let e = f1.estimate(&rs, Some(Flow1 { v1_mps: None, ..f })).unwrap();
+                assert!(
+                    diff_deg(e.phi2_deg.unwrap(), phi2).abs() < 1e-3,
+                    "no v1 {phi} {alpha} {e:?}"
+                );
+                assert!((e.v1_mps.unwrap() - 4.0).abs() < 1e-3, "{e:?}");
+                let e = f2.estimate(&rs, None).unwrap();
+                assert_eq!(e.uncertainty.unwrap().flows, 2, "{phi} {alpha} {e:?}");
+                assert!(
+                    diff_deg(e.phi1_deg.unwrap(), phi).abs() < 1e-3,
+                    "{phi} {alpha} {e:?}"
+                );
+                assert!(
+                    diff_deg(e.phi2_deg.unwrap(), phi2).abs() < 1e-3,
+                    "{phi} {alpha} {e:?}"
+                );
+                assert!((e.v1_mps.unwrap() - 4.0).abs() < 1e-3 && (e.v2_mps.unwrap() - 6.0).abs() < 1e-3);
+            }
+        }
+    }
+
+    #[test]
+    fn errors() {
+        let am = default_model();
+        let mut f1 = Fit::new(FitKind::One, am.clone());
+        let rs: Vec<Reading> = (0..4)
+            .map(|index| Reading {
+                index,
+                b: Vector2::new(1.0, 0.0),
+            })
+            .collect();
+        assert_eq!(f1.estimate(&rs, None), Err(EstimateError::NeedsPhi1));
+        let mut f2 = Fit::new(FitKind::Two, am);
+        assert_eq!(f2.estimate(&rs[..2], None), Err(EstimateError::TooFewWhiskers(2)));
+        let zero: Vec<Reading> = rs
+            .iter()
+            .map(|r| Reading {
+                b: Vector2::zeros(),
+                ..*r
+            })
+            .collect();
+        assert_eq!(f2.estimate(&zero, None), Err(EstimateError::NoSignal));
+    }
+}
