@@ -6,7 +6,7 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use flowshadow::calibration::Calibration;
 use flowshadow::config::Config;
-use flowshadow::estimator::{self, Flow1, Method, Reading};
+use flowshadow::estimator::{self, Flow1, ForwardModel, Method, Reading};
 use flowshadow::geometry::Geometry;
 use flowshadow::pipeline::Pipeline;
 use flowshadow::recording::{ArrayReader, ArrayWriter, EstimateWriter, Phi1Track};
@@ -22,6 +22,14 @@ fn one_estimate(c: &mut Criterion) {
         .shadow
         .array_response(&model.geometry, &[(0.0, a(6.5)), (90f64.to_radians(), a(8.3))]);
     let readings: Vec<Reading> = resp
+        .into_iter()
+        .enumerate()
+        .map(|(index, b)| Reading { index, b })
+        .collect();
+    // The fits on what the physical forward model says the array reads.
+    let forward = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
+    let fit_readings: Vec<Reading> = forward
+        .response(&[(0.0, 6.5), (90f64.to_radians(), 8.3)])
         .into_iter()
         .enumerate()
         .map(|(index, b)| Reading { index, b })
@@ -43,11 +51,17 @@ fn one_estimate(c: &mut Criterion) {
             }),
         ),
         ("method2", Method::Method2, None),
+        ("fit0", Method::Fit0, None),
+        ("fit1", Method::Fit1, flow1),
+        ("fit2", Method::Fit2, None),
     ] {
         let mut est = estimator::build(method, model.clone(), config.file.estimator.options());
-        g.bench_function(name, |b| {
-            b.iter(|| black_box(est.estimate(black_box(&readings), f1)))
-        });
+        let rs = if name.starts_with("fit") {
+            &fit_readings
+        } else {
+            &readings
+        };
+        g.bench_function(name, |b| b.iter(|| black_box(est.estimate(black_box(rs), f1))));
     }
     g.finish();
 }

@@ -40,6 +40,9 @@ use crate::signal::MovingAverage;
 use crate::sim::{ArraySim, Flow, SimParams};
 use serde::Serialize;
 
+/// A plotted Table I estimate: (series, truth, estimate), deg.
+pub type PlotPoint = (&'static str, f64, f64);
+
 /// A whisker's position (mm) and mean calibrated vector.
 pub type WhiskerVector = ((f64, f64), (f64, f64));
 
@@ -726,7 +729,7 @@ fn table1(
     opts: &EvalOptions,
     rng: &mut Rng,
     wake: ModelParams,
-) -> (Vec<Table1Row>, Vec<(&'static str, f64, f64)>, Coverage, Cost) {
+) -> (Vec<Table1Row>, Vec<PlotPoint>, Coverage, Cost) {
     let config = &opts.config;
     let (mut sim, cal) = calibrated(config.geometry.clone(), opts.sim, rng);
     let window = config.file.signal.window;

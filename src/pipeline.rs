@@ -31,6 +31,9 @@ impl Frame {
 }
 
 /// What one frame gave.
+// An estimate with its covariance is a few hundred bytes, returned by value
+// once a frame: boxing it would cost an allocation per frame for nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Step {
     /// The filter window is not full yet.

@@ -166,3 +166,93 @@ fn eval_command_prints_seed_time_and_json() {
     let o = bin().args(["eval", "--trials", "0"]).output().unwrap();
     assert!(!o.status.success());
 }
+
+#[test]
+fn eval_fits_beat_the_papers_methods_where_the_readme_says() {
+    let r = eval::run(&EvalOptions {
+        trials: 3,
+        seed: 11,
+        ..Default::default()
+    });
+    // The wake and the compression were fitted to this run's bench data.
+    assert!((0.5..1.0).contains(&r.wake.fitted.deficit), "{:?}", r.wake);
+    assert!((0.01..0.03).contains(&r.wake.fitted.compression), "{:?}", r.wake);
+    for row in r.table1.iter().filter(|row| row.alpha_deg >= 90.0) {
+        let f = &row.fit;
+        // fit1 (phi1 and v1 known) against Method 1 on the same trials.
+        assert!(f.fit1_phi2 < 0.45 * row.m1_phi2, "{row:?}");
+        if row.alpha_deg == 90.0 {
+            assert!(f.fit1_phi2 < row.m1_phi2 / 3.0, "{row:?}");
+        }
+        // The Cramer-Rao bound is computed (with 3 trials it is an
+        // underestimate: the gusts and wobble are sampled 3 times per cell;
+        // the README's comparison is at 20 trials).
+        assert!(f.crb1_phi2.is_finite() && f.crb1_phi2 > 0.5, "{row:?}");
+        assert!(f.fit1_v2 < 0.9, "{row:?}");
+    }
+    // fit1's 95 % interval covers the truth about 95 % of the time.
+    let c = &r.coverage;
+    assert!((0.88..=1.0).contains(&c.fit1_phi2), "{c:?}");
+    assert!((0.85..=1.0).contains(&c.fit1_v2), "{c:?}");
+    let text = eval::text(&r);
+    for s in [
+        "6. Table I, the fits",
+        "fit/CRB",
+        "8. Coverage",
+        "cost per estimate",
+    ] {
+        assert!(text.contains(s), "{s}");
+    }
+}
+
+#[test]
+fn estimate_runs_the_fits_on_a_simulated_recording() {
+    let d = tempfile::tempdir().unwrap();
+    let scen = d.path().join("two.toml");
+    std::fs::write(
+        &scen,
+        "[[segment]]\nphi1_deg = 0\nv1_mps = 5.2\nphi2_deg = 90\nv2_mps = 7.3\nseconds = 2\n",
+    )
+    .unwrap();
+    simulate(scen.to_str().unwrap(), 3, d.path());
+    let p = |f: &str| d.path().join(f).to_str().unwrap().to_string();
+    let run = |method: &str, phi1: bool| {
+        let mut c = bin();
+        c.args([
+            "estimate",
+            "--array",
+            &p("array.csv"),
+            "--calibration",
+            &p("calibration.toml"),
+            "--config",
+            &p("config.toml"),
+            "--method",
+            method,
+        ]);
+        if phi1 {
+            c.args(["--phi1", &p("phi1.csv")]);
+        }
+        c.output().unwrap()
+    };
+    let o = run("fit1", false);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--method fit1 needs --phi1"));
+    let o = run("fit1", true);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8(o.stdout).unwrap();
+    let rows: Vec<Vec<String>> = out
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    assert!(rows.len() > 150);
+    // After the settling time (0.5 s), phi2 within 10 deg of 90 for most rows.
+    let late: Vec<f64> = rows[60..].iter().map(|r| r[3].parse::<f64>().unwrap()).collect();
+    let good = late.iter().filter(|p| (**p - 90.0).abs() < 10.0).count();
+    assert!(good * 10 >= late.len() * 8, "{good} of {}", late.len());
+    assert!(rows.iter().all(|r| r[1] == "fit1"));
+    for m in ["fit0", "fit2"] {
+        let o = run(m, false);
+        assert!(o.status.success(), "{m}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+}

@@ -1072,4 +1072,91 @@ mod tests {
             .collect();
         assert_eq!(f2.estimate(&zero, None), Err(EstimateError::NoSignal));
     }
+    /// Noisy simulator cells through the calibrated pipeline: fit1 near the
+    /// truth, and its 95 % interval covering it about 95 % of the time.
+    #[test]
+    fn noisy_simulator_cells_and_coverage() {
+        use crate::calibration::Calibration;
+        use crate::config::Config;
+        use crate::pipeline::{Frame, Front, Pipeline};
+        use crate::sim::{ArraySim, Flow, SimParams};
+        let config = Config::default_config();
+        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 21);
+        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+        let mut fit1 = Fit::new(FitKind::One, Pipeline::model(&config, &cal));
+        let (mut n, mut hit, mut se) = (0usize, 0usize, 0.0);
+        let mut frame = Frame::new(4);
+        for (phi1, alpha, v1, v2) in [
+            (0.0, 90.0, 5.2, 7.3),
+            (15.0, -135.0, 6.5, 8.3),
+            (0.0, 135.0, 5.2, 8.3),
+        ] {
+            let phi2: f64 = phi1 + alpha;
+            let flows = [Flow::deg(phi1, v1), Flow::deg(phi2, v2)];
+            let hint = Some(Flow1 {
+                phi1_rad: f64::to_radians(phi1),
+                v1_mps: Some(v1),
+            });
+            for _ in 0..6 {
+                sim.settle(&flows);
+                let mut front = Front::new(cal.clone(), 5);
+                for _ in 0..40 {
+                    sim.step_into(&flows, &mut frame);
+                    let Some(rs) = front.push(&frame) else { continue };
+                    let e = fit1.estimate(rs, hint).unwrap();
+                    let err = diff_deg(e.phi2_deg.unwrap(), phi2);
+                    n += 1;
+                    se += err * err;
+                    if err.abs() < 1.96 * e.uncertainty.unwrap().sigma_phi2_deg() {
+                        hit += 1;
+                    }
+                }
+            }
+        }
+        let rmse = (se / n as f64).sqrt();
+        let cover = hit as f64 / n as f64;
+        eprintln!("fit1 on noisy cells: phi2 RMSE {rmse:.2} deg, coverage {cover:.3} over {n}");
+        assert!(rmse < 6.0, "{rmse}");
+        assert!((0.88..=1.0).contains(&cover), "{cover}");
+    }
+
+    /// The model selection on noisy single flows: mostly one flow.
+    #[test]
+    fn selection_keeps_single_flows_whole() {
+        use crate::calibration::Calibration;
+        use crate::config::Config;
+        use crate::pipeline::{Frame, Front, Pipeline};
+        use crate::sim::{ArraySim, Flow, SimParams};
+        let config = Config::default_config();
+        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 22);
+        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+        let mut fit2 = Fit::new(FitKind::Two, Pipeline::model(&config, &cal));
+        let (mut ones, mut twos) = ((0usize, 0usize), (0usize, 0usize));
+        let mut frame = Frame::new(4);
+        for k in 0..12 {
+            let phi = 30.0 * k as f64;
+            for flows in [
+                vec![Flow::deg(phi, 6.0)],
+                vec![Flow::deg(phi, 5.2), Flow::deg(phi + 100.0, 7.3)],
+            ] {
+                sim.settle(&flows);
+                let mut front = Front::new(cal.clone(), 5);
+                for step in 0..30 {
+                    sim.step_into(&flows, &mut frame);
+                    let Some(rs) = front.push(&frame) else { continue };
+                    if step % 5 != 0 {
+                        continue;
+                    }
+                    let two = fit2.estimate(rs, None).unwrap().uncertainty.unwrap().flows == 2;
+                    let c = if flows.len() == 1 { &mut ones } else { &mut twos };
+                    c.0 += two as usize;
+                    c.1 += 1;
+                }
+            }
+        }
+        let (split, seen) = (ones.0 as f64 / ones.1 as f64, twos.0 as f64 / twos.1 as f64);
+        eprintln!("one flow called two: {split:.2}; two flows called two: {seen:.2}");
+        assert!(split < 0.3, "{split}");
+        assert!(seen > 0.7, "{seen}");
+    }
 }
