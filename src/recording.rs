@@ -655,6 +655,7 @@ mod tests {
             v1_mps: None,
             v2_mps: None,
             used: Default::default(),
+            uncertainty: None,
         };
         w.write(1, &e, &g).unwrap();
         let text = String::from_utf8(w.out).unwrap();
