@@ -8,6 +8,7 @@
 //! - `spacing.svg`: the ratio at full occlusion against spacing.
 
 use crate::eval::EvalReport;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -23,24 +24,55 @@ pub struct PlotError {
 
 type Res = Result<(), Box<dyn std::error::Error>>;
 type Figure = fn(&EvalReport, &Path) -> Res;
+type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A captioned chart with labelled axes.
+fn chart<'a, 'b>(
+    root: &'a DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
+    caption: &str,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+    x_desc: &str,
+    y_desc: &str,
+) -> Result<Chart<'a, 'b>, Box<dyn std::error::Error>> {
+    let mut c = ChartBuilder::on(root)
+        .caption(caption, (FONT, 22))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(55)
+        .build_cartesian_2d(x, y)?;
+    c.configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style((FONT, 15))
+        .draw()?;
+    Ok(c)
+}
+
+/// The legend box.
+fn legend<'a, 'b: 'a>(c: &mut Chart<'a, 'b>, position: SeriesLabelPosition) -> Res {
+    c.configure_series_labels()
+        .position(position)
+        .label_font((FONT, 15))
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
 
 const FONT: &str = "sans-serif";
 
 fn headings(r: &EvalReport, path: &Path) -> Res {
     let root = SVGBackend::new(path, (900, 700)).into_drawing_area();
     root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption("Estimated against true heading (deg)", (FONT, 22))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(55)
-        .build_cartesian_2d(-180f64..180f64, -180f64..180f64)?;
-    chart
-        .configure_mesh()
-        .x_desc("true heading (deg)")
-        .y_desc("estimated heading (deg)")
-        .label_style((FONT, 15))
-        .draw()?;
+    let mut chart = chart(
+        &root,
+        "Estimated against true heading (deg)",
+        -180f64..180f64,
+        -180f64..180f64,
+        "true heading (deg)",
+        "estimated heading (deg)",
+    )?;
     chart.draw_series(LineSeries::new(
         vec![(-180.0, -180.0), (180.0, 180.0)],
         BLACK.stroke_width(1),
@@ -76,13 +108,7 @@ fn headings(r: &EvalReport, path: &Path) -> Res {
         )?
         .label("single sensor, trial means")
         .legend(|(x, y)| Cross::new((x, y), 4, BLACK.stroke_width(2)));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 15))
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .draw()?;
+    legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     root.present()?;
     Ok(())
 }
@@ -142,18 +168,14 @@ fn array_vectors(r: &EvalReport, path: &Path) -> Res {
 fn occlusion(r: &EvalReport, path: &Path) -> Res {
     let root = SVGBackend::new(path, (900, 650)).into_drawing_area();
     root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption("Response ratio |B_down| / |B_up| against occlusion", (FONT, 22))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(55)
-        .build_cartesian_2d(0f64..1f64, 0f64..1.2f64)?;
-    chart
-        .configure_mesh()
-        .x_desc("occlusion (paper's Eqn., fraction)")
-        .y_desc("response ratio")
-        .label_style((FONT, 15))
-        .draw()?;
+    let mut chart = chart(
+        &root,
+        "Response ratio |B_down| / |B_up| against occlusion",
+        0f64..1f64,
+        0f64..1.2f64,
+        "occlusion (paper's Eqn., fraction)",
+        "response ratio",
+    )?;
     chart
         .draw_series(LineSeries::new(
             vec![(0.0, 1.0), (1.0, 0.2)],
@@ -179,13 +201,7 @@ fn occlusion(r: &EvalReport, path: &Path) -> Res {
             color.stroke_width(1),
         ))?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FONT, 15))
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .draw()?;
+    legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     root.present()?;
     Ok(())
 }
@@ -193,18 +209,14 @@ fn occlusion(r: &EvalReport, path: &Path) -> Res {
 fn spacing(r: &EvalReport, path: &Path) -> Res {
     let root = SVGBackend::new(path, (800, 550)).into_drawing_area();
     root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption("Response ratio at 100 % occlusion against spacing", (FONT, 22))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(55)
-        .build_cartesian_2d(28f64..52f64, 0f64..0.8f64)?;
-    chart
-        .configure_mesh()
-        .x_desc("spacing s (mm)")
-        .y_desc("response ratio")
-        .label_style((FONT, 15))
-        .draw()?;
+    let mut chart = chart(
+        &root,
+        "Response ratio at 100 % occlusion against spacing",
+        28f64..52f64,
+        0f64..0.8f64,
+        "spacing s (mm)",
+        "response ratio",
+    )?;
     let pts: Vec<(f64, f64)> = r.spacing.iter().map(|p| (p.spacing_mm, p.ratio)).collect();
     chart.draw_series(LineSeries::new(pts.clone(), BLUE.stroke_width(2)))?;
     chart.draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 5, BLUE.filled())))?;
@@ -267,18 +279,14 @@ pub fn replay_figures(
         let draw = || -> Res {
             let root = SVGBackend::new(&path, (1000, 500)).into_drawing_area();
             root.fill(&WHITE)?;
-            let mut chart = ChartBuilder::on(&root)
-                .caption(label, (FONT, 22))
-                .margin(15)
-                .x_label_area_size(45)
-                .y_label_area_size(55)
-                .build_cartesian_2d(0f64..t_max, range.0..range.1)?;
-            chart
-                .configure_mesh()
-                .x_desc("time since the log's first record (s)")
-                .y_desc(label)
-                .label_style((FONT, 15))
-                .draw()?;
+            let mut chart = chart(
+                &root,
+                label,
+                0f64..t_max,
+                range.0..range.1,
+                "time since the log's first record (s)",
+                label,
+            )?;
             if let Some(t) = truth {
                 let v = get(&t);
                 chart
@@ -301,13 +309,7 @@ pub fn replay_figures(
                 )?
                 .label("flowshadow WIND_COV")
                 .legend(|(x, y)| Circle::new((x, y), 4, BLUE.filled()));
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .label_font((FONT, 15))
-                .background_style(WHITE.mix(0.9))
-                .border_style(BLACK)
-                .draw()?;
+            legend(&mut chart, SeriesLabelPosition::UpperRight)?;
             root.present()?;
             Ok(())
         };
