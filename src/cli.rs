@@ -1102,7 +1102,7 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     }
     if let Some(p) = &a.out {
         let log = open(&a.tlog)?;
-        let frames = report.ours.iter().map(|e| (e.time_us, e.frame[..e.len].to_vec()));
+        let frames = report.ours.iter().map(|e| (e.time_us, e.frame.clone()));
         let m =
             crate::tlog::insert_frames(log, frames, create(p)?).map_err(crate::replay::ReplayError::from)?;
         println!(

@@ -153,7 +153,7 @@ impl Flight {
 }
 
 /// One of our estimates, as the autopilot received it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Estimate {
     /// Log time, us (Unix).
     pub time_us: u64,
@@ -163,10 +163,8 @@ pub struct Estimate {
     pub wind_ne: Vector2<f64>,
     /// `horiz_accuracy`.
     pub accuracy: f64,
-    /// The WIND_COV frame.
-    pub frame: [u8; 64],
-    /// Its length.
-    pub len: usize,
+    /// The WIND_COV frame, as sent.
+    pub frame: Vec<u8>,
 }
 
 /// Errors of a stream of estimates against the truth.
@@ -353,20 +351,13 @@ async fn play<T: Transport>(link: &T, frames: Vec<(u64, Raw)>, t0: u64, clock: C
     let mut collect = |raw: Raw, ours: &mut Vec<Estimate>| {
         if let Ok(m) = <Msg as mavlink::Message>::parse(raw.version(), raw.message_id(), raw.payload()) {
             match m {
-                Msg::WIND_COV(w) if w.wind_x.is_finite() => {
-                    let b = raw_bytes(&raw);
-                    let mut frame = [0u8; 64];
-                    let len = b.len().min(64);
-                    frame[..len].copy_from_slice(&b[..len]);
-                    ours.push(Estimate {
-                        time_us: t0 + clock.now_us(),
-                        method,
-                        wind_ne: Vector2::new(w.wind_x as f64, w.wind_y as f64),
-                        accuracy: w.horiz_accuracy as f64,
-                        frame,
-                        len,
-                    })
-                }
+                Msg::WIND_COV(w) if w.wind_x.is_finite() => ours.push(Estimate {
+                    time_us: t0 + clock.now_us(),
+                    method,
+                    wind_ne: Vector2::new(w.wind_x as f64, w.wind_y as f64),
+                    accuracy: w.horiz_accuracy as f64,
+                    frame: raw_bytes(&raw).to_vec(),
+                }),
                 Msg::NAMED_VALUE_FLOAT(n) if n.name.to_str().unwrap_or("").starts_with("FS_METHOD") => {
                     method = n.value
                 }

@@ -166,60 +166,60 @@ pub fn spawn_source(
     shutdown: &CancellationToken,
     tasks: &mut Vec<tokio::task::JoinHandle<()>>,
 ) -> Result<Option<Calibration>, ServiceError> {
-    let calibration = match config.file.source.kind {
+    match config.file.source.kind {
         SourceKind::Sim => {
             let (src, cal) = source::SimSource::new(config, clock, state_rx)?;
-            let sd = shutdown.clone();
-            tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, sd)));
-            Some(cal)
+            tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, shutdown.clone())));
+            return Ok(Some(cal));
         }
-        kind => {
-            match kind {
-                SourceKind::Replay => {
-                    let p = config.file.source.path.clone().ok_or_else(|| {
-                        ServiceError::Config(
-                            "[source] path (the recording) is needed with kind = \"replay\"".into(),
-                        )
-                    })?;
-                    let src = source::ReplaySource::new(&p, config, clock);
-                    tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, shutdown.clone())));
-                }
-                SourceKind::I2c => spawn_i2c(config, clock, frames_tx, ev_tx, shutdown, tasks)?,
-                SourceKind::Serial => {
-                    let s = &config.file.sensor.serial;
-                    let port = crate::sensor::serial::open(&s.port, s.baud)
-                        .map_err(|e| ServiceError::Config(format!("[sensor.serial] {}: {e}", s.port)))?;
-                    let (tx, mut rx) = mpsc::channel(64);
-                    let clk = crate::sensor::MonotonicClock::new(clock.origin());
-                    let reader = crate::sensor::serial::SerialReader::new(config.geometry.clone(), clk)
-                        .with_events(tx);
-                    let sd = shutdown.clone();
-                    tasks.push(tokio::spawn(async move {
-                        tokio::select! {
-                            _ = sd.cancelled() => {}
-                            end = reader.run(port, frames_tx) => tracing::warn!("serial source ended: {end:?}"),
-                        }
-                    }));
-                    tasks.push(tokio::spawn(async move {
-                        while let Some(e) = rx.recv().await {
-                            if let crate::sensor::serial::SerialEvent::Status(st) = &e {
-                                let who = st
-                                    .id
-                                    .map(|i| format!("whisker {i}"))
-                                    .unwrap_or_else(|| "array".into());
-                                let _ = ev_tx.send(format!("flowshadow: {who}: {}", st.text)).await;
-                            } else {
-                                tracing::debug!("serial: {e:?}");
-                            }
-                        }
-                    }));
-                }
-                SourceKind::Sim => unreachable!(),
+        SourceKind::Replay => {
+            let p = config.file.source.path.clone().ok_or_else(|| {
+                ServiceError::Config("[source] path (the recording) is needed with kind = \"replay\"".into())
+            })?;
+            let src = source::ReplaySource::new(&p, config, clock);
+            tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, shutdown.clone())));
+        }
+        SourceKind::I2c => spawn_i2c(config, clock, frames_tx, ev_tx, shutdown, tasks)?,
+        SourceKind::Serial => spawn_serial(config, clock, frames_tx, ev_tx, shutdown, tasks)?,
+    }
+    Ok(None)
+}
+
+fn spawn_serial(
+    config: &Config,
+    clock: Clock,
+    frames: mpsc::Sender<crate::pipeline::Frame>,
+    events: mpsc::Sender<String>,
+    shutdown: &CancellationToken,
+    tasks: &mut Vec<tokio::task::JoinHandle<()>>,
+) -> Result<(), ServiceError> {
+    let s = &config.file.sensor.serial;
+    let port = crate::sensor::serial::open(&s.port, s.baud)
+        .map_err(|e| ServiceError::Config(format!("[sensor.serial] {}: {e}", s.port)))?;
+    let (tx, mut rx) = mpsc::channel(64);
+    let clk = crate::sensor::MonotonicClock::new(clock.origin());
+    let reader = crate::sensor::serial::SerialReader::new(config.geometry.clone(), clk).with_events(tx);
+    let sd = shutdown.clone();
+    tasks.push(tokio::spawn(async move {
+        tokio::select! {
+            _ = sd.cancelled() => {}
+            end = reader.run(port, frames) => tracing::warn!("serial source ended: {end:?}"),
+        }
+    }));
+    tasks.push(tokio::spawn(async move {
+        while let Some(e) = rx.recv().await {
+            if let crate::sensor::serial::SerialEvent::Status(st) = &e {
+                let who = st
+                    .id
+                    .map(|i| format!("whisker {i}"))
+                    .unwrap_or_else(|| "array".into());
+                let _ = events.send(format!("flowshadow: {who}: {}", st.text)).await;
+            } else {
+                tracing::debug!("serial: {e:?}");
             }
-            None
         }
-    };
-    Ok(calibration)
+    }));
+    Ok(())
 }
 
 async fn forward_state<T: Clone + Send + Sync + 'static>(
