@@ -9,7 +9,7 @@
 //!    streaming telemetry at 50 Hz; CPU from `/proc/PID/stat` (utime+stime)
 //!    over the run, peak RSS from `/proc/PID/status` (VmHWM).
 
-use crate::config::Config;
+use crate::config::{Config, SimMode};
 use crate::service::{self, CancellationToken, Clock};
 use crate::vehicle::{self, VehicleConfig};
 use std::time::Duration;
@@ -29,6 +29,10 @@ pub struct BenchReport {
     pub peak_rss_mb: Option<f64>,
     /// Seconds measured.
     pub seconds: f64,
+    /// The sim source's mode: `flight` or `two_sources`.
+    pub mode: &'static str,
+    /// The method the service had in use at the end of the latency part.
+    pub method: Option<&'static str>,
 }
 
 fn pct(v: &mut [u64], p: f64) -> u64 {
@@ -54,14 +58,34 @@ fn proc_hwm_kb(pid: u32) -> Option<u64> {
 }
 
 /// Run the benchmark for `seconds` each part.
-pub async fn run(seconds: f64, exe: Option<std::path::PathBuf>) -> std::io::Result<BenchReport> {
+/// `mode` is the sim source's: one air mass (`flight`, the triangle under
+/// `auto`) or two sources (`two_sources`, fit1 every frame).
+pub async fn run(
+    seconds: f64,
+    exe: Option<std::path::PathBuf>,
+    mode: SimMode,
+) -> std::io::Result<BenchReport> {
+    let mode_name = match mode {
+        SimMode::Flight => "flight",
+        SimMode::TwoSources => "two_sources",
+    };
     let shutdown = CancellationToken::new();
-    let vcfg = VehicleConfig::default();
+    let mut vcfg = VehicleConfig::default();
+    if mode == SimMode::TwoSources {
+        // Flying the whole time, 6 m/s north across the wind toward the east:
+        // two sources from the start, fit1 every frame.
+        vcfg.legs = vec![vehicle::Leg {
+            course_deg: 0.0,
+            speed_mps: 6.0,
+            seconds: 3600.0,
+        }];
+    }
     let v = vehicle::spawn("127.0.0.1:0", vcfg.clone(), shutdown.clone()).await?;
     let mut config = Config::default_config();
     config.file.link.connect = format!("udpout:{}", v.addr);
     config.file.link.stream_hz = 50.0;
     config.file.sim.wind_ned = vcfg.wind_ned;
+    config.file.sim.mode = mode;
     let running = service::spawn(&config, Clock::start(), shutdown.clone(), None)
         .map_err(|e| std::io::Error::other(e.to_string()))?;
     let snap = running.snapshot.clone();
@@ -70,6 +94,7 @@ pub async fn run(seconds: f64, exe: Option<std::path::PathBuf>) -> std::io::Resu
     // The first second holds the start-up.
     let skip = lat.len().min(5);
     lat.drain(..skip);
+    let method = snap.borrow().in_use.map(|m| m.name());
     shutdown.cancel();
     running.join().await;
     drop(v);
@@ -83,7 +108,7 @@ pub async fn run(seconds: f64, exe: Option<std::path::PathBuf>) -> std::io::Resu
         let cfg = dir.join("bench.toml");
         std::fs::write(
             &cfg,
-            format!("[link]\nconnect = \"udpout:{}\"\nstream_hz = 50.0\n[source]\nkind = \"sim\"\nrate_hz = 100.0\n[sim]\nwind_ned = [0.0, 5.0]\n", v.addr),
+            format!("[link]\nconnect = \"udpout:{}\"\nstream_hz = 50.0\n[source]\nkind = \"sim\"\nrate_hz = 100.0\n[sim]\nwind_ned = [0.0, 5.0]\nmode = \"{mode_name}\"\n", v.addr),
         )?;
         let mut child = tokio::process::Command::new(exe)
             .args(["run", "--config"])
@@ -118,5 +143,7 @@ pub async fn run(seconds: f64, exe: Option<std::path::PathBuf>) -> std::io::Resu
         cpu_percent: cpu,
         peak_rss_mb: rss,
         seconds,
+        mode: mode_name,
+        method,
     })
 }

@@ -9,6 +9,7 @@ use crate::estimator::Method;
 use crate::offline::{self, OfflineError};
 use crate::pipeline::Pipeline;
 use crate::recording::{ArrayReader, EstimateWriter, Phi1Track, RecordingError, Skipped};
+use crate::service::core::InUse;
 use clap::{Args, Parser, Subcommand};
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Write};
@@ -130,6 +131,10 @@ pub struct BenchArgs {
     /// Seconds per measurement.
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
+    /// The simulated air: `flight` (one air mass) or `two_sources` (the
+    /// drone's motion and a crossing wind, fit1 every frame).
+    #[arg(long, default_value = "flight", value_parser = ["flight", "two_sources"])]
+    pub mode: String,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
@@ -685,7 +690,7 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
                 Some(e) => format!("{:4.1} m/s from {:3.0} (+-{:.1})", e.norm(), crate::frames::from_deg(&e), acc),
                 None => "      (none yet)       ".into(),
             };
-            let m = match method as i32 { 1 => "triangle", 2 => "method1", 3 => "method2", 4 => "fit1", 5 => "fit2", _ => "-" };
+            let m = InUse::from_code(method).map_or("-", |m| m.name());
             println!(
                 "{s:4}  {:3.1} m/s to {:3.0}   {:4.1} m/s from {:3.0}   {est}   {m}",
                 t.v_ned.norm(), course, w.norm(), crate::frames::from_deg(&w)
@@ -713,8 +718,12 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
         return Err(CliError::Usage("--seconds must be at least 1".into()));
     }
     let exe = std::env::current_exe().ok();
+    let mode = match a.mode.as_str() {
+        "two_sources" => crate::config::SimMode::TwoSources,
+        _ => crate::config::SimMode::Flight,
+    };
     let r = runtime()?
-        .block_on(crate::bench::run(a.seconds, exe))
+        .block_on(crate::bench::run(a.seconds, exe, mode))
         .map_err(|source| CliError::Io {
             path: "bench".into(),
             source,
@@ -727,7 +736,12 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
         v.map(|x| format!("{x:.2} {unit}"))
             .unwrap_or_else(|| "n/a".into())
     };
-    println!("flowshadow bench ({} s per part)", a.seconds);
+    println!(
+        "flowshadow bench ({} s per part, sim mode {}, method in use {})",
+        a.seconds,
+        r.mode,
+        r.method.unwrap_or("none")
+    );
     println!(
         "  latency, array frame to WIND_COV: p50 {} us, p99 {} us over {} WIND_COVs (target < 1000 us)",
         r.latency_p50_us, r.latency_p99_us, r.samples
@@ -1079,12 +1093,7 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         )
         .map_err(io)?;
         for e in &report.ours {
-            let m = match e.method as i32 {
-                1 => "triangle",
-                2 => "method1",
-                3 => "method2",
-                _ => "",
-            };
+            let m = InUse::from_code(e.method).map_or("", |m| m.name());
             writeln!(
                 w,
                 "{},{m},{:.3},{:.3},{:.3},{:.1},{:.3}",

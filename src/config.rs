@@ -193,7 +193,10 @@ impl EstimatorConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum ServiceMethod {
-    /// The wind triangle while telemetry is fresh, else Method 2 (blind).
+    /// The rule: while the blind fit finds one flow, one air mass and the
+    /// wind triangle; while it finds two, two sources and `fit1`. With
+    /// stale telemetry: `fit2` for two sources, Method 2 for one air mass.
+    /// See [`crate::service::core`].
     #[default]
     Auto,
     /// The wind triangle only (no estimate while telemetry is stale).
@@ -206,9 +209,7 @@ pub enum ServiceMethod {
     Fit1,
     /// The model fit, blind, always.
     Fit2,
-    /// The rule: one flow (the one-flow fit explains the array) means one
-    /// air mass and the wind triangle; two flows mean two sources and
-    /// `fit1` (`fit2` while stale). See [`crate::service::core`].
+    /// The same as `auto` (the name it had before `auto` took the rule).
     Fit,
 }
 
@@ -276,6 +277,9 @@ pub struct ServiceConfig {
     pub mount_yaw_deg: f64,
     /// Window of the output smoothing and of `var_horiz`, s.
     pub output_window_s: f64,
+    /// How often the rule (`auto`) runs the blind fit while telemetry is
+    /// fresh, Hz (at most once a frame).
+    pub rule_hz: f64,
     /// Calibration file (not needed with the sim source, which calibrates
     /// its own simulated whiskers).
     pub calibration: Option<String>,
@@ -292,6 +296,7 @@ impl Default for ServiceConfig {
             stale_s: 0.5,
             mount_yaw_deg: 0.0,
             output_window_s: 1.0,
+            rule_hz: 20.0,
             calibration: None,
         }
     }
@@ -493,6 +498,7 @@ impl Config {
             ("[service] external_wind_hz", sv.external_wind_hz, 0.01, 1.0),
             ("[service] stale_s", sv.stale_s, 0.01, 60.0),
             ("[service] output_window_s", sv.output_window_s, 0.05, 60.0),
+            ("[service] rule_hz", sv.rule_hz, 0.5, 2000.0),
             ("[service] mount_yaw_deg", sv.mount_yaw_deg, -360.0, 360.0),
             ("[link] stream_hz", file.link.stream_hz, 1.0, 200.0),
             ("[link] reconnect_max_s", file.link.reconnect_max_s, 0.1, 600.0),

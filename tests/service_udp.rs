@@ -455,3 +455,55 @@ async fn reconnects_with_backoff_when_a_tcp_link_drops() {
     shutdown.cancel();
     running.join().await;
 }
+
+/// `auto` in the sim source's `two_sources` mode: the drone's motion and a
+/// crossing wind are two distinct flows; the rule moves from the triangle
+/// to fit1 and flow 2 is the wind.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auto_takes_two_sources_for_two_sources() {
+    let shutdown = CancellationToken::new();
+    let wind = [0.0, 7.0];
+    let mut vehicle = vehicle::spawn(
+        "127.0.0.1:0",
+        VehicleConfig {
+            legs: vec![Leg {
+                course_deg: 0.0,
+                speed_mps: 5.5,
+                seconds: 30.0,
+            }],
+            wind_ned: wind,
+            ..Default::default()
+        },
+        shutdown.clone(),
+    )
+    .await
+    .unwrap();
+    let mut config = Config::default_config();
+    config.file.link.connect = format!("udpout:{}", vehicle.addr);
+    config.file.sim.wind_ned = wind;
+    config.file.sim.mode = flowshadow::config::SimMode::TwoSources;
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let snap = running.snapshot.clone();
+    let t0 = tokio::time::Instant::now();
+    let mut covs = vec![];
+    for _ in 0..60 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        drain(&mut vehicle, t0, &mut covs);
+    }
+    let now = snap.borrow().clone();
+    shutdown.cancel();
+    running.join().await;
+    assert_eq!(now.in_use, Some(InUse::Fit1), "{:?}", now.statustexts);
+    let texts = now.statustexts.join(" | ");
+    assert!(texts.contains("two sources, wind by fit1"), "{texts}");
+    let truth = Vector2::new(wind[0], wind[1]);
+    let late: Vec<f64> = covs
+        .iter()
+        .filter(|c| c.0 >= 4.0)
+        .map(|c| (c.1 - truth).norm())
+        .collect();
+    assert!(late.len() >= 5, "{} WIND_COV after 4 s", late.len());
+    let err = median(late);
+    eprintln!("two sources under auto: median wind error {err:.2} m/s");
+    assert!(err < 1.5, "median wind error {err} m/s");
+}
