@@ -241,6 +241,29 @@ impl Fit {
         &self.options
     }
 
+    /// One flow (`fit0`) from a guess: Levenberg-Marquardt from `phi_rad`,
+    /// `v_mps` only, without the global search. For tracking a flow that
+    /// moves little from one frame to the next; the caller should run the
+    /// full search ([`Estimator::estimate`] as `fit0`) now and then, as the
+    /// service does at `[service] rule_hz`.
+    pub fn fit0_near(
+        &mut self,
+        readings: &[Reading],
+        phi_rad: f64,
+        v_mps: f64,
+    ) -> Result<Estimate, EstimateError> {
+        check(readings)?;
+        if !(phi_rad.is_finite() && v_mps.is_finite()) {
+            return Err(EstimateError::NonFinite);
+        }
+        self.prepare(readings);
+        if self.obs.iter().all(|v| *v == 0.0) {
+            return Err(EstimateError::NoSignal);
+        }
+        let s = self.refine(Vector4::new(phi_rad, v_mps.max(0.0), 0.0, 0.0), 1);
+        Ok(self.one_flow_estimate(Method::Fit0, &s))
+    }
+
     fn grid_len(&self) -> usize {
         ((360.0 / self.options.grid_deg).round() as usize).max(8)
     }
@@ -993,6 +1016,34 @@ mod tests {
             .enumerate()
             .map(|(index, b)| Reading { index, b })
             .collect()
+    }
+
+    #[test]
+    fn fit0_near_tracks_from_a_guess() {
+        let am = default_model();
+        let mut f0 = Fit::new(FitKind::Zero, am);
+        let fm = f0.forward().clone();
+        for phi in (0..360).step_by(30) {
+            let phi = phi as f64 + 7.0;
+            for v in [3.0, 6.5, 10.0] {
+                let rs = readings(&fm, &[(phi, v)]);
+                // 15 deg and 20 % off, as between two frames of a turning
+                // vehicle and more.
+                let e = f0.fit0_near(&rs, (phi + 15.0).to_radians(), v * 0.8).unwrap();
+                assert_eq!(e.method, Method::Fit0);
+                assert!(diff_deg(e.phi1_deg.unwrap(), phi).abs() < 1e-4, "{phi} {v} {e:?}");
+                assert!((e.v1_mps.unwrap() - v).abs() < 1e-4, "{phi} {v} {e:?}");
+                let full = f0.estimate(&rs, None).unwrap();
+                let (a, b) = (e.uncertainty.unwrap(), full.uncertainty.unwrap());
+                assert!((a.rss - b.rss).abs() <= 1e-9 * b.rss.max(1e-12), "{a:?} {b:?}");
+            }
+        }
+        let rs = readings(&fm, &[(10.0, 5.0)]);
+        assert_eq!(
+            f0.fit0_near(&rs, f64::NAN, 5.0).unwrap_err(),
+            EstimateError::NonFinite
+        );
+        assert!(f0.fit0_near(&rs[..1], 0.0, 5.0).is_err());
     }
 
     #[test]

@@ -183,8 +183,12 @@ pub struct Core {
     m2: Method2,
     fit1: Fit,
     fit2: Fit,
-    /// The one-flow fit, for the rule.
+    /// The one-flow fit, for the rule and the triangle.
     fit0: Fit,
+    /// The last one-flow estimate (heading rad, speed) and when the full
+    /// search last ran, for tracking between full searches.
+    track0: Option<(f64, f64)>,
+    last_full0: Option<u64>,
     /// The rule's smoothed statistic, and its state.
     rule_stat: f64,
     rule_two: bool,
@@ -216,6 +220,8 @@ impl Core {
             fit2: Fit::with_forward(FitKind::Two, forward.clone(), model.fit),
             fit0: Fit::with_forward(FitKind::Zero, forward, model.fit),
             rule_stat: 0.0,
+            track0: None,
+            last_full0: None,
             rule_two: false,
             last_t: None,
             rule_us: (1e6 / s.rule_hz) as u64,
@@ -316,7 +322,7 @@ impl Core {
                 let hint = Self::hint(&s.attitude, &s.v_ned, self.mount_yaw);
                 let due = self.rule_due(t);
                 let one = if due || !self.rule_two {
-                    self.fit0.estimate(&readings, None).ok()
+                    self.one_flow(t, &readings)
                 } else {
                     None
                 };
@@ -489,8 +495,34 @@ impl Core {
     }
 
     fn triangle(&mut self, t: u64, rs: &[Reading], att: &Attitude, v: &Vector3<f64>) -> Option<WindEstimate> {
-        let e = self.fit0.estimate(rs, None).ok()?;
+        let e = self.one_flow(t, rs)?;
         self.triangle_of(t, &e, att, v)
+    }
+
+    /// The one-flow fit, tracked: the full search at `[service] rule_hz`
+    /// (or when nothing is tracked), in between Levenberg-Marquardt from
+    /// the last estimate.
+    fn one_flow(&mut self, t: u64, rs: &[Reading]) -> Option<Estimate> {
+        let full_due = self
+            .last_full0
+            .is_none_or(|p| t.saturating_sub(p) + 500 >= self.rule_us);
+        let e = match self.track0 {
+            Some((phi, v)) if !full_due => self.fit0.fit0_near(rs, phi, v),
+            _ => {
+                self.last_full0 = Some(t);
+                self.fit0.estimate(rs, None)
+            }
+        };
+        match e {
+            Ok(e) => {
+                self.track0 = e.phi1_deg.zip(e.v1_mps).map(|(p, v)| (p.to_radians(), v));
+                Some(e)
+            }
+            Err(_) => {
+                self.track0 = None;
+                None
+            }
+        }
     }
 
     /// The triangle from a one-flow estimate of the relative airflow.
