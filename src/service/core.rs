@@ -43,7 +43,7 @@
 //! with a per-method floor, each measured on the simulator by `eval` or the
 //! service tests: triangle `0.3 m/s + 10 %` of the relative airspeed (set
 //! for the `single` estimator, whose heading RMSE is 5 deg; kept for
-//! `fit0`, whose triangle errors the rule's test measures at 0.01-0.89 m/s);
+//! `fit0`, whose triangle errors the rule's test measures at 0.01-0.85 m/s);
 //! Method 1 `30 %` of the wind speed (its phi2 RMSE of 10-17 deg);
 //! Method 2 the wind speed itself, at least 1 m/s (its headings are off by
 //! 40-90 deg RMS). For `fit1` and `fit2` the per-estimate 1-sigma comes from
