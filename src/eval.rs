@@ -166,6 +166,14 @@ pub struct FitRow {
     pub fit2_v2: f64,
     /// Share of fit2 estimates that selected two flows.
     pub fit2_two: f64,
+    /// Opt-in, temporal: fit2 with `[fit] average = FIT2_AVERAGE`, phi1 RMSE.
+    pub fit2a_phi1: f64,
+    /// The same, phi2 RMSE.
+    pub fit2a_phi2: f64,
+    /// The same, v2 RMSE.
+    pub fit2a_v2: f64,
+    /// The same, share of two-flow estimates.
+    pub fit2a_two: f64,
     /// Cramer-Rao bound of phi2 with phi1, v1 known (fit1's setting), deg.
     pub crb1_phi2: f64,
     /// Cramer-Rao bound of v2 in fit1's setting, m/s.
@@ -482,6 +490,8 @@ struct Engines {
     m2: Method2,
     fit1: Fit,
     fit2: Fit,
+    /// Opt-in temporal fit2 (`[fit] average`), Table I only.
+    fit2_avg: Option<Fit>,
     forward: ForwardModel,
     fits: bool,
 }
@@ -497,6 +507,7 @@ impl Engines {
             m2: Method2::new(model.clone(), opts),
             fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
             fit2: Fit::with_forward(FitKind::Two, forward.clone(), model.fit),
+            fit2_avg: None,
             forward,
             fits: true,
         }
@@ -516,6 +527,9 @@ struct Acc {
     f2_v1: Vec<f64>,
     f2_v2: Vec<f64>,
     f2_two: usize,
+    /// Opt-in fit2 with `[fit] average`: phi1, phi2, v2 errors, two-flow count.
+    f2a: [Vec<f64>; 3],
+    f2a_two: usize,
     /// Per cell: CRB variances of fit1 phi2 (deg^2), fit1 v2, fit2 phi1, fit2 phi2.
     crb: Vec<[f64; 4]>,
     /// Coverage hits and counts: fit1 phi2, v2, fit2 phi1, phi2, v1, v2.
@@ -589,6 +603,9 @@ fn run_cell(
     let mut obs: Vec<Vec<f64>> = vec![];
     for _ in 0..trials.max(1) {
         sim.settle(&flows);
+        if let Some(f) = eng.fit2_avg.as_mut() {
+            f.reset();
+        }
         let mut front = Front::new(cal.clone(), window);
         for k in 0..(window - 1 + SAMPLES) {
             sim.step_into(&flows, &mut frame);
@@ -631,6 +648,14 @@ fn run_cell(
                     p.push(("fit2 phi1", cell.phi1, p1));
                     p.push(("fit2 phi2", cell.phi2, p2));
                 }
+            }
+            if let Some(Ok(e)) = eng.fit2_avg.as_mut().map(|f| f.estimate(&rs, None)) {
+                let mut a = Acc::default();
+                score_fit2(&mut a, &e, cell);
+                acc.f2a[0].extend(a.f2_phi1);
+                acc.f2a[1].extend(a.f2_phi2);
+                acc.f2a[2].extend(a.f2_v2);
+                acc.f2a_two += a.f2_two;
             }
         }
     }
@@ -746,6 +771,9 @@ fn table1(
     let window = config.file.signal.window;
     let mut eng = Engines::new(config, &cal, wake);
     eng.fits = opts.fits;
+    let mut avg = eng.fit2.options().to_owned();
+    avg.average = FIT2_AVERAGE;
+    eng.fit2_avg = Some(Fit::with_forward(FitKind::Two, eng.forward.clone(), avg));
     let mut groups: Vec<((f64, f64), Acc)> = vec![];
     let mut points = vec![];
     let mut cost = CostAcc::default();
@@ -812,6 +840,10 @@ fn table1(
                     fit2_v1: rms(&e.f2_v1),
                     fit2_v2: rms(&e.f2_v2),
                     fit2_two: e.f2_two as f64 / e.f2_phi1.len().max(1) as f64,
+                    fit2a_phi1: rms(&e.f2a[0]),
+                    fit2a_phi2: rms(&e.f2a[1]),
+                    fit2a_v2: rms(&e.f2a[2]),
+                    fit2a_two: e.f2a_two as f64 / e.f2a[0].len().max(1) as f64,
                     crb1_phi2: crb(0),
                     crb1_v2: crb(1),
                     crb2_phi1: crb(2),
@@ -831,6 +863,9 @@ fn table1(
 
 /// The |alpha| values of the geometry comparison, deg.
 pub const GEOMETRY_ALPHAS: [f64; 8] = [10.0, 15.0, 20.0, 30.0, 45.0, 60.0, 90.0, 135.0];
+
+/// `[fit] average` of the opt-in temporal fit2 row of Table I (frames).
+pub const FIT2_AVERAGE: usize = 25;
 
 /// "Resolvable": fit2's RMSE of both headings under this, deg.
 pub const RESOLVED_DEG: f64 = 10.0;
@@ -1070,7 +1105,23 @@ fn fit_text(r: &EvalReport) -> String {
             100.0 * f.fit2_two,
         );
     }
-    s += "   (ratio = fit / paper's method; fit/CRB = fit RMSE / CRB; two-flow = share of fit2 estimates that chose two flows)\n\n";
+    s += "   (ratio = fit / paper's method; fit/CRB = fit RMSE / CRB; two-flow = share of fit2 estimates that chose two flows)\n";
+    s += &format!(
+        "   opt-in, temporal, NOT comparable with the rows above: fit2 with [fit] average = {FIT2_AVERAGE} (the mean of its last {FIT2_AVERAGE}\n   window-5 inputs, the flows static within each trial, restarted at each trial)\n   alpha  v1/v2 | fit2avg phi1  fit2avg phi2  fit2avg v2 | two-flow\n"
+    );
+    for row in &r.table1 {
+        let f = &row.fit;
+        s += &format!(
+            "   {:5.0}  {:5.1} | {:12.1} {:13.1} {:11.2} | {:5.1} %\n",
+            row.alpha_deg,
+            row.ratio,
+            f.fit2a_phi1,
+            f.fit2a_phi2,
+            f.fit2a_v2,
+            100.0 * f.fit2a_two
+        );
+    }
+    s += "\n";
     s += "7. Speeds, RMSE m/s (true v1 5.2 or 6.5, v2 7.3 or 8.3)\n";
     s += "   alpha  v1/v2 | fit1 v2   CRB | fit2 v1 fit2 v2\n";
     for row in &r.table1 {

@@ -30,6 +30,18 @@
 //! flow (`phi1`, `v1`; `phi2`, `v2` empty), so a single flow is not split in
 //! two. The threshold was set on the simulator (see the README).
 //!
+//! ## Where fit2's error comes from (the 2x2, window 5)
+//! On noisy simulator frames at alpha >= 90 deg the global search almost
+//! never misses (`fit2_errors_are_ambiguity_not_search_failures`: its
+//! two-flow solution costs more than LM started at the truth in < 1 % of
+//! frames). The large errors are wrong minima that fit the readings
+//! *better* than the truth's own basin: with 8 readings and 4 unknowns the
+//! split into two flows rests on the shadowing pattern alone, and a few
+//! percent of per-whisker error (wake turbulence, each whisker's angular
+//! drag bias) moves the best split far. No search or weighting fixes that;
+//! averaging over more frames (`average`, opt-in) helps only partly, since
+//! part of the error is a per-whisker bias that does not average out.
+//!
 //! ## Uncertainty
 //! The Gauss-Newton covariance `s^2 (J^T J)^-1` with `s^2 = RSS / (m - p)`
 //! from the fit's own residual, inflated by `cov_scale` and combined in
@@ -46,6 +58,7 @@ use crate::angle::{unit, wrap_deg};
 use crate::geometry::WhiskerSet;
 use nalgebra::{Matrix4, Vector2, Vector4};
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 use std::f64::consts::{PI, TAU};
 
 /// Settings of the fit estimators (`[fit]`).
@@ -71,6 +84,12 @@ pub struct FitOptions {
     /// local speed `s`, so readings past the response's peak, where `g`
     /// is steep and falling, weigh little.
     pub speed_error: f64,
+    /// `fit2` only, opt-in and temporal: fit the mean of the readings of
+    /// the last `average` calls (a longer moving average on top of the
+    /// `[signal]` window, as a tracker with static flows could use); 1 =
+    /// off, every estimate from its own readings. The history restarts when
+    /// the set of whiskers changes, or on [`Fit::reset`].
+    pub average: usize,
 }
 
 impl Default for FitOptions {
@@ -84,6 +103,7 @@ impl Default for FitOptions {
             select: true,
             noise: 0.03,
             speed_error: 0.0,
+            average: 1,
         }
     }
 }
@@ -104,6 +124,12 @@ impl FitOptions {
             if !ok(v, lo, hi) {
                 return Err(format!("[fit] {name} must be in {lo}..={hi}, got {v}"));
             }
+        }
+        if !(1..=10_000).contains(&self.average) {
+            return Err(format!(
+                "[fit] average must be in 1..=10000, got {}",
+                self.average
+            ));
         }
         Ok(())
     }
@@ -201,6 +227,8 @@ pub struct Fit {
     wt: Vec<f64>,
     /// Sum of `ln sigma^2` over the observations.
     ln_var: f64,
+    /// `fit2` with `average > 1`: the last inputs, oldest first.
+    history: VecDeque<Vec<Reading>>,
 }
 
 impl Fit {
@@ -228,7 +256,42 @@ impl Fit {
             jac: vec![],
             wt: vec![],
             ln_var: 0.0,
+            history: VecDeque::new(),
         }
+    }
+
+    /// Forget the readings kept for `average` (a new run of frames).
+    pub fn reset(&mut self) {
+        self.history.clear();
+    }
+
+    /// `fit2`'s input under `average`: the mean of the last `average`
+    /// inputs with this input's whiskers, per whisker.
+    fn averaged(&mut self, readings: &[Reading]) -> Vec<Reading> {
+        let same = |h: &Vec<Reading>| {
+            h.len() == readings.len() && h.iter().zip(readings).all(|(a, b)| a.index == b.index)
+        };
+        if !self.history.back().is_none_or(same) {
+            self.history.clear();
+        }
+        self.history.push_back(readings.to_vec());
+        while self.history.len() > self.options.average {
+            self.history.pop_front();
+        }
+        let n = self.history.len() as f64;
+        let mut mean: Vec<Reading> = readings
+            .iter()
+            .map(|r| Reading {
+                b: Vector2::zeros(),
+                ..*r
+            })
+            .collect();
+        for h in &self.history {
+            for (m, r) in mean.iter_mut().zip(h) {
+                m.b += r.b / n;
+            }
+        }
+        mean
     }
 
     /// The forward model.
@@ -922,6 +985,10 @@ impl Estimator for Fit {
                 let f1 = flow1.ok_or(EstimateError::NeedsPhi1)?;
                 self.fit1(readings, f1)
             }
+            FitKind::Two if self.options.average > 1 => {
+                let mean = self.averaged(readings);
+                self.fit2(&mean)
+            }
             FitKind::Two => self.fit2(readings),
         }
     }
@@ -1158,5 +1225,141 @@ mod tests {
         eprintln!("one flow called two: {split:.2}; two flows called two: {seen:.2}");
         assert!(split < 0.3, "{split}");
         assert!(seen > 0.7, "{seen}");
+    }
+
+    /// Where fit2's error comes from on noisy two-flow frames at alpha >=
+    /// 90 deg (window 5, the simulator through the calibrated pipeline):
+    /// one flow selected; two flows near the truth under the stated labels
+    /// (both headings within 20 deg); the same with the labels swapped; a
+    /// wrong minimum the search should have beaten (its cost above that of
+    /// LM started at the truth: a search failure); or a wrong minimum that
+    /// fits the readings better than the truth's own basin (ambiguity: no
+    /// search can fix it). The search must almost never fail.
+    #[test]
+    fn fit2_errors_are_ambiguity_not_search_failures() {
+        use crate::calibration::Calibration;
+        use crate::config::Config;
+        use crate::pipeline::{Frame, Front, Pipeline};
+        use crate::sim::{ArraySim, Flow, SimParams};
+        let config = Config::default_config();
+        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 23);
+        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+        let mut fit2 = Fit::new(FitKind::Two, Pipeline::model(&config, &cal));
+        let mut frame = Frame::new(4);
+        // one, right, swapped, search failure, ambiguity
+        let mut count = [0usize; 5];
+        for phi1 in [0.0, 15.0] {
+            for alpha in [90.0, -90.0, 135.0, -135.0] {
+                for (v1, v2) in [(5.2, 7.3), (5.2, 8.3), (6.5, 7.3), (6.5, 8.3)] {
+                    let phi2: f64 = phi1 + alpha;
+                    let flows = [Flow::deg(phi1, v1), Flow::deg(phi2, v2)];
+                    let truth = Vector4::new(f64::to_radians(phi1), v1, phi2.to_radians(), v2);
+                    for _ in 0..2 {
+                        sim.settle(&flows);
+                        let mut front = Front::new(cal.clone(), 5);
+                        for step in 0..44 {
+                            sim.step_into(&flows, &mut frame);
+                            let Some(rs) = front.push(&frame) else { continue };
+                            if step % 2 != 0 {
+                                continue;
+                            }
+                            let rs = rs.to_vec();
+                            let e = fit2.estimate(&rs, None).unwrap();
+                            if e.uncertainty.unwrap().flows == 1 {
+                                count[0] += 1;
+                                continue;
+                            }
+                            let (e1, e2) = (e.phi1_deg.unwrap(), e.phi2_deg.unwrap());
+                            let near = |a: f64, b: f64| diff_deg(a, b).abs() < 20.0;
+                            if near(e1, phi1) && near(e2, phi2) {
+                                count[1] += 1;
+                                continue;
+                            }
+                            if near(e2, phi1) && near(e1, phi2) {
+                                count[2] += 1;
+                                continue;
+                            }
+                            // The blind search's two-flow solution against
+                            // LM from the truth, at the same weights.
+                            fit2.prepare(&rs);
+                            let found = fit2.solve_two();
+                            let from_truth = fit2.refine(truth, 2);
+                            let failed = found.nll > from_truth.nll + 1e-6 * from_truth.nll.abs();
+                            count[if failed { 3 } else { 4 }] += 1;
+                        }
+                    }
+                }
+            }
+        }
+        let n: usize = count.iter().sum();
+        let share = count.map(|c| c as f64 / n as f64);
+        eprintln!(
+            "fit2 at alpha >= 90 over {n}: one flow {:.3}, right {:.3}, swapped {:.3}, search failure {:.3}, ambiguity {:.3}",
+            share[0], share[1], share[2], share[3], share[4]
+        );
+        assert!(share[3] < 0.02, "search failures {}", share[3]);
+        assert!(share[1] > 0.4, "right {}", share[1]);
+    }
+
+    /// `average`: fit2 fits the per-whisker mean of its last `average`
+    /// inputs; the history restarts on `reset` and when the whiskers change.
+    #[test]
+    fn average_fits_the_mean_of_the_last_inputs() {
+        let am = default_model();
+        let mut opts = am.fit;
+        opts.average = 3;
+        assert!(opts.validate().is_ok());
+        assert!(FitOptions { average: 0, ..opts }.validate().is_err());
+        let fm = Fit::new(FitKind::Two, am.clone()).forward().clone();
+        let mut avg = Fit::with_forward(FitKind::Two, fm.clone(), opts);
+        let mut plain = Fit::with_forward(FitKind::Two, fm.clone(), am.fit);
+        let sets: Vec<Vec<Reading>> = [(10.0, 110.0), (30.0, 150.0), (-20.0, 60.0), (40.0, 200.0)]
+            .iter()
+            .map(|&(p1, p2)| readings(&fm, &[(p1, 4.0), (p2, 6.0)]))
+            .collect();
+        let mean = |s: &[Vec<Reading>]| -> Vec<Reading> {
+            (0..s[0].len())
+                .map(|i| Reading {
+                    index: s[0][i].index,
+                    b: s.iter().map(|r| r[i].b).sum::<Vector2<f64>>() / s.len() as f64,
+                })
+                .collect()
+        };
+        let close = |x: Option<f64>, y: Option<f64>| match (x, y) {
+            (Some(x), Some(y)) => (x - y).abs() < 1e-9,
+            (None, None) => true,
+            _ => false,
+        };
+        let same = |a: &Estimate, b: &Estimate| {
+            close(a.phi1_deg, b.phi1_deg)
+                && close(a.phi2_deg, b.phi2_deg)
+                && close(a.v1_mps, b.v1_mps)
+                && close(a.v2_mps, b.v2_mps)
+        };
+        // The first input alone, then the mean of two, then of three, then
+        // of the last three.
+        for k in 0..4 {
+            let e = avg.estimate(&sets[k], None).unwrap();
+            let lo = k.saturating_sub(2);
+            let want = plain.estimate(&mean(&sets[lo..=k]), None).unwrap();
+            assert!(same(&e, &want), "{k}: {e:?} {want:?}");
+        }
+        // A reset forgets: the next estimate is its input's own.
+        avg.reset();
+        let e = avg.estimate(&sets[1], None).unwrap();
+        assert!(same(&e, &plain.estimate(&sets[1], None).unwrap()));
+        // A different set of whiskers restarts the history.
+        let three: Vec<Reading> = sets[2][..3].to_vec();
+        let e = avg.estimate(&three, None).unwrap();
+        assert!(same(&e, &plain.estimate(&three, None).unwrap()));
+        // fit0 and fit1 ignore it.
+        let mut f0 = Fit::with_forward(FitKind::Zero, fm.clone(), opts);
+        let mut p0 = Fit::with_forward(FitKind::Zero, fm, am.fit);
+        for s in &sets {
+            assert!(same(
+                &f0.estimate(s, None).unwrap(),
+                &p0.estimate(s, None).unwrap()
+            ));
+        }
     }
 }
