@@ -234,6 +234,10 @@ pub struct EvalArgs {
     /// to this run's occlusion and spacing runs.
     #[arg(long)]
     pub config_model: bool,
+    /// Opt-in, temporal: also run fit2 fitting the mean of its last N
+    /// window-5 inputs (`[fit] average = N`), reported in its own block.
+    #[arg(long, value_name = "N")]
+    pub fit2_average: Option<usize>,
 }
 
 /// `flowshadow estimate`.
@@ -465,8 +469,17 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
         calibrate_wake: !a.config_model,
         geometry_trials: a.geometry.then_some(a.geometry_trials.max(1)),
         fits: !a.paper_only,
+        fit2_average: a.fit2_average,
         ..Default::default()
     };
+    if a.fit2_average.is_some_and(|n| !(2..=10_000).contains(&n)) {
+        return Err(CliError::Usage("--fit2-average must be in 2..=10000".into()));
+    }
+    if a.paper_only && a.fit2_average.is_some() {
+        return Err(CliError::Usage(
+            "--fit2-average runs a fit: not with --paper-only".into(),
+        ));
+    }
     if a.paper_only && a.geometry {
         return Err(CliError::Usage(
             "--geometry compares the fits: not with --paper-only".into(),

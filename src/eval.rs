@@ -74,6 +74,9 @@ pub struct EvalOptions {
     /// Run the fits (sections 5-8); `--paper-only` turns them off, leaving
     /// the paper's experiments and methods (sections 1-4), unchanged.
     pub fits: bool,
+    /// Opt-in, temporal (`--fit2-average N`): also run fit2 with `[fit]
+    /// average = N`, reported apart from Table I.
+    pub fit2_average: Option<usize>,
 }
 
 impl Default for EvalOptions {
@@ -86,6 +89,7 @@ impl Default for EvalOptions {
             calibrate_wake: true,
             geometry_trials: None,
             fits: true,
+            fit2_average: None,
         }
     }
 }
@@ -166,7 +170,8 @@ pub struct FitRow {
     pub fit2_v2: f64,
     /// Share of fit2 estimates that selected two flows.
     pub fit2_two: f64,
-    /// Opt-in, temporal: fit2 with `[fit] average = FIT2_AVERAGE`, phi1 RMSE.
+    /// Opt-in, temporal (`--fit2-average N`): fit2 with `[fit] average =
+    /// N`, phi1 RMSE (NaN when not run).
     pub fit2a_phi1: f64,
     /// The same, phi2 RMSE.
     pub fit2a_phi2: f64,
@@ -268,6 +273,8 @@ pub struct GeometryResult {
 pub struct EvalReport {
     /// Whether the fits ran.
     pub fits: bool,
+    /// `--fit2-average N`: the opt-in temporal fit2 ran with this N.
+    pub fit2_average: Option<usize>,
     /// Seed.
     pub seed: u64,
     /// Trials per cell.
@@ -771,9 +778,11 @@ fn table1(
     let window = config.file.signal.window;
     let mut eng = Engines::new(config, &cal, wake);
     eng.fits = opts.fits;
-    let mut avg = eng.fit2.options().to_owned();
-    avg.average = FIT2_AVERAGE;
-    eng.fit2_avg = Some(Fit::with_forward(FitKind::Two, eng.forward.clone(), avg));
+    if let Some(n) = opts.fit2_average.filter(|_| opts.fits) {
+        let mut avg = eng.fit2.options().to_owned();
+        avg.average = n;
+        eng.fit2_avg = Some(Fit::with_forward(FitKind::Two, eng.forward.clone(), avg));
+    }
     let mut groups: Vec<((f64, f64), Acc)> = vec![];
     let mut points = vec![];
     let mut cost = CostAcc::default();
@@ -864,9 +873,6 @@ fn table1(
 /// The |alpha| values of the geometry comparison, deg.
 pub const GEOMETRY_ALPHAS: [f64; 8] = [10.0, 15.0, 20.0, 30.0, 45.0, 60.0, 90.0, 135.0];
 
-/// `[fit] average` of the opt-in temporal fit2 row of Table I (frames).
-pub const FIT2_AVERAGE: usize = 25;
-
 /// "Resolvable": fit2's RMSE of both headings under this, deg.
 pub const RESOLVED_DEG: f64 = 10.0;
 
@@ -956,6 +962,7 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
     };
     EvalReport {
         fits: opts.fits,
+        fit2_average: opts.fit2_average.filter(|_| opts.fits),
         seed: opts.seed,
         trials: opts.trials,
         sensor,
@@ -1106,20 +1113,22 @@ fn fit_text(r: &EvalReport) -> String {
         );
     }
     s += "   (ratio = fit / paper's method; fit/CRB = fit RMSE / CRB; two-flow = share of fit2 estimates that chose two flows)\n";
-    s += &format!(
-        "   opt-in, temporal, NOT comparable with the rows above: fit2 with [fit] average = {FIT2_AVERAGE} (the mean of its last {FIT2_AVERAGE}\n   window-5 inputs, the flows static within each trial, restarted at each trial)\n   alpha  v1/v2 | fit2avg phi1  fit2avg phi2  fit2avg v2 | two-flow\n"
-    );
-    for row in &r.table1 {
-        let f = &row.fit;
+    if let Some(n) = r.fit2_average {
         s += &format!(
-            "   {:5.0}  {:5.1} | {:12.1} {:13.1} {:11.2} | {:5.1} %\n",
-            row.alpha_deg,
-            row.ratio,
-            f.fit2a_phi1,
-            f.fit2a_phi2,
-            f.fit2a_v2,
-            100.0 * f.fit2a_two
-        );
+        "   opt-in, temporal, NOT comparable with the rows above: fit2 with [fit] average = {n} (the mean of its last {n}\n   window-5 inputs, the flows static within each trial, restarted at each trial)\n   alpha  v1/v2 | fit2avg phi1  fit2avg phi2  fit2avg v2 | two-flow\n"
+    );
+        for row in &r.table1 {
+            let f = &row.fit;
+            s += &format!(
+                "   {:5.0}  {:5.1} | {:12.1} {:13.1} {:11.2} | {:5.1} %\n",
+                row.alpha_deg,
+                row.ratio,
+                f.fit2a_phi1,
+                f.fit2a_phi2,
+                f.fit2a_v2,
+                100.0 * f.fit2a_two
+            );
+        }
     }
     s += "\n";
     s += "7. Speeds, RMSE m/s (true v1 5.2 or 6.5, v2 7.3 or 8.3)\n";
@@ -1245,6 +1254,31 @@ mod tests {
         assert_eq!(ratio_group(6.5, 7.3), 0.9);
         assert_eq!(paper_table1(135.0, 0.6), Some([20.2, 45.0, 16.8]));
         assert_eq!(paper_table1(45.0, 0.6), None);
+    }
+
+    /// `--fit2-average`: its own labelled block, only when asked, and the
+    /// Table I columns the same either way.
+    #[test]
+    fn fit2_average_is_reported_apart() {
+        let base = EvalOptions {
+            trials: 1,
+            seed: 3,
+            ..Default::default()
+        };
+        let plain = run(&base);
+        let avg = run(&EvalOptions {
+            fit2_average: Some(5),
+            ..base.clone()
+        });
+        assert!(!text(&plain).contains("opt-in, temporal"));
+        assert!(text(&avg)
+            .contains("opt-in, temporal, NOT comparable with the rows above: fit2 with [fit] average = 5"));
+        for (p, a) in plain.table1.iter().zip(&avg.table1) {
+            assert!(p.fit.fit2a_phi1.is_nan() && a.fit.fit2a_phi1.is_finite());
+            assert_eq!(p.fit.fit2_phi1, a.fit.fit2_phi1);
+            assert_eq!(p.fit.fit2_phi2, a.fit.fit2_phi2);
+            assert_eq!(p.m2_phi1, a.m2_phi1);
+        }
     }
 
     #[test]
