@@ -74,6 +74,9 @@ pub struct EvalOptions {
     /// Run the fits (sections 5-8); `--paper-only` turns them off, leaving
     /// the paper's experiments and methods (sections 1-4), unchanged.
     pub fits: bool,
+    /// Opt-in, temporal (`--fit2-average N`): also run fit2 with `[fit]
+    /// average = N`, reported apart from Table I.
+    pub fit2_average: Option<usize>,
 }
 
 impl Default for EvalOptions {
@@ -86,6 +89,7 @@ impl Default for EvalOptions {
             calibrate_wake: true,
             geometry_trials: None,
             fits: true,
+            fit2_average: None,
         }
     }
 }
@@ -166,6 +170,15 @@ pub struct FitRow {
     pub fit2_v2: f64,
     /// Share of fit2 estimates that selected two flows.
     pub fit2_two: f64,
+    /// Opt-in, temporal (`--fit2-average N`): fit2 with `[fit] average =
+    /// N`, phi1 RMSE (NaN when not run).
+    pub fit2a_phi1: f64,
+    /// The same, phi2 RMSE.
+    pub fit2a_phi2: f64,
+    /// The same, v2 RMSE.
+    pub fit2a_v2: f64,
+    /// The same, share of two-flow estimates.
+    pub fit2a_two: f64,
     /// Cramer-Rao bound of phi2 with phi1, v1 known (fit1's setting), deg.
     pub crb1_phi2: f64,
     /// Cramer-Rao bound of v2 in fit1's setting, m/s.
@@ -260,6 +273,8 @@ pub struct GeometryResult {
 pub struct EvalReport {
     /// Whether the fits ran.
     pub fits: bool,
+    /// `--fit2-average N`: the opt-in temporal fit2 ran with this N.
+    pub fit2_average: Option<usize>,
     /// Seed.
     pub seed: u64,
     /// Trials per cell.
@@ -482,6 +497,8 @@ struct Engines {
     m2: Method2,
     fit1: Fit,
     fit2: Fit,
+    /// Opt-in temporal fit2 (`[fit] average`), Table I only.
+    fit2_avg: Option<Fit>,
     forward: ForwardModel,
     fits: bool,
 }
@@ -497,6 +514,7 @@ impl Engines {
             m2: Method2::new(model.clone(), opts),
             fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
             fit2: Fit::with_forward(FitKind::Two, forward.clone(), model.fit),
+            fit2_avg: None,
             forward,
             fits: true,
         }
@@ -516,6 +534,9 @@ struct Acc {
     f2_v1: Vec<f64>,
     f2_v2: Vec<f64>,
     f2_two: usize,
+    /// Opt-in fit2 with `[fit] average`: phi1, phi2, v2 errors, two-flow count.
+    f2a: [Vec<f64>; 3],
+    f2a_two: usize,
     /// Per cell: CRB variances of fit1 phi2 (deg^2), fit1 v2, fit2 phi1, fit2 phi2.
     crb: Vec<[f64; 4]>,
     /// Coverage hits and counts: fit1 phi2, v2, fit2 phi1, phi2, v1, v2.
@@ -589,6 +610,9 @@ fn run_cell(
     let mut obs: Vec<Vec<f64>> = vec![];
     for _ in 0..trials.max(1) {
         sim.settle(&flows);
+        if let Some(f) = eng.fit2_avg.as_mut() {
+            f.reset();
+        }
         let mut front = Front::new(cal.clone(), window);
         for k in 0..(window - 1 + SAMPLES) {
             sim.step_into(&flows, &mut frame);
@@ -631,6 +655,14 @@ fn run_cell(
                     p.push(("fit2 phi1", cell.phi1, p1));
                     p.push(("fit2 phi2", cell.phi2, p2));
                 }
+            }
+            if let Some(Ok(e)) = eng.fit2_avg.as_mut().map(|f| f.estimate(&rs, None)) {
+                let mut a = Acc::default();
+                score_fit2(&mut a, &e, cell);
+                acc.f2a[0].extend(a.f2_phi1);
+                acc.f2a[1].extend(a.f2_phi2);
+                acc.f2a[2].extend(a.f2_v2);
+                acc.f2a_two += a.f2_two;
             }
         }
     }
@@ -746,6 +778,11 @@ fn table1(
     let window = config.file.signal.window;
     let mut eng = Engines::new(config, &cal, wake);
     eng.fits = opts.fits;
+    if let Some(n) = opts.fit2_average.filter(|_| opts.fits) {
+        let mut avg = eng.fit2.options().to_owned();
+        avg.average = n;
+        eng.fit2_avg = Some(Fit::with_forward(FitKind::Two, eng.forward.clone(), avg));
+    }
     let mut groups: Vec<((f64, f64), Acc)> = vec![];
     let mut points = vec![];
     let mut cost = CostAcc::default();
@@ -812,6 +849,10 @@ fn table1(
                     fit2_v1: rms(&e.f2_v1),
                     fit2_v2: rms(&e.f2_v2),
                     fit2_two: e.f2_two as f64 / e.f2_phi1.len().max(1) as f64,
+                    fit2a_phi1: rms(&e.f2a[0]),
+                    fit2a_phi2: rms(&e.f2a[1]),
+                    fit2a_v2: rms(&e.f2a[2]),
+                    fit2a_two: e.f2a_two as f64 / e.f2a[0].len().max(1) as f64,
                     crb1_phi2: crb(0),
                     crb1_v2: crb(1),
                     crb2_phi1: crb(2),
@@ -921,6 +962,7 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
     };
     EvalReport {
         fits: opts.fits,
+        fit2_average: opts.fit2_average.filter(|_| opts.fits),
         seed: opts.seed,
         trials: opts.trials,
         sensor,
@@ -1070,7 +1112,25 @@ fn fit_text(r: &EvalReport) -> String {
             100.0 * f.fit2_two,
         );
     }
-    s += "   (ratio = fit / paper's method; fit/CRB = fit RMSE / CRB; two-flow = share of fit2 estimates that chose two flows)\n\n";
+    s += "   (ratio = fit / paper's method; fit/CRB = fit RMSE / CRB; two-flow = share of fit2 estimates that chose two flows)\n";
+    if let Some(n) = r.fit2_average {
+        s += &format!(
+        "   opt-in, temporal, NOT comparable with the rows above: fit2 with [fit] average = {n} (the mean of its last {n}\n   window-5 inputs, the flows static within each trial, restarted at each trial)\n   alpha  v1/v2 | fit2avg phi1  fit2avg phi2  fit2avg v2 | two-flow\n"
+    );
+        for row in &r.table1 {
+            let f = &row.fit;
+            s += &format!(
+                "   {:5.0}  {:5.1} | {:12.1} {:13.1} {:11.2} | {:5.1} %\n",
+                row.alpha_deg,
+                row.ratio,
+                f.fit2a_phi1,
+                f.fit2a_phi2,
+                f.fit2a_v2,
+                100.0 * f.fit2a_two
+            );
+        }
+    }
+    s += "\n";
     s += "7. Speeds, RMSE m/s (true v1 5.2 or 6.5, v2 7.3 or 8.3)\n";
     s += "   alpha  v1/v2 | fit1 v2   CRB | fit2 v1 fit2 v2\n";
     for row in &r.table1 {
@@ -1194,6 +1254,31 @@ mod tests {
         assert_eq!(ratio_group(6.5, 7.3), 0.9);
         assert_eq!(paper_table1(135.0, 0.6), Some([20.2, 45.0, 16.8]));
         assert_eq!(paper_table1(45.0, 0.6), None);
+    }
+
+    /// `--fit2-average`: its own labelled block, only when asked, and the
+    /// Table I columns the same either way.
+    #[test]
+    fn fit2_average_is_reported_apart() {
+        let base = EvalOptions {
+            trials: 1,
+            seed: 3,
+            ..Default::default()
+        };
+        let plain = run(&base);
+        let avg = run(&EvalOptions {
+            fit2_average: Some(5),
+            ..base.clone()
+        });
+        assert!(!text(&plain).contains("opt-in, temporal"));
+        assert!(text(&avg)
+            .contains("opt-in, temporal, NOT comparable with the rows above: fit2 with [fit] average = 5"));
+        for (p, a) in plain.table1.iter().zip(&avg.table1) {
+            assert!(p.fit.fit2a_phi1.is_nan() && a.fit.fit2a_phi1.is_finite());
+            assert_eq!(p.fit.fit2_phi1, a.fit.fit2_phi1);
+            assert_eq!(p.fit.fit2_phi2, a.fit.fit2_phi2);
+            assert_eq!(p.m2_phi1, a.m2_phi1);
+        }
     }
 
     #[test]
