@@ -145,8 +145,32 @@ pub struct Table1Row {
     pub m2_phi2: f64,
     /// The paper's figures for the same columns (none at alpha = 45).
     pub paper: Option<[f64; 3]>,
+    /// The same trials scored against the flows as they blew (see
+    /// [`AsBlown`]).
+    pub as_blown: AsBlown,
     /// The fits, same trials.
     pub fit: FitRow,
+}
+
+/// RMSE against the flows as they actually blew over each estimate's
+/// averaging window (the simulator's gusted speeds and wobbled headings,
+/// window means; `ArraySim::actual_flows`), beside the set-point scoring:
+/// the gusts (5 % of the speed, tau 0.5 s) and heading wobble (3 deg, tau
+/// 0.3 s) are nearly constant over a 0.5 s trial, so against the set point
+/// every estimate carries them. fit1 and Method 1 are still given flow 1's
+/// set point. Deg and m/s.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct AsBlown {
+    /// Method 1 phi2.
+    pub m1_phi2: f64,
+    /// Method 2 phi1.
+    pub m2_phi1: f64,
+    /// Method 2 phi2.
+    pub m2_phi2: f64,
+    /// fit1 phi2.
+    pub fit1_phi2: f64,
+    /// fit1 v2.
+    pub fit1_v2: f64,
 }
 
 /// The fit columns of a Table I row (RMSE in deg and m/s).
@@ -516,6 +540,9 @@ struct Acc {
     f2_v1: Vec<f64>,
     f2_v2: Vec<f64>,
     f2_two: usize,
+    /// Errors against the flows as they blew: M1 phi2, M2 phi1, M2 phi2,
+    /// fit1 phi2, fit1 v2.
+    blown: [Vec<f64>; 5],
     /// Per cell: CRB variances of fit1 phi2 (deg^2), fit1 v2, fit2 phi1, fit2 phi2.
     crb: Vec<[f64; 4]>,
     /// Coverage hits and counts: fit1 phi2, v2, fit2 phi1, phi2, v1, v2.
@@ -587,22 +614,27 @@ fn run_cell(
     let n = sim.geometry().len();
     let mut frame = Frame::new(n);
     let mut obs: Vec<Vec<f64>> = vec![];
+    let mut blew: Vec<Vec<Flow>> = Vec::with_capacity(window - 1 + SAMPLES);
     for _ in 0..trials.max(1) {
         sim.settle(&flows);
         let mut front = Front::new(cal.clone(), window);
+        blew.clear();
         for k in 0..(window - 1 + SAMPLES) {
             sim.step_into(&flows, &mut frame);
+            blew.push(sim.actual_flows(&flows));
             let Some(rs) = front.push(&frame) else { continue };
             if k + 1 < window || (k + 1 - window) % stride != 0 || rs.len() < n {
                 continue;
             }
             let rs: Vec<Reading> = rs.to_vec();
+            let was = window_flows(&blew[blew.len().saturating_sub(window)..]);
             if crb {
                 obs.push(rs.iter().flat_map(|r| [r.b.x, r.b.y]).collect());
             }
             if let Ok(e) = cost.time(0, || eng.m1.estimate(&rs, hint)) {
                 let p2 = e.phi2_deg.expect("method1 gives phi2");
                 acc.m1_phi2.push(diff_deg(p2, cell.phi2));
+                acc.blown[0].push(diff_deg(p2, was.phi2));
                 if let Some(p) = points.as_deref_mut() {
                     p.push(("method1 phi2", cell.phi2, p2));
                 }
@@ -611,6 +643,8 @@ fn run_cell(
                 let (p1, p2) = (e.phi1_deg.expect("phi1"), e.phi2_deg.expect("phi2"));
                 acc.m2_phi1.push(diff_deg(p1, cell.phi1));
                 acc.m2_phi2.push(diff_deg(p2, cell.phi2));
+                acc.blown[1].push(diff_deg(p1, was.phi1));
+                acc.blown[2].push(diff_deg(p2, was.phi2));
                 if let Some(p) = points.as_deref_mut() {
                     p.push(("method2 phi1", cell.phi1, p1));
                     p.push(("method2 phi2", cell.phi2, p2));
@@ -621,6 +655,10 @@ fn run_cell(
             }
             if let Ok(e) = cost.time(2, || eng.fit1.estimate(&rs, hint)) {
                 score_fit1(acc, &e, cell);
+                if let (Some(p2), Some(v2)) = (e.phi2_deg, e.v2_mps) {
+                    acc.blown[3].push(diff_deg(p2, was.phi2));
+                    acc.blown[4].push(v2 - was.v2);
+                }
                 if let Some(p) = points.as_deref_mut() {
                     p.push(("fit1 phi2", cell.phi2, e.phi2_deg.unwrap_or(f64::NAN)));
                 }
@@ -637,6 +675,22 @@ fn run_cell(
     if crb && eng.fits {
         acc.crb.push(cramer_rao(&eng.forward, cell, &obs));
     }
+}
+
+/// The flows as they blew over an averaging window (one entry per frame of
+/// the window, flow 1 then flow 2): circular mean heading (deg) and mean
+/// speed of each.
+fn window_flows(frames: &[Vec<Flow>]) -> Cell {
+    let mean = |f: usize| {
+        let (mut u, mut v) = (nalgebra::Vector2::zeros(), 0.0);
+        for fl in frames {
+            u += crate::angle::unit(fl[f].heading_rad);
+            v += fl[f].speed_mps;
+        }
+        (heading_deg(&u), v / frames.len().max(1) as f64)
+    };
+    let ((phi1, v1), (phi2, v2)) = (mean(0), mean(1));
+    Cell { phi1, phi2, v1, v2 }
 }
 
 fn score_fit1(acc: &mut Acc, e: &Estimate, cell: Cell) {
@@ -804,6 +858,13 @@ fn table1(
                 m2_phi1: rms(&e.m2_phi1),
                 m2_phi2: rms(&e.m2_phi2),
                 paper: paper_table1(alpha, ratio),
+                as_blown: AsBlown {
+                    m1_phi2: rms(&e.blown[0]),
+                    m2_phi1: rms(&e.blown[1]),
+                    m2_phi2: rms(&e.blown[2]),
+                    fit1_phi2: rms(&e.blown[3]),
+                    fit1_v2: rms(&e.blown[4]),
+                },
                 fit: FitRow {
                     fit1_phi2: rms(&e.f1_phi2),
                     fit1_v2: rms(&e.f1_v2),
@@ -1080,6 +1141,22 @@ fn fit_text(r: &EvalReport) -> String {
             row.alpha_deg, row.ratio, f.fit1_v2, f.crb1_v2, f.fit2_v1, f.fit2_v2
         );
     }
+    s += "\n7a. The same trials scored against the flows as they blew: each estimate against the window mean of the\n    simulator's gusted speeds and wobbled headings (set-point scoring above; flow 1 is still given at its set point)\n";
+    s += "   alpha  v1/v2 |  M1 phi2  fit1 phi2 ratio |  M2 phi1  M2 phi2 | fit1 v2\n";
+    for row in &r.table1 {
+        let b = &row.as_blown;
+        s += &format!(
+            "   {:5.0}  {:5.1} | {:8.1} {:10.1} {} | {:8.1} {:8.1} | {:7.2}\n",
+            row.alpha_deg,
+            row.ratio,
+            b.m1_phi2,
+            b.fit1_phi2,
+            ratio(b.fit1_phi2, b.m1_phi2),
+            b.m2_phi1,
+            b.m2_phi2,
+            b.fit1_v2
+        );
+    }
     let c = &r.coverage;
     s += &format!(
         "\n8. Coverage of the fits' 95 % intervals (|error| < 1.96 sigma), every Table I estimate ({} each)\n   fit1 phi2 {:.3}  v2 {:.3} | fit2 (two flows chosen) phi1 {:.3}  phi2 {:.3}  v1 {:.3}  v2 {:.3}\n\n",
@@ -1194,6 +1271,14 @@ mod tests {
         assert_eq!(ratio_group(6.5, 7.3), 0.9);
         assert_eq!(paper_table1(135.0, 0.6), Some([20.2, 45.0, 16.8]));
         assert_eq!(paper_table1(45.0, 0.6), None);
+    }
+
+    #[test]
+    fn window_flows_average_headings_on_the_circle() {
+        let f = |a: f64, b: f64, v: f64| vec![Flow::deg(a, v), Flow::deg(b, 2.0 * v)];
+        let c = window_flows(&[f(179.0, 10.0, 6.0), f(-179.0, 20.0, 8.0)]);
+        assert!(diff_deg(c.phi1, 180.0).abs() < 1e-9, "{c:?}");
+        assert!((c.phi2 - 15.0).abs() < 1e-9 && (c.v1 - 7.0).abs() < 1e-12 && (c.v2 - 14.0).abs() < 1e-12);
     }
 
     #[test]

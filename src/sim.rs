@@ -384,6 +384,24 @@ impl ArraySim {
         self.factor.clone()
     }
 
+    /// The flows as they actually blew in the last frame: each flow's
+    /// heading with its wobble and its speed with its gust (the first
+    /// [`MAX_FLOWS`] of `flows`, the set points passed to
+    /// [`step`](Self::step)). Read-only, for scoring estimates against the
+    /// wind as it was (`flowshadow eval`); no estimator sees it.
+    pub fn actual_flows(&self, flows: &[Flow]) -> Vec<Flow> {
+        let p = &self.params;
+        flows
+            .iter()
+            .take(MAX_FLOWS)
+            .enumerate()
+            .map(|(f, fl)| Flow {
+                heading_rad: fl.heading_rad + p.heading_wobble_deg.to_radians() * self.wobble[f].0,
+                speed_mps: fl.speed_mps * (1.0 + p.gust_intensity * self.gust[f].0),
+            })
+            .collect()
+    }
+
     /// Put every whisker at rest at its mean equilibrium under `flows`
     /// (the start of a test, after the fans have spun up).
     pub fn settle(&mut self, flows: &[Flow]) {
@@ -680,6 +698,36 @@ mod tests {
         let f = s.wake_factors();
         assert!(f[1][0] < 0.7, "{f:?}");
         assert!(f[0][0] > 0.99 && f[3][0] > 0.99, "{f:?}");
+    }
+
+    #[test]
+    fn actual_flows_are_the_set_points_gusted_and_wobbled() {
+        let g = Geometry::default_2x2();
+        let flows = [Flow::deg(10.0, 6.5), Flow::deg(100.0, 8.3)];
+        let calm = SimParams {
+            gust_intensity: 0.0,
+            heading_wobble_deg: 0.0,
+            ..SimParams::default()
+        };
+        let mut s = ArraySim::new(g.clone(), calm, 4);
+        s.step(&flows);
+        assert_eq!(s.actual_flows(&flows), flows.to_vec());
+        let mut s = ArraySim::new(g, SimParams::default(), 4);
+        let (mut sv, mut sh, n) = ([0.0; 2], [0.0; 2], 3000);
+        for _ in 0..n {
+            s.step(&flows);
+            let a = s.actual_flows(&flows);
+            assert_eq!(a.len(), 2);
+            for f in 0..2 {
+                sv[f] += (a[f].speed_mps / flows[f].speed_mps - 1.0).powi(2) / n as f64;
+                sh[f] += (a[f].heading_rad - flows[f].heading_rad).to_degrees().powi(2) / n as f64;
+            }
+        }
+        // 30 s against gust (5 %, tau 0.5 s) and wobble (3 deg, tau 0.3 s).
+        for f in 0..2 {
+            assert!((0.03..0.07).contains(&sv[f].sqrt()), "{sv:?}");
+            assert!((2.0..4.0).contains(&sh[f].sqrt()), "{sh:?}");
+        }
     }
 
     #[test]

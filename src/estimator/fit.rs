@@ -150,6 +150,15 @@ impl Uncertainty {
 /// speed.
 const SCALES: [f64; 6] = [0.7, 1.0, 1.3, 1.7, 2.2, 2.8];
 
+/// Absolute speeds (m/s) `fit1`'s coarse search also tries at every
+/// heading. The velocity-space speed and its [`SCALES`] are misled where
+/// readings are past the response's peak: there a little turbulence moves
+/// a reading far down the falling branch, or reverses it (the compression
+/// turns the response negative), and the inverse response maps it to a
+/// wrong velocity. A ladder over the sensor's range (2..14 m/s, past the
+/// peak) scored in reading space puts a start on the right branch.
+const FIT1_SPEEDS: [f64; 7] = [2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0];
+
 /// Which fit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FitKind {
@@ -271,6 +280,9 @@ impl Fit {
     /// Variance of a reading at local speed `s`.
     fn var_at(&self, s: f64) -> f64 {
         let o = &self.options;
+        if o.speed_error == 0.0 {
+            return o.noise * o.noise;
+        }
         let dg = self.model.curve(s).1;
         o.noise * o.noise + (o.speed_error * s * dg).powi(2)
     }
@@ -478,13 +490,16 @@ impl Fit {
         }
     }
 
-    /// Reading-space negative log-likelihood (x2) of the known flows plus
-    /// `v_a` times grid column `a` plus `v_b` times column `b` (coarse
-    /// search).
+    /// Reading-space negative log-likelihood (x2, up to a constant) of the
+    /// known flows plus `v_a` times grid column `a` plus `v_b` times column
+    /// `b` (coarse search).
     fn coarse_rss(&self, a: usize, va: f64, b: Option<(usize, f64)>) -> f64 {
         let m = self.obs.len();
         let ca = &self.cols[a * m..(a + 1) * m];
         let mut rss = 0.0;
+        // Equal weights: the log-variances are the same for every
+        // candidate and are left out (only rankings use this).
+        let equal = self.options.speed_error == 0.0;
         for j in 0..m / 2 {
             let mut v = self.fixed[j] + Vector2::new(ca[2 * j], ca[2 * j + 1]) * va;
             if let Some((b, vb)) = b {
@@ -494,7 +509,10 @@ impl Fit {
             let g = if s > 1e-12 { self.model.curve(s).0 / s } else { 0.0 };
             let (rx, ry) = (self.obs[2 * j] - v.x * g, self.obs[2 * j + 1] - v.y * g);
             let var = self.var_at(s);
-            rss += (rx * rx + ry * ry) / var + 2.0 * var.ln();
+            rss += (rx * rx + ry * ry) / var;
+            if !equal {
+                rss += 2.0 * var.ln();
+            }
         }
         rss
     }
@@ -503,6 +521,13 @@ impl Fit {
     /// multiples of it ([`SCALES`], for readings beyond the response peak)
     /// scored in reading space; then LM from the best 3 distinct headings.
     fn solve_one(&mut self) -> Solution {
+        self.solve_one_with(&[])
+    }
+
+    /// [`solve_one`](Self::solve_one) with `extra` absolute speeds (m/s)
+    /// tried at every grid heading beside the multiples of the
+    /// velocity-space speed.
+    fn solve_one_with(&mut self, extra: &[f64]) -> Solution {
         self.grid_columns();
         let g = self.grid_len();
         let mut scored: Vec<(f64, usize, f64)> = Vec::with_capacity(g);
@@ -513,7 +538,9 @@ impl Fit {
             let v0 = self.cy[k] / self.nn[k];
             let best = SCALES
                 .iter()
-                .map(|&sc| (self.coarse_rss(k, v0 * sc, None), v0 * sc))
+                .map(|&sc| v0 * sc)
+                .chain(extra.iter().copied())
+                .map(|v| (self.coarse_rss(k, v, None), v))
                 .min_by(|a, b| a.0.total_cmp(&b.0))
                 .expect("scales");
             scored.push((best.0, k, best.1));
@@ -714,7 +741,7 @@ impl Fit {
         let (s, cov, v1) = match f1.v1_mps {
             Some(v1) => {
                 self.subtract(phi1, v1);
-                let s = self.solve_one();
+                let s = self.solve_one_with(&FIT1_SPEEDS);
                 let raw = self.raw_cov(&s, 1);
                 let mut c = Matrix4::zeros();
                 let map = [(0usize, 1usize, 180.0 / PI), (1, 3, 1.0)];
@@ -1048,6 +1075,91 @@ mod tests {
                 assert!((e.v1_mps.unwrap() - 4.0).abs() < 1e-3 && (e.v2_mps.unwrap() - 6.0).abs() < 1e-3);
             }
         }
+    }
+
+    /// Past the response's peak: 6.5 and 8.3 m/s 45 deg apart put the
+    /// upstream whiskers at 13.7 m/s (peak 11.1), where the velocity-space
+    /// speed misleads the coarse search; fit1 still recovers flow 2 from
+    /// the model's own readings (without [`FIT1_SPEEDS`] it missed 64 of
+    /// these 192).
+    #[test]
+    fn fit1_past_the_response_peak() {
+        let am = default_model();
+        let mut f1 = Fit::new(FitKind::One, am);
+        let fm = f1.forward().clone();
+        assert!(fm.peak_speed() < 12.0, "{}", fm.peak_speed());
+        let mut missed = vec![];
+        // Upstream local speeds 13.7-14.4 m/s: past the peak, short of the
+        // response's zero (14.6 m/s), beyond which it reverses and these
+        // searches can still miss.
+        let cases = [
+            (6.5, 8.3, 45.0),
+            (6.5, 9.0, 45.0),
+            (5.2, 9.5, 45.0),
+            (5.2, 9.5, 30.0),
+        ];
+        for (v1, v2, a) in cases {
+            for k in 0..24 {
+                let phi = 15.0 * k as f64 + 2.0;
+                for alpha in [a, -a] {
+                    let phi2 = phi + alpha;
+                    let hint = Some(Flow1 {
+                        phi1_rad: phi.to_radians(),
+                        v1_mps: Some(v1),
+                    });
+                    let rs = readings(&fm, &[(phi, v1), (phi2, v2)]);
+                    let e = f1.estimate(&rs, hint).unwrap();
+                    let ok = diff_deg(e.phi2_deg.unwrap(), phi2).abs() < 1e-3
+                        && (e.v2_mps.unwrap() - v2).abs() < 1e-3;
+                    if !ok {
+                        missed.push((v1, v2, phi, alpha, e.phi2_deg, e.v2_mps));
+                    }
+                }
+            }
+        }
+        assert!(missed.is_empty(), "{} missed: {missed:?}", missed.len());
+    }
+
+    /// The simulator's hardest fit1 cell: 6.5 + 8.3 m/s at 45 deg, every
+    /// whisker near or past the response's peak.
+    #[test]
+    fn fit1_noisy_cell_past_the_peak() {
+        use crate::calibration::Calibration;
+        use crate::config::Config;
+        use crate::pipeline::{Frame, Front, Pipeline};
+        use crate::sim::{ArraySim, Flow, SimParams};
+        let config = Config::default_config();
+        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 23);
+        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+        let mut fit1 = Fit::new(FitKind::One, Pipeline::model(&config, &cal));
+        let mut frame = Frame::new(4);
+        let mut errs = vec![];
+        for alpha in [45.0, -45.0] {
+            let flows = [Flow::deg(0.0, 6.5), Flow::deg(alpha, 8.3)];
+            let hint = Some(Flow1 {
+                phi1_rad: 0.0,
+                v1_mps: Some(6.5),
+            });
+            for _ in 0..8 {
+                sim.settle(&flows);
+                let mut front = Front::new(cal.clone(), 5);
+                for step in 0..44 {
+                    sim.step_into(&flows, &mut frame);
+                    let Some(rs) = front.push(&frame) else { continue };
+                    if step % 4 == 0 {
+                        let e = fit1.estimate(rs, hint).unwrap();
+                        errs.push(diff_deg(e.phi2_deg.unwrap(), alpha));
+                    }
+                }
+            }
+        }
+        let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+        let wrong = errs.iter().filter(|e| e.abs() > 20.0).count() as f64 / errs.len() as f64;
+        eprintln!("fit1 at 45 deg, 6.5 + 8.3 m/s: phi2 RMSE {rmse:.1} deg, {wrong:.3} off by > 20 deg");
+        // Without FIT1_SPEEDS: RMSE 37 deg, 19 % off by > 20 deg; with them
+        // 20 deg and 4 %.
+        assert!(wrong < 0.1, "{wrong}");
+        assert!(rmse < 28.0, "{rmse}");
     }
 
     #[test]
