@@ -17,7 +17,10 @@
 //! Variants:
 //! - `fit0`: one flow, `(phi1, v1)`.
 //! - `fit1`: flow 1 known (`phi1`, and `v1`, e.g. from telemetry), flow 2
-//!   fitted, `(phi2, v2)`. Without v1 it fits v1 too.
+//!   fitted, `(phi2, v2)`. Without v1 it fits v1 too. With v1 its coarse
+//!   search also scores a ladder of absolute speeds (`FIT1_SPEEDS`) at
+//!   every heading, so that readings past the response's peak do not send
+//!   every start onto the wrong branch.
 //! - `fit2`: blind, `(phi1, phi2, v1, v2)`. **Labels**: flow 1 is the weaker
 //!   flow (`v1 <= v2`), as in the paper's tests where the drone's motion was
 //!   the weaker flow.
