@@ -31,6 +31,9 @@ pub enum Step {
     PlusY,
     /// Flow toward -y.
     MinusY,
+    /// Turntable step (`--turntable N`): the assembled array in one flow
+    /// moving toward this heading, tenths of a degree.
+    Turntable(i32),
 }
 
 /// The steps in order.
@@ -45,6 +48,10 @@ impl Step {
             Step::MinusX => format!("{speed} m/s flow moving toward -x (aft), each whisker alone"),
             Step::PlusY => format!("{speed} m/s flow moving toward +y (right), each whisker alone"),
             Step::MinusY => format!("{speed} m/s flow moving toward -y (left), each whisker alone"),
+            Step::Turntable(t) => format!(
+                "turntable: all whiskers in place, turn the array so that the {speed} m/s flow moves toward {:.1} deg (0 forward, 90 right)",
+                *t as f64 / 10.0
+            ),
         }
     }
 
@@ -56,6 +63,7 @@ impl Step {
             Step::MinusX => Some(180.0),
             Step::PlusY => Some(90.0),
             Step::MinusY => Some(-90.0),
+            Step::Turntable(t) => Some(crate::angle::wrap_deg(*t as f64 / 10.0)),
         }
     }
 }
@@ -85,6 +93,8 @@ impl SimSteps {
 
 impl StepSource for SimSteps {
     fn prepare(&mut self, step: Step, speed: f64) -> Result<(), String> {
+        // The paper's steps: each whisker alone; the turntable: the array.
+        self.sim.set_wakes(matches!(step, Step::Turntable(_)));
         self.flows = step
             .heading_deg()
             .map(|h| vec![Flow::deg(h, speed)])
@@ -156,6 +166,31 @@ pub fn unstable(
     None
 }
 
+/// Why a turntable step is unsteady, if it is. In the assembled array the
+/// shadowed whiskers sit in turbulent wakes and their readings spread by
+/// nature; what matters is their mean, so the check is on its standard
+/// error: over 0.1 mT, or over 5 % of the deflection from zero when that is
+/// larger.
+pub fn unsteady_mean(
+    stats: &[([f64; 3], f64)],
+    zero: &[([f64; 3], f64)],
+    n: usize,
+    geometry: &Geometry,
+) -> Option<String> {
+    for (i, (m, spread)) in stats.iter().enumerate() {
+        let deflection = (m[0] - zero[i].0[0]).hypot(m[1] - zero[i].0[1]);
+        let se = spread / (n.max(1) as f64).sqrt();
+        let limit = (0.05 * deflection).max(0.1);
+        if se > limit {
+            return Some(format!(
+                "whisker {}: the mean wanders by {se:.3} mT, over the {limit:.3} mT allowed",
+                geometry.id(i)
+            ));
+        }
+    }
+    None
+}
+
 /// Why calibrating failed.
 #[derive(Debug, thiserror::Error)]
 pub enum CalibrateError {
@@ -215,6 +250,7 @@ pub fn run(
             minus_x: results[2][i].0,
             plus_y: results[3][i].0,
             minus_y: results[4][i].0,
+            turntable: None,
         })
         .collect();
     let file = CalibrationFile {
@@ -223,6 +259,94 @@ pub fn run(
     };
     Calibration::from_file(&file, geometry)?;
     Ok(file)
+}
+
+/// The turntable steps (`--turntable N`, see [`crate::turntable`]) after
+/// the paper's: `steps` headings evenly round the circle, `seconds` each;
+/// the correction is fitted and written into `file`.
+#[allow(clippy::too_many_arguments)]
+pub fn run_turntable(
+    source: &mut dyn StepSource,
+    geometry: &Geometry,
+    file: &mut CalibrationFile,
+    steps: usize,
+    seconds: f64,
+    rate_hz: f64,
+    mut report: impl FnMut(&str),
+    mut progress: impl FnMut(Step, usize, usize),
+) -> Result<crate::turntable::Turntable, CalibrateError> {
+    let min = 4 * crate::turntable::HARMONICS;
+    if steps < min {
+        return Err(CalibrateError::Source(format!(
+            "the turntable needs at least {min} steps, got {steps}"
+        )));
+    }
+    let cal = Calibration::from_file(file, geometry)?;
+    let n = ((seconds * rate_hz).round() as usize).max(1);
+    let zero: Vec<([f64; 3], f64)> = (0..geometry.len())
+        .map(|i| {
+            (
+                file.whisker
+                    .iter()
+                    .find(|w| w.id == geometry.id(i))
+                    .map_or([0.0; 3], |w| w.zero),
+                0.0,
+            )
+        })
+        .collect();
+    let mut points = vec![];
+    for k in 0..steps {
+        let step = Step::Turntable((3600.0 * k as f64 / steps as f64).round() as i32);
+        let heading = step.heading_deg().expect("a turntable step has a heading");
+        let mut tries = 0;
+        let frames = loop {
+            tries += 1;
+            source
+                .prepare(step, file.speed_mps)
+                .map_err(CalibrateError::Source)?;
+            let frames = source
+                .collect(n, &mut |j| progress(step, j, n))
+                .map_err(CalibrateError::Source)?;
+            let stats = step_stats(&frames, geometry).map_err(CalibrateError::Source)?;
+            match unsteady_mean(&stats, &zero, frames.len(), geometry) {
+                None => break frames,
+                Some(why) if tries < 3 => report(&format!(
+                    "turntable {heading:.1} deg: unstable ({why}); repeating"
+                )),
+                Some(why) => return Err(CalibrateError::Unstable { step, why }),
+            }
+        };
+        for (i, w) in cal.whiskers.iter().enumerate() {
+            let v: Vec<_> = frames
+                .iter()
+                .filter_map(|f| f.samples.get(i).copied().flatten())
+                .map(|raw| w.apply(&raw))
+                .collect();
+            if !v.is_empty() {
+                points.push(crate::turntable::Step {
+                    index: i,
+                    heading_rad: heading.to_radians(),
+                    mean: v.iter().sum::<nalgebra::Vector2<f64>>() / v.len() as f64,
+                });
+            }
+        }
+        report(&format!("turntable {heading:.1} deg: done ({n} samples)"));
+    }
+    let t = crate::turntable::Turntable::fit(&points, geometry.len());
+    for (i, c) in t.whiskers.iter().enumerate() {
+        if let Some(w) = file.whisker.iter_mut().find(|w| w.id == geometry.id(i)) {
+            w.turntable = c.clone();
+        }
+    }
+    let rms = t.rms_deg();
+    for (i, d) in rms.iter().enumerate() {
+        report(&format!(
+            "whisker {}: heading correction RMS {d:.2} deg",
+            geometry.id(i)
+        ));
+    }
+    Calibration::from_file(file, geometry)?;
+    Ok(t)
 }
 
 #[cfg(test)]
@@ -254,6 +378,65 @@ mod tests {
             let rel = (x.matrix - y.matrix).norm() / x.matrix.norm();
             assert!(rel < 0.1, "matrix differs by {rel}");
         }
+    }
+
+    #[test]
+    fn the_turntable_corrects_the_whiskers_headings() {
+        let g = Geometry::default_2x2();
+        let sim = ArraySim::new(g.clone(), SimParams::default(), 23);
+        let mut probe = sim.clone();
+        probe.reseed(99);
+        let mut src = SimSteps::new(sim);
+        let mut file = run(&mut src, &g, 5.5, 3.0, 100.0, |_| {}, |_, _, _| {}).unwrap();
+        let mut log = vec![];
+        let err = run_turntable(&mut src, &g, &mut file, 8, 1.0, 100.0, |_| {}, |_, _, _| {}).unwrap_err();
+        assert!(err.to_string().contains("at least 16 steps"), "{err}");
+        let t = run_turntable(
+            &mut src,
+            &g,
+            &mut file,
+            24,
+            5.0,
+            100.0,
+            |l| log.push(l.to_string()),
+            |_, _, _| {},
+        )
+        .unwrap();
+        assert_eq!(log.len(), 24 + 4, "{log:?}");
+        // Written into the file, and back through TOML.
+        let back: CalibrationFile = toml::from_str(&file.to_toml()).unwrap();
+        let cal = Calibration::from_file(&back, &g).unwrap();
+        assert_eq!(cal.turntable.as_ref(), Some(&t));
+        // On the assembled array at headings between the turntable's, the
+        // corrected readings point closer to the flow.
+        probe.set_wakes(true);
+        let (mut raw_err, mut cor_err, mut n) = (0.0, 0.0, 0);
+        for k in 0..36 {
+            let h = crate::angle::wrap_deg(10.0 * k as f64 + 7.0);
+            let flows = [Flow::deg(h, 6.5)];
+            probe.settle(&flows);
+            let mut sum = vec![nalgebra::Vector2::zeros(); g.len()];
+            // 10 s a heading: the flow's own heading wobble averages out.
+            for _ in 0..1000 {
+                let f = probe.step(&flows);
+                for (i, w) in cal.whiskers.iter().enumerate() {
+                    sum[i] += w.apply(&f.samples[i].unwrap());
+                }
+            }
+            for (i, b) in sum.iter().enumerate() {
+                let mut r = [crate::estimator::Reading {
+                    index: i,
+                    b: *b / 1000.0,
+                }];
+                raw_err += crate::angle::diff_deg(crate::angle::heading_deg(&r[0].b), h).powi(2);
+                t.apply(&mut r);
+                cor_err += crate::angle::diff_deg(crate::angle::heading_deg(&r[0].b), h).powi(2);
+                n += 1;
+            }
+        }
+        let (raw, cor) = ((raw_err / n as f64).sqrt(), (cor_err / n as f64).sqrt());
+        eprintln!("heading error of the mean readings: {raw:.2} deg raw, {cor:.2} deg corrected");
+        assert!(cor < 0.5 * raw, "{raw} -> {cor}");
     }
 
     #[test]

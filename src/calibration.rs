@@ -32,6 +32,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use crate::geometry::Geometry;
+use crate::turntable::{Turntable, HARMONICS};
 
 /// Smallest raw response (mT) a directional reading must show: about 4 LSB
 /// of the TLE493D's full range.
@@ -53,6 +54,11 @@ pub struct WhiskerReadings {
     pub plus_y: [f64; 3],
     /// Flow toward -y.
     pub minus_y: [f64; 3],
+    /// The turntable heading correction (optional, `flowshadow calibrate
+    /// --turntable N`): Fourier coefficients `[c0, a1, b1, ..., a4, b4]`,
+    /// radians; see [`crate::turntable`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turntable: Option<Vec<f64>>,
 }
 
 /// The calibration file.
@@ -90,6 +96,8 @@ pub struct Calibration {
     pub speed_mps: f64,
     /// Per whisker, in geometry order.
     pub whiskers: Vec<WhiskerCal>,
+    /// The turntable heading correction, when the file has one.
+    pub turntable: Option<Turntable>,
 }
 
 /// Why a calibration is refused.
@@ -117,6 +125,14 @@ pub enum CalibrationError {
     /// A value is NaN or infinite.
     #[error("whisker {0}: a reading is not finite")]
     NonFinite(u32),
+    /// The turntable correction is malformed.
+    #[error("whisker {id}: turntable: {message}")]
+    Turntable {
+        /// Whisker id.
+        id: u32,
+        /// What is wrong.
+        message: String,
+    },
     /// A direction did not move the reading.
     #[error("whisker {id}: the {direction} reading differs from zero by only {moved_mt:.3} mT (need {MIN_RESPONSE_MT} mT): no response")]
     NoResponse {
@@ -207,13 +223,34 @@ impl Calibration {
             return Err(CalibrationError::Speed(file.speed_mps));
         }
         let mut slots: Vec<Option<WhiskerCal>> = vec![None; geometry.len()];
+        let mut turntable = Turntable::identity(geometry.len());
         for r in &file.whisker {
             let i = geometry.index_of(r.id).ok_or(CalibrationError::Unknown(r.id))?;
             if slots[i].is_some() {
                 return Err(CalibrationError::Duplicate(r.id));
             }
             slots[i] = Some(derive(r)?);
+            if let Some(c) = &r.turntable {
+                if c.len() != 2 * HARMONICS + 1 {
+                    return Err(CalibrationError::Turntable {
+                        id: r.id,
+                        message: format!("{} coefficients, need {}", c.len(), 2 * HARMONICS + 1),
+                    });
+                }
+                if c.iter().any(|x| !x.is_finite() || x.abs() > 1.0) {
+                    return Err(CalibrationError::Turntable {
+                        id: r.id,
+                        message: "a coefficient is not finite or over 1 rad".into(),
+                    });
+                }
+                turntable.whiskers[i] = Some(c.clone());
+            }
         }
+        let turntable = turntable
+            .whiskers
+            .iter()
+            .any(|w| w.is_some())
+            .then_some(turntable);
         let whiskers = slots
             .into_iter()
             .enumerate()
@@ -222,6 +259,7 @@ impl Calibration {
         Ok(Self {
             speed_mps: file.speed_mps,
             whiskers,
+            turntable,
         })
     }
 
@@ -252,6 +290,7 @@ impl Calibration {
                     matrix: Matrix2::identity(),
                 })
                 .collect(),
+            turntable: None,
         }
     }
 }
@@ -280,6 +319,7 @@ mod tests {
             minus_x: at(Vector2::new(-1.0, 0.0)),
             plus_y: at(Vector2::new(0.0, 1.0)),
             minus_y: at(Vector2::new(0.0, -1.0)),
+            turntable: None,
         }
     }
 

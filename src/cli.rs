@@ -123,6 +123,10 @@ pub struct CalibrateArgs {
     /// Flow speed of the directional steps, m/s (the paper's 5.5).
     #[arg(long, default_value_t = 5.5)]
     pub speed: f64,
+    /// Then N turntable steps (the assembled array turned through 360 deg
+    /// in one flow) for the fits' heading correction; 0: none.
+    #[arg(long, default_value_t = 0)]
+    pub turntable: usize,
 }
 
 /// `flowshadow bench`.
@@ -954,7 +958,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
             )
         }
     };
-    let file = crate::calibrate::run(
+    let mut file = crate::calibrate::run(
         source.as_mut(),
         &config.geometry,
         a.speed,
@@ -964,6 +968,19 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
         &mut on_progress,
     )
     .map_err(|e| CliError::Usage(format!("calibrate: {e}")))?;
+    if a.turntable > 0 {
+        crate::calibrate::run_turntable(
+            source.as_mut(),
+            &config.geometry,
+            &mut file,
+            a.turntable,
+            a.seconds,
+            rate,
+            report,
+            &mut on_progress,
+        )
+        .map_err(|e| CliError::Usage(format!("calibrate: {e}")))?;
+    }
     bar.finish_and_clear();
     std::fs::write(&a.out, file.to_toml()).map_err(|source| CliError::Io {
         path: a.out.display().to_string(),

@@ -38,6 +38,7 @@ use crate::scenario::{
 use crate::shadow::pair_occlusion;
 use crate::signal::MovingAverage;
 use crate::sim::{ArraySim, Flow, SimParams};
+use nalgebra::Vector2;
 use serde::Serialize;
 
 /// A plotted Table I estimate: (series, truth, estimate), deg.
@@ -317,6 +318,9 @@ pub struct EvalReport {
     pub coverage: Coverage,
     /// Cost per estimate.
     pub cost: Cost,
+    /// The fits' turntable correction (the bench's turntable step on the
+    /// Table I array): RMS over the circle per whisker, deg.
+    pub turntable_rms_deg: Vec<f64>,
     /// The geometry comparison (`--geometry`).
     pub geometry: Vec<GeometryResult>,
     /// (true, estimated) headings of Table I, for plots: (method, truth, est).
@@ -525,6 +529,8 @@ struct Engines {
     fit2_avg: Option<Fit>,
     forward: ForwardModel,
     fits: bool,
+    /// The turntable correction the fits' readings get, for the report.
+    turntable: Option<crate::turntable::Turntable>,
 }
 
 impl Engines {
@@ -541,7 +547,18 @@ impl Engines {
             fit2_avg: None,
             forward,
             fits: true,
+            turntable: None,
         }
+    }
+
+    /// The fits correct their readings by `t`.
+    fn set_turntable(&mut self, t: crate::turntable::Turntable) {
+        self.fit1.set_turntable(Some(t.clone()));
+        self.fit2.set_turntable(Some(t.clone()));
+        if let Some(f) = self.fit2_avg.as_mut() {
+            f.set_turntable(Some(t.clone()));
+        }
+        self.turntable = Some(t);
     }
 }
 
@@ -608,6 +625,39 @@ fn cover(acc: &mut Acc, k: usize, err: f64, sigma: f64) {
     if err.abs() < 1.96 * sigma {
         acc.hits[k] += 1;
     }
+}
+
+/// The turntable step of the bench: the array in one 6.5 m/s flow turned
+/// through 360 deg in 5 deg steps, 5 s (500 samples) per step.
+const TURNTABLE_SAMPLES: usize = 500;
+
+fn turntable_sweep(sim: &mut ArraySim, cal: &Calibration, window: usize) -> crate::turntable::Turntable {
+    let n = sim.geometry().len();
+    let mut steps = vec![];
+    let mut frame = Frame::new(n);
+    for k in 0..72 {
+        let h = crate::angle::wrap_deg(5.0 * k as f64);
+        let flows = [Flow::deg(h, 6.5)];
+        sim.settle(&flows);
+        let mut front = Front::new(cal.clone(), window);
+        let mut sum = vec![Vector2::zeros(); n];
+        for _ in 0..TURNTABLE_SAMPLES {
+            sim.step_into(&flows, &mut frame);
+            if let Some(rs) = front.push(&frame) {
+                for r in rs {
+                    sum[r.index] += r.b;
+                }
+            }
+        }
+        for (i, s) in sum.iter().enumerate() {
+            steps.push(crate::turntable::Step {
+                index: i,
+                heading_rad: h.to_radians(),
+                mean: *s / TURNTABLE_SAMPLES as f64,
+            });
+        }
+    }
+    crate::turntable::Turntable::fit(&steps, n)
 }
 
 /// Run `trials` settled trials of one cell, scoring every `stride`-th
@@ -826,16 +876,25 @@ fn table1(
     opts: &EvalOptions,
     rng: &mut Rng,
     wake: ModelParams,
-) -> (Vec<Table1Row>, Vec<PlotPoint>, Coverage, Cost) {
+) -> (Vec<Table1Row>, Vec<PlotPoint>, Coverage, Cost, Vec<f64>) {
     let config = &opts.config;
     let (mut sim, cal) = calibrated(config.geometry.clone(), opts.sim, rng);
     let window = config.file.signal.window;
     let mut eng = Engines::new(config, &cal, wake);
     eng.fits = opts.fits;
+    if opts.fits {
+        // The bench's turntable step on this very array (a copy of it, with
+        // its own noise), as `flowshadow calibrate --turntable` does it.
+        let mut bench = sim.clone();
+        bench.reseed(rng.next_u64());
+        eng.set_turntable(turntable_sweep(&mut bench, &cal, window));
+    }
     if let Some(n) = opts.fit2_average.filter(|_| opts.fits) {
         let mut avg = eng.fit2.options().to_owned();
         avg.average = n;
-        eng.fit2_avg = Some(Fit::with_forward(FitKind::Two, eng.forward.clone(), avg));
+        let mut f = Fit::with_forward(FitKind::Two, eng.forward.clone(), avg);
+        f.set_turntable(eng.turntable.clone());
+        eng.fit2_avg = Some(f);
     }
     let mut groups: Vec<((f64, f64), Acc)> = vec![];
     let mut points = vec![];
@@ -928,7 +987,8 @@ fn table1(
         fit1_us: cost.us(2),
         fit2_us: cost.us(3),
     };
-    (rows, points, coverage, c)
+    let tt = eng.turntable.as_ref().map(|t| t.rms_deg()).unwrap_or_default();
+    (rows, points, coverage, c, tt)
 }
 
 /// The |alpha| values of the geometry comparison, deg.
@@ -957,6 +1017,9 @@ fn geometry(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams, trials: usize)
         let (mut sim, cal) = calibrated(g.clone(), opts.sim, rng);
         let window = config.file.signal.window;
         let mut eng = Engines::new(&config, &cal, wake);
+        let mut bench = sim.clone();
+        bench.reseed(rng.next_u64());
+        eng.set_turntable(turntable_sweep(&mut bench, &cal, window));
         let mut cost = CostAcc::default();
         let mut cells = vec![];
         for alpha in GEOMETRY_ALPHAS {
@@ -1015,7 +1078,7 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
     let spacing = spacing(opts, &mut r3);
     let sweep = sweep(opts, &mut rng.fork(7));
     let wake = calibrate_wake(opts, &occlusion, &spacing, &sweep);
-    let (table1, table1_points, coverage, cost) = table1(opts, &mut r4, wake.used);
+    let (table1, table1_points, coverage, cost, turntable_rms_deg) = table1(opts, &mut r4, wake.used);
     let vectors = vectors(opts, &mut rng.fork(5));
     let geometry = match opts.geometry_trials {
         Some(t) => geometry(opts, &mut rng.fork(6), wake.used, t),
@@ -1033,6 +1096,7 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
         wake,
         coverage,
         cost,
+        turntable_rms_deg,
         geometry,
         table1_points,
         vectors,
@@ -1146,6 +1210,17 @@ fn fit_text(r: &EvalReport) -> String {
         "   the fits below ran with: compression {:.4}  deficit {:.3}  width {:.3}  decay {:.3}  max_deficit {:.3}\n\n",
         u.compression, u.deficit, u.width, u.decay, u.max_deficit
     );
+    if !r.turntable_rms_deg.is_empty() {
+        s.truncate(s.len() - 1);
+        s += "   turntable (the array in one 6.5 m/s flow, 72 headings, 5 s each; see src/turntable.rs):
+   heading correction of each whisker, RMS over the circle (deg):";
+        for d in &r.turntable_rms_deg {
+            s += &format!(" {d:.2}");
+        }
+        s += "; the fits read through it
+
+";
+    }
     s += "6. Table I, the fits beside the paper's methods (same trials): heading RMSE deg, CRB = Cramer-Rao bound\n";
     s += "   fit1: phi1 and v1 known (as Method 1); fit2: blind (as Method 2), labels: flow 1 = the weaker flow\n";
     s += "   alpha  v1/v2 |   M1 phi2  fit1 phi2 ratio   CRB  fit/CRB |  M2 phi1  fit2 phi1 ratio   CRB  fit/CRB |  M2 phi2  fit2 phi2 ratio   CRB  fit/CRB | two-flow\n";

@@ -57,4 +57,5 @@ pub mod sim;
 pub mod synth;
 pub mod telemetry;
 pub mod tlog;
+pub mod turntable;
 pub mod vehicle;

@@ -118,6 +118,7 @@ impl Pipeline {
             },
             wake: config.file.model,
             fit: config.file.fit,
+            turntable: calibration.turntable.clone(),
         }
     }
 

@@ -402,6 +402,13 @@ impl ArraySim {
             .collect()
     }
 
+    /// Draw this array's noise from a new seed from now on (its whiskers,
+    /// their builds and calibration, stay as they are): a copy of one
+    /// physical array for another run.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = Rng::new(seed);
+    }
+
     /// Put every whisker at rest at its mean equilibrium under `flows`
     /// (the start of a test, after the fans have spun up).
     pub fn settle(&mut self, flows: &[Flow]) {
@@ -610,6 +617,7 @@ impl ArraySim {
                 minus_x: m[2],
                 plus_y: m[3],
                 minus_y: m[4],
+                turntable: None,
             })
             .collect();
         CalibrationFile {

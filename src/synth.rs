@@ -68,6 +68,7 @@ pub fn calibration_file(geometry: &Geometry, sensors: &[SensorModel], speed_mps:
             minus_x: s.raw(&Vector2::new(-1.0, 0.0)),
             plus_y: s.raw(&Vector2::new(0.0, 1.0)),
             minus_y: s.raw(&Vector2::new(0.0, -1.0)),
+            turntable: None,
         })
         .collect();
     CalibrationFile { speed_mps, whisker }

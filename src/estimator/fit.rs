@@ -59,6 +59,7 @@ use super::forward::ForwardModel;
 use super::{check, ArrayModel, Estimate, EstimateError, Estimator, Flow1, Method, Reading};
 use crate::angle::{unit, wrap_deg};
 use crate::geometry::WhiskerSet;
+use crate::turntable::Turntable;
 use nalgebra::{Matrix4, Vector2, Vector4};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -241,13 +242,17 @@ pub struct Fit {
     ln_var: f64,
     /// `fit2` with `average > 1`: the last inputs, oldest first.
     history: VecDeque<Vec<Reading>>,
+    /// The turntable heading correction applied to every input.
+    turntable: Option<Turntable>,
 }
 
 impl Fit {
     /// A fit estimator for this array.
     pub fn new(kind: FitKind, model: ArrayModel) -> Self {
         let forward = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
-        Self::with_forward(kind, forward, model.fit)
+        let mut f = Self::with_forward(kind, forward, model.fit);
+        f.turntable = model.turntable;
+        f
     }
 
     /// A fit estimator on an existing forward model.
@@ -269,7 +274,15 @@ impl Fit {
             wt: vec![],
             ln_var: 0.0,
             history: VecDeque::new(),
+            turntable: None,
         }
+    }
+
+    /// Correct every input by this turntable calibration (see
+    /// [`crate::turntable`]): the forward model expects readings along the
+    /// local flow.
+    pub fn set_turntable(&mut self, turntable: Option<Turntable>) {
+        self.turntable = turntable;
     }
 
     /// Forget the readings kept for `average` (a new run of frames).
@@ -349,6 +362,10 @@ impl Fit {
         self.idx.clear();
         self.fixed.clear();
         for r in readings {
+            let mut r = *r;
+            if let Some(t) = &self.turntable {
+                t.apply(std::slice::from_mut(&mut r));
+            }
             let w = self.model.velocity_of(&r.b);
             self.obs.push(r.b.x);
             self.obs.push(r.b.y);

@@ -160,6 +160,9 @@ pub struct ArrayModel {
     pub wake: ModelParams,
     /// Settings of the `fit` methods.
     pub fit: FitOptions,
+    /// The calibration's turntable heading correction (the `fit` methods
+    /// apply it; the paper's methods do not).
+    pub turntable: Option<crate::turntable::Turntable>,
 }
 
 /// Method 1, step 3: "remove whisker data where %occ = 0".
@@ -364,6 +367,7 @@ pub(crate) mod testutil {
             speed_law: SpeedLaw::default(),
             wake: ModelParams::default(),
             fit: FitOptions::default(),
+            turntable: None,
         }
     }
 }

@@ -213,7 +213,8 @@ impl Core {
         let forward = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
         let opts = config.file.estimator.options();
         let s = &config.file.service;
-        Self {
+        let turntable = model.turntable.clone();
+        let mut core = Self {
             m1: Method1::new(model.clone(), opts),
             m2: Method2::new(model.clone(), opts),
             fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
@@ -236,7 +237,13 @@ impl Core {
             events: vec![],
             tilted: false,
             stats: CoreStats::default(),
+        };
+        // The fits see readings along the local flow (the paper's methods
+        // are left as the paper has them).
+        for f in [&mut core.fit0, &mut core.fit1, &mut core.fit2] {
+            f.set_turntable(turntable.clone());
         }
+        core
     }
 
     /// The telemetry history.
