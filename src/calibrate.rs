@@ -223,24 +223,19 @@ pub fn run(
     let n = ((seconds * rate_hz).round() as usize).max(1);
     let mut results: Vec<Vec<([f64; 3], f64)>> = vec![];
     for step in STEPS {
-        let mut tries = 0;
-        loop {
-            tries += 1;
-            source.prepare(step, speed).map_err(CalibrateError::Source)?;
-            let frames = source
-                .collect(n, &mut |k| progress(step, k, n))
-                .map_err(CalibrateError::Source)?;
-            let stats = step_stats(&frames, geometry).map_err(CalibrateError::Source)?;
-            match unstable(step, &stats, results.first().map(|v| &v[..]), geometry) {
-                None => {
-                    report(&format!("{step:?}: done ({n} samples)"));
-                    results.push(stats);
-                    break;
-                }
-                Some(why) if tries < 3 => report(&format!("{step:?}: unstable ({why}); repeating")),
-                Some(why) => return Err(CalibrateError::Unstable { step, why }),
-            }
-        }
+        let zero = results.first().cloned();
+        let (_, stats) = measure(
+            source,
+            step,
+            speed,
+            n,
+            geometry,
+            |stats| unstable(step, stats, zero.as_deref(), geometry),
+            &mut report,
+            &mut progress,
+        )?;
+        report(&format!("{step:?}: done ({n} samples)"));
+        results.push(stats);
     }
     let whisker = (0..geometry.len())
         .map(|i| WhiskerReadings {
@@ -259,6 +254,38 @@ pub fn run(
     };
     Calibration::from_file(&file, geometry)?;
     Ok(file)
+}
+
+/// Per whisker: mean raw reading and (bx, by) spread of a step.
+pub type StepStats = Vec<([f64; 3], f64)>;
+
+/// One step: prepare, collect `n` frames, and repeat (up to 3 tries) while
+/// `check` finds the step unsteady. The frames and their statistics.
+#[allow(clippy::too_many_arguments)]
+fn measure(
+    source: &mut dyn StepSource,
+    step: Step,
+    speed: f64,
+    n: usize,
+    geometry: &Geometry,
+    check: impl Fn(&[([f64; 3], f64)]) -> Option<String>,
+    report: &mut impl FnMut(&str),
+    progress: &mut impl FnMut(Step, usize, usize),
+) -> Result<(Vec<Frame>, StepStats), CalibrateError> {
+    let mut tries = 0;
+    loop {
+        tries += 1;
+        source.prepare(step, speed).map_err(CalibrateError::Source)?;
+        let frames = source
+            .collect(n, &mut |k| progress(step, k, n))
+            .map_err(CalibrateError::Source)?;
+        let stats = step_stats(&frames, geometry).map_err(CalibrateError::Source)?;
+        match check(&stats) {
+            None => return Ok((frames, stats)),
+            Some(why) if tries < 3 => report(&format!("{step:?}: unstable ({why}); repeating")),
+            Some(why) => return Err(CalibrateError::Unstable { step, why }),
+        }
+    }
 }
 
 /// The turntable steps (`--turntable N`, see [`crate::turntable`]) after
@@ -298,24 +325,16 @@ pub fn run_turntable(
     for k in 0..steps {
         let step = Step::Turntable((3600.0 * k as f64 / steps as f64).round() as i32);
         let heading = step.heading_deg().expect("a turntable step has a heading");
-        let mut tries = 0;
-        let frames = loop {
-            tries += 1;
-            source
-                .prepare(step, file.speed_mps)
-                .map_err(CalibrateError::Source)?;
-            let frames = source
-                .collect(n, &mut |j| progress(step, j, n))
-                .map_err(CalibrateError::Source)?;
-            let stats = step_stats(&frames, geometry).map_err(CalibrateError::Source)?;
-            match unsteady_mean(&stats, &zero, frames.len(), geometry) {
-                None => break frames,
-                Some(why) if tries < 3 => report(&format!(
-                    "turntable {heading:.1} deg: unstable ({why}); repeating"
-                )),
-                Some(why) => return Err(CalibrateError::Unstable { step, why }),
-            }
-        };
+        let (frames, _) = measure(
+            source,
+            step,
+            file.speed_mps,
+            n,
+            geometry,
+            |stats| unsteady_mean(stats, &zero, n, geometry),
+            &mut report,
+            &mut progress,
+        )?;
         for (i, w) in cal.whiskers.iter().enumerate() {
             let v: Vec<_> = frames
                 .iter()

@@ -244,6 +244,15 @@ impl Calibration {
                     });
                 }
                 turntable.whiskers[i] = Some(c.clone());
+                let slope = turntable.max_slope(i);
+                if slope > 0.5 {
+                    return Err(CalibrationError::Turntable {
+                        id: r.id,
+                        message: format!(
+                            "the heading error changes by up to {slope:.2} rad per rad (at most 0.5): not a whisker's bias"
+                        ),
+                    });
+                }
             }
         }
         let turntable = turntable
@@ -321,6 +330,29 @@ mod tests {
             minus_y: at(Vector2::new(0.0, -1.0)),
             turntable: None,
         }
+    }
+
+    #[test]
+    fn turntable_coefficients_are_checked() {
+        let g = Geometry::default_2x2();
+        let a = Matrix2::new(3.0, 0.1, -0.1, 3.0);
+        let mut f = CalibrationFile {
+            speed_mps: 5.5,
+            whisker: (1..=4).map(|id| readings(id, [0.0; 3], a)).collect(),
+        };
+        assert!(Calibration::from_file(&f, &g).unwrap().turntable.is_none());
+        f.whisker[1].turntable = Some(vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.07, 0.0, 0.0]);
+        let c = Calibration::from_file(&f, &g).unwrap();
+        let t = c.turntable.unwrap();
+        assert!(t.whiskers[0].is_none() && t.whiskers[1].is_some());
+        f.whisker[1].turntable = Some(vec![0.0; 5]);
+        let e = Calibration::from_file(&f, &g).unwrap_err().to_string();
+        assert!(e.contains("whisker 2: turntable: 5 coefficients, need 9"), "{e}");
+        f.whisker[1].turntable = Some(vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2]);
+        let e = Calibration::from_file(&f, &g).unwrap_err().to_string();
+        assert!(e.contains("rad per rad"), "{e}");
+        f.whisker[1].turntable = Some(vec![f64::NAN; 9]);
+        assert!(Calibration::from_file(&f, &g).is_err());
     }
 
     #[test]

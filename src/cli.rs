@@ -904,6 +904,13 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
     if !(a.seconds.is_finite() && a.seconds > 0.0 && a.speed.is_finite() && a.speed > 0.0) {
         return Err(CliError::Usage("--seconds and --speed must be positive".into()));
     }
+    let min_tt = 4 * crate::turntable::HARMONICS;
+    if a.turntable != 0 && a.turntable < min_tt {
+        return Err(CliError::Usage(format!(
+            "--turntable needs at least {min_tt} steps (or 0 for none), got {}",
+            a.turntable
+        )));
+    }
     let bar = indicatif::ProgressBar::new(0);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{msg:>8} [{bar:40}] {pos}/{len}")
@@ -968,7 +975,19 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
         &mut on_progress,
     )
     .map_err(|e| CliError::Usage(format!("calibrate: {e}")))?;
+    let write = |file: &crate::calibration::CalibrationFile| {
+        std::fs::write(&a.out, file.to_toml()).map_err(|source| CliError::Io {
+            path: a.out.display().to_string(),
+            source,
+        })
+    };
     if a.turntable > 0 {
+        // The paper's calibration is kept whatever the turntable does.
+        write(&file)?;
+        eprintln!(
+            "flowshadow calibrate: wrote the paper's calibration to {}; now the turntable",
+            a.out.display()
+        );
         crate::calibrate::run_turntable(
             source.as_mut(),
             &config.geometry,
@@ -979,13 +998,15 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
             report,
             &mut on_progress,
         )
-        .map_err(|e| CliError::Usage(format!("calibrate: {e}")))?;
+        .map_err(|e| {
+            CliError::Usage(format!(
+                "calibrate: turntable: {e} ({} keeps the paper's calibration)",
+                a.out.display()
+            ))
+        })?;
     }
     bar.finish_and_clear();
-    std::fs::write(&a.out, file.to_toml()).map_err(|source| CliError::Io {
-        path: a.out.display().to_string(),
-        source,
-    })?;
+    write(&file)?;
     eprintln!("flowshadow calibrate: wrote {}", a.out.display());
     Ok(())
 }

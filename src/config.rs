@@ -493,6 +493,13 @@ impl Config {
             return Err(value(format!("[shadow] k must be in [0, 1), got {k}")));
         }
         let sv = &file.service;
+        if matches!(sv.method, ServiceMethod::Auto | ServiceMethod::Fit) && file.fit.speed_error != 0.0 {
+            return Err(value(format!(
+                "[service] method = \"{}\" compares the residuals of two fits at equal weights: it needs [fit] speed_error = 0 (or another [service] method), got {}",
+                sv.method.name(),
+                file.fit.speed_error
+            )));
+        }
         for (name, v, lo, hi) in [
             ("[service] wind_cov_hz", sv.wind_cov_hz, 0.1, 50.0),
             ("[service] external_wind_hz", sv.external_wind_hz, 0.01, 1.0),
@@ -660,5 +667,13 @@ mod tests {
         assert!(e.to_string().starts_with("c.toml:"), "{e}");
         let e = Config::parse("[shadoww]\nk = 0.5\n", "c.toml").unwrap_err();
         assert!(e.to_string().contains("shadoww"), "{e}");
+        // The rule compares equally weighted residuals.
+        let e = Config::parse("[fit]\nspeed_error = 0.05\n", "c.toml").unwrap_err();
+        assert!(e.to_string().contains("needs [fit] speed_error = 0"), "{e}");
+        Config::parse(
+            "[fit]\nspeed_error = 0.05\n[service]\nmethod = \"fit1\"\n",
+            "c.toml",
+        )
+        .unwrap();
     }
 }

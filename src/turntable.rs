@@ -125,6 +125,27 @@ impl Turntable {
         }
     }
 
+    /// The largest slope `|e_i'(h)|` of whisker `i`'s error over the circle
+    /// (rad per rad); the inverse in [`Turntable::apply`] needs it well
+    /// under 1.
+    pub fn max_slope(&self, i: usize) -> f64 {
+        let Some(c) = self.whiskers.get(i).and_then(|c| c.as_ref()) else {
+            return 0.0;
+        };
+        (0..720)
+            .map(|n| {
+                let h = n as f64 * std::f64::consts::TAU / 720.0;
+                (1..=HARMONICS)
+                    .map(|k| {
+                        let (s, co) = (k as f64 * h).sin_cos();
+                        k as f64 * (-c[2 * k - 1] * s + c[2 * k] * co)
+                    })
+                    .sum::<f64>()
+                    .abs()
+            })
+            .fold(0.0, f64::max)
+    }
+
     /// The local flow angle of whisker `i` that reads `psi`, radians.
     pub fn true_angle(&self, i: usize, psi: f64) -> f64 {
         if self.whiskers.get(i).is_none_or(|c| c.is_none()) {

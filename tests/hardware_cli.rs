@@ -118,6 +118,50 @@ fn calibrate_against_the_sim_source_reproduces_its_calibration() {
 }
 
 #[test]
+fn calibrate_with_the_turntable_writes_the_heading_correction() {
+    use flowshadow::calibration::Calibration;
+    let dir = tempfile::tempdir().unwrap();
+    let cal = dir.path().join("cal.toml");
+    let run = |n: &str| {
+        bin()
+            .args([
+                "calibrate",
+                "--config",
+                sim_config().to_str().unwrap(),
+                "--out",
+                cal.to_str().unwrap(),
+                "--seconds",
+                "2",
+                "--turntable",
+                n,
+            ])
+            .output()
+            .unwrap()
+    };
+    // Too few steps: refused before any step is asked for.
+    let o = run("8");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("--turntable needs at least 16 steps"), "{err}");
+    assert!(!err.contains("Zero: done"), "{err}");
+    let o = run("16");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("turntable -22.5 deg: done"), "{err}");
+    assert!(err.contains("heading correction RMS"), "{err}");
+    let text = std::fs::read_to_string(&cal).unwrap();
+    assert_eq!(text.matches("turntable = [").count(), 4, "{text}");
+    let config = flowshadow::config::Config::load(&sim_config()).unwrap();
+    let got = Calibration::load(&cal, &config.geometry).unwrap();
+    let t = got.turntable.expect("a turntable correction");
+    assert!(
+        t.rms_deg().iter().all(|d| *d > 0.3 && *d < 10.0),
+        "{:?}",
+        t.rms_deg()
+    );
+}
+
+#[test]
 fn probe_without_a_bus_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("c.toml");

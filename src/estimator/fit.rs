@@ -15,10 +15,11 @@
 //!    Jacobian of the tabulated model; speeds are kept >= 0.
 //!
 //! Variants:
-//! - `fit0`: one flow, `(phi1, v1)`.
+//! - `fit0`: one flow, `(phi1, v1)`; its coarse search also scores the
+//!   ladder of absolute speeds (`SPEED_LADDER`, see `fit1`).
 //! - `fit1`: flow 1 known (`phi1`, and `v1`, e.g. from telemetry), flow 2
 //!   fitted, `(phi2, v2)`. Without v1 it fits v1 too. With v1 its coarse
-//!   search also scores a ladder of absolute speeds (`FIT1_SPEEDS`) at
+//!   search also scores a ladder of absolute speeds (`SPEED_LADDER`) at
 //!   every heading, so that readings past the response's peak do not send
 //!   every start onto the wrong branch.
 //! - `fit2`: blind, `(phi1, phi2, v1, v2)`. **Labels**: flow 1 is the weaker
@@ -180,14 +181,14 @@ impl Uncertainty {
 /// speed.
 const SCALES: [f64; 6] = [0.7, 1.0, 1.3, 1.7, 2.2, 2.8];
 
-/// Absolute speeds (m/s) `fit1`'s coarse search also tries at every
-/// heading. The velocity-space speed and its [`SCALES`] are misled where
+/// Absolute speeds (m/s) the coarse searches of `fit0` and `fit1` also
+/// try at every heading. The velocity-space speed and its [`SCALES`] are misled where
 /// readings are past the response's peak: there a little turbulence moves
 /// a reading far down the falling branch, or reverses it (the compression
 /// turns the response negative), and the inverse response maps it to a
 /// wrong velocity. A ladder over the sensor's range (2..14 m/s, past the
 /// peak) scored in reading space puts a start on the right branch.
-const FIT1_SPEEDS: [f64; 7] = [2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0];
+const SPEED_LADDER: [f64; 7] = [2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0];
 
 /// Which fit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -836,7 +837,9 @@ impl Fit {
         if self.obs.iter().all(|v| *v == 0.0) {
             return Err(EstimateError::NoSignal);
         }
-        let s = self.solve_one();
+        // The ladder too: the service's triangle and rule meet one flow of
+        // 10-14 m/s relative airflow, past the response's peak.
+        let s = self.solve_one_with(&SPEED_LADDER);
         Ok(self.one_flow_estimate(Method::Fit0, &s))
     }
 
@@ -847,7 +850,7 @@ impl Fit {
         let (s, cov, v1) = match f1.v1_mps {
             Some(v1) => {
                 self.subtract(phi1, v1);
-                let s = self.solve_one_with(&FIT1_SPEEDS);
+                let s = self.solve_one_with(&SPEED_LADDER);
                 let raw = self.raw_cov(&s, 1);
                 let mut c = Matrix4::zeros();
                 let map = [(0usize, 1usize, 180.0 / PI), (1, 3, 1.0)];
@@ -1133,6 +1136,49 @@ mod tests {
     }
 
     #[test]
+    fn the_turntable_correction_reaches_the_fit() {
+        let am = default_model();
+        let mut plain = Fit::new(FitKind::Zero, am.clone());
+        let fm = plain.forward().clone();
+        // Every whisker reads 4 deg sin(3 h) off its local flow angle h.
+        let mut c = vec![0.0; 2 * crate::turntable::HARMONICS + 1];
+        c[6] = 4f64.to_radians();
+        let t = Turntable {
+            whiskers: vec![Some(c); 4],
+        };
+        let mut corrected = Fit::new(
+            FitKind::Zero,
+            ArrayModel {
+                turntable: Some(t.clone()),
+                ..am
+            },
+        );
+        let (mut worst_plain, mut worst_corrected) = (0.0f64, 0.0f64);
+        for k in 0..24 {
+            let phi = 15.0 * k as f64 + 5.0;
+            let mut rs = readings(&fm, &[(phi, 6.5)]);
+            for r in &mut rs {
+                let h = r.b.y.atan2(r.b.x);
+                r.b = unit(h + t.error(r.index, h)) * r.b.norm();
+            }
+            let e = |f: &mut Fit| diff_deg(f.estimate(&rs, None).unwrap().phi1_deg.unwrap(), phi).abs();
+            worst_plain = worst_plain.max(e(&mut plain));
+            worst_corrected = worst_corrected.max(e(&mut corrected));
+        }
+        assert!(worst_plain > 3.0, "{worst_plain}");
+        assert!(worst_corrected < 0.01, "{worst_corrected}");
+        // And through `set_turntable`.
+        plain.set_turntable(Some(t));
+        let mut rs = readings(&fm, &[(35.0, 6.5)]);
+        for r in &mut rs {
+            let h = r.b.y.atan2(r.b.x);
+            r.b = unit(h + 4f64.to_radians() * (3.0 * h).sin()) * r.b.norm();
+        }
+        let e = plain.estimate(&rs, None).unwrap();
+        assert!(diff_deg(e.phi1_deg.unwrap(), 35.0).abs() < 0.01, "{e:?}");
+    }
+
+    #[test]
     fn fit0_near_tracks_from_a_guess() {
         let am = default_model();
         let mut f0 = Fit::new(FitKind::Zero, am);
@@ -1218,7 +1264,7 @@ mod tests {
     /// Past the response's peak: 6.5 and 8.3 m/s 45 deg apart put the
     /// upstream whiskers at 13.7 m/s (peak 11.1), where the velocity-space
     /// speed misleads the coarse search; fit1 still recovers flow 2 from
-    /// the model's own readings (without [`FIT1_SPEEDS`] it missed 64 of
+    /// the model's own readings (without [`SPEED_LADDER`] it missed 64 of
     /// these 192).
     #[test]
     fn fit1_past_the_response_peak() {
@@ -1294,7 +1340,7 @@ mod tests {
         let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
         let wrong = errs.iter().filter(|e| e.abs() > 20.0).count() as f64 / errs.len() as f64;
         eprintln!("fit1 at 45 deg, 6.5 + 8.3 m/s: phi2 RMSE {rmse:.1} deg, {wrong:.3} off by > 20 deg");
-        // Without FIT1_SPEEDS: RMSE 37 deg, 19 % off by > 20 deg; with them
+        // Without SPEED_LADDER: RMSE 37 deg, 19 % off by > 20 deg; with them
         // 20 deg and 4 %.
         assert!(wrong < 0.1, "{wrong}");
         assert!(rmse < 28.0, "{rmse}");

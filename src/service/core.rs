@@ -43,7 +43,7 @@
 //! with a per-method floor, each measured on the simulator by `eval` or the
 //! service tests: triangle `0.3 m/s + 10 %` of the relative airspeed (set
 //! for the `single` estimator, whose heading RMSE is 5 deg; kept for
-//! `fit0`, whose triangle errors the rule's test measures at 0.01-0.85 m/s);
+//! `fit0`, whose triangle errors the rule's test measures at 0.01-0.92 m/s);
 //! Method 1 `30 %` of the wind speed (its phi2 RMSE of 10-17 deg);
 //! Method 2 the wind speed itself, at least 1 m/s (its headings are off by
 //! 40-90 deg RMS). For `fit1` and `fit2` the per-estimate 1-sigma comes from
@@ -329,7 +329,7 @@ impl Core {
                 let hint = Self::hint(&s.attitude, &s.v_ned, self.mount_yaw);
                 let due = self.rule_due(t);
                 let one = if due || !self.rule_two {
-                    self.one_flow(t, &readings)
+                    self.one_flow(t, &readings, due)
                 } else {
                     None
                 };
@@ -338,8 +338,8 @@ impl Core {
                 } else {
                     None
                 };
-                if let (true, Some(e0), Some(e1)) = (due, &one, &two) {
-                    self.rule_step(t, e0, e1);
+                if due {
+                    self.rule_step(t, one.as_ref(), two.as_ref());
                 }
                 if self.rule_two {
                     self.set_in_use(InUse::Fit1, "telemetry fresh, two sources");
@@ -390,23 +390,33 @@ impl Core {
             .is_none_or(|p| t.saturating_sub(p) + 500 >= self.rule_us)
     }
 
-    /// One step of the rule: the one-flow fit (`one`) against fit1 with
-    /// flow 1 the drone's motion from telemetry (`two`) on the same
-    /// readings. Both have two free parameters, so their residuals compare
-    /// directly.
-    fn rule_step(&mut self, t: u64, one: &Estimate, two: &Estimate) {
-        let (Some(u0), Some(u1)) = (one.uncertainty, two.uncertainty) else {
-            return;
+    /// One step of the rule: the one-flow fit's full search (`one`) against
+    /// fit1 with flow 1 the drone's motion from telemetry (`two`) on the
+    /// same readings. Both have two free parameters and (at the default
+    /// equal weights, `[fit] speed_error = 0`, which the config requires
+    /// for `auto`) the same weights, so their residuals compare directly.
+    /// A step without both fits only keeps the clock.
+    fn rule_step(&mut self, t: u64, one: Option<&Estimate>, two: Option<&Estimate>) {
+        let rss = |e: Option<&Estimate>| e.and_then(|e| e.uncertainty).map(|u| u.rss);
+        let d = match (rss(one), rss(two)) {
+            (Some(r0), Some(r1)) => ((r0 + 1e-12) / (r1 + 1e-12)).ln(),
+            _ => f64::NAN,
         };
+        if !d.is_finite() {
+            self.last_t = Some(t);
+            return;
+        }
         self.stats.rule_fits += 1;
-        let d = ((u0.rss + 1e-12) / (u1.rss + 1e-12)).ln();
         self.update_rule(t, d.clamp(-RULE_CLAMP, RULE_CLAMP));
     }
 
     fn update_rule(&mut self, t: u64, d: f64) {
+        // A gap (stale telemetry, failed fits) is not evidence: one step
+        // weighs at most one rule interval.
+        let step = self.rule_us as f64 * 1e-6;
         let dt = match self.last_t {
-            Some(p) => (t.saturating_sub(p) as f64 * 1e-6).min(1.0),
-            None => self.rule_us as f64 * 1e-6,
+            Some(p) => (t.saturating_sub(p) as f64 * 1e-6).min(step),
+            None => step,
         };
         self.last_t = Some(t);
         let a = 1.0 - (-dt / RULE_TAU_S).exp();
@@ -502,22 +512,37 @@ impl Core {
     }
 
     fn triangle(&mut self, t: u64, rs: &[Reading], att: &Attitude, v: &Vector3<f64>) -> Option<WindEstimate> {
-        let e = self.one_flow(t, rs)?;
+        let e = self.one_flow(t, rs, false)?;
         self.triangle_of(t, &e, att, v)
     }
 
     /// The one-flow fit, tracked: the full search at `[service] rule_hz`
     /// (or when nothing is tracked), in between Levenberg-Marquardt from
     /// the last estimate.
-    fn one_flow(&mut self, t: u64, rs: &[Reading]) -> Option<Estimate> {
-        let full_due = self
-            .last_full0
-            .is_none_or(|p| t.saturating_sub(p) + 500 >= self.rule_us);
+    fn one_flow(&mut self, t: u64, rs: &[Reading], full: bool) -> Option<Estimate> {
+        let full_due = full
+            || self
+                .last_full0
+                .is_none_or(|p| t.saturating_sub(p) + 500 >= self.rule_us);
         let e = match self.track0 {
             Some((phi, v)) if !full_due => self.fit0.fit0_near(rs, phi, v),
-            _ => {
+            track => {
+                // The full search, and the tracked solution beside it: the
+                // better of the two (the grid can miss a basin the track
+                // is in).
                 self.last_full0 = Some(t);
-                self.fit0.estimate(rs, None)
+                let full = self.fit0.estimate(rs, None);
+                let near = track.map(|(phi, v)| self.fit0.fit0_near(rs, phi, v));
+                let rss = |e: &Result<Estimate, _>| {
+                    e.as_ref()
+                        .ok()
+                        .and_then(|e| e.uncertainty)
+                        .map_or(f64::INFINITY, |u| u.rss)
+                };
+                match near {
+                    Some(n) if rss(&n) < rss(&full) => n,
+                    _ => full,
+                }
             }
         };
         match e {
@@ -874,6 +899,22 @@ mod tests {
         eprintln!("statistic: flight at most {one_stat:+.2}, two sources at least {two_stat:+.2}");
         assert_eq!(one_ok, cases.len(), "one air mass taken for two sources");
         assert_eq!(two_ok, cases.len(), "two sources taken for one air mass");
+    }
+
+    #[test]
+    fn the_triangle_past_the_response_peak() {
+        // 10 m/s into a 4 m/s headwind: 14 m/s of relative airflow, past the
+        // sensor's response peak (11 m/s); the one-flow fit's speed ladder
+        // keeps it on the right branch.
+        let att = Attitude::deg(0.0, 0.0, 0.0);
+        let (v, wind) = (Vector3::new(10.0, 0.0, 0.0), Vector3::new(-4.0, 0.0, 0.0));
+        let flight = [flow_of(crate::frames::relative_array(&att.r_na(0.0), &wind, &v))];
+        let mut core = run_flows(ServiceMethod::Auto, att, v, &flight, 31);
+        assert_eq!(core.in_use(), Some(InUse::Triangle), "{:?}", core.rule());
+        let w = core.wind_out(2_990_000).unwrap();
+        let err = (Vector2::new(w.north, w.east) - Vector2::new(-4.0, 0.0)).norm();
+        eprintln!("14 m/s relative airflow: triangle error {err:.2} m/s");
+        assert!(err < 1.5, "{w:?}");
     }
 
     #[test]
