@@ -296,7 +296,7 @@ impl Default for ServiceConfig {
             stale_s: 0.5,
             mount_yaw_deg: 0.0,
             output_window_s: 1.0,
-            rule_hz: 20.0,
+            rule_hz: 10.0,
             calibration: None,
         }
     }

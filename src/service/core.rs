@@ -9,7 +9,7 @@
 //!   tells one air mass from two distinct sources. With fresh telemetry
 //!   there are two hypotheses with two free parameters each: one flow of
 //!   any heading and speed (`fit0`), and the drone's own motion, known,
-//!   plus one free flow (`fit1`). At `[service] rule_hz` (20 Hz) both are
+//!   plus one free flow (`fit1`). At `[service] rule_hz` (10 Hz) both are
 //!   fitted to the same readings and `d = ln(RSS0 / RSS1)` (each frame's
 //!   clamped to +-[`RULE_CLAMP`]) is smoothed (an exponential average,
 //!   time constant [`RULE_TAU_S`]); above [`RULE_ON`] the core treats the
@@ -43,7 +43,7 @@
 //! with a per-method floor, each measured on the simulator by `eval` or the
 //! service tests: triangle `0.3 m/s + 10 %` of the relative airspeed (set
 //! for the `single` estimator, whose heading RMSE is 5 deg; kept for
-//! `fit0`, whose triangle errors the rule's test measures at 0.01-0.92 m/s);
+//! `fit0`, whose triangle errors the rule's test measures at 0.01-0.85 m/s);
 //! Method 1 `30 %` of the wind speed (its phi2 RMSE of 10-17 deg);
 //! Method 2 the wind speed itself, at least 1 m/s (its headings are off by
 //! 40-90 deg RMS). For `fit1` and `fit2` the per-estimate 1-sigma comes from
@@ -928,9 +928,9 @@ mod tests {
             &v,
         ))];
         let auto = run_flows(ServiceMethod::Auto, att, v, &flight, 11);
-        // 3 s of frames at 100 Hz, the blind fit at 20 Hz.
+        // 3 s of frames at 100 Hz, the rule at 10 Hz.
         let n = auto.stats().rule_fits;
-        assert!((58..=62).contains(&n), "{n} blind fits in 3 s");
+        assert!((28..=32).contains(&n), "{n} rule steps in 3 s");
         assert_eq!(auto.stats().estimates, 296);
         let fit = run_flows(ServiceMethod::Fit, att, v, &flight, 11);
         assert_eq!(fit.rule(), auto.rule());
