@@ -1125,6 +1125,17 @@ mod tests {
     use crate::angle::diff_deg;
     use crate::estimator::testutil::default_model;
 
+    /// The simulated default 2x2 (seed `seed`), its calibration, and the
+    /// fits' model of it.
+    fn simulated_2x2(seed: u64) -> (crate::sim::ArraySim, crate::calibration::Calibration, ArrayModel) {
+        let config = crate::config::Config::default_config();
+        let mut sim =
+            crate::sim::ArraySim::new(config.geometry.clone(), crate::sim::SimParams::default(), seed);
+        let cal = crate::calibration::Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+        let model = crate::pipeline::Pipeline::model(&config, &cal);
+        (sim, cal, model)
+    }
+
     fn readings(model: &ForwardModel, flows: &[(f64, f64)]) -> Vec<Reading> {
         let f: Vec<(f64, f64)> = flows.iter().map(|&(d, v)| (d.to_radians(), v)).collect();
         model
@@ -1308,14 +1319,10 @@ mod tests {
     /// whisker near or past the response's peak.
     #[test]
     fn fit1_noisy_cell_past_the_peak() {
-        use crate::calibration::Calibration;
-        use crate::config::Config;
-        use crate::pipeline::{Frame, Front, Pipeline};
-        use crate::sim::{ArraySim, Flow, SimParams};
-        let config = Config::default_config();
-        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 23);
-        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
-        let mut fit1 = Fit::new(FitKind::One, Pipeline::model(&config, &cal));
+        use crate::pipeline::{Frame, Front};
+        use crate::sim::Flow;
+        let (mut sim, cal, model) = simulated_2x2(23);
+        let mut fit1 = Fit::new(FitKind::One, model);
         let mut frame = Frame::new(4);
         let mut errs = vec![];
         for alpha in [45.0, -45.0] {
@@ -1372,14 +1379,10 @@ mod tests {
     /// truth, and its 95 % interval covering it about 95 % of the time.
     #[test]
     fn noisy_simulator_cells_and_coverage() {
-        use crate::calibration::Calibration;
-        use crate::config::Config;
-        use crate::pipeline::{Frame, Front, Pipeline};
-        use crate::sim::{ArraySim, Flow, SimParams};
-        let config = Config::default_config();
-        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 21);
-        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
-        let mut fit1 = Fit::new(FitKind::One, Pipeline::model(&config, &cal));
+        use crate::pipeline::{Frame, Front};
+        use crate::sim::Flow;
+        let (mut sim, cal, model) = simulated_2x2(21);
+        let mut fit1 = Fit::new(FitKind::One, model);
         let (mut n, mut hit, mut se) = (0usize, 0usize, 0.0);
         let mut frame = Frame::new(4);
         for (phi1, alpha, v1, v2) in [
@@ -1419,14 +1422,10 @@ mod tests {
     /// The model selection on noisy single flows: mostly one flow.
     #[test]
     fn selection_keeps_single_flows_whole() {
-        use crate::calibration::Calibration;
-        use crate::config::Config;
-        use crate::pipeline::{Frame, Front, Pipeline};
-        use crate::sim::{ArraySim, Flow, SimParams};
-        let config = Config::default_config();
-        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 22);
-        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
-        let mut fit2 = Fit::new(FitKind::Two, Pipeline::model(&config, &cal));
+        use crate::pipeline::{Frame, Front};
+        use crate::sim::Flow;
+        let (mut sim, cal, model) = simulated_2x2(22);
+        let mut fit2 = Fit::new(FitKind::Two, model);
         let (mut ones, mut twos) = ((0usize, 0usize), (0usize, 0usize));
         let mut frame = Frame::new(4);
         for k in 0..12 {
@@ -1466,14 +1465,10 @@ mod tests {
     /// search can fix it). The search must almost never fail.
     #[test]
     fn fit2_errors_are_ambiguity_not_search_failures() {
-        use crate::calibration::Calibration;
-        use crate::config::Config;
-        use crate::pipeline::{Frame, Front, Pipeline};
-        use crate::sim::{ArraySim, Flow, SimParams};
-        let config = Config::default_config();
-        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 23);
-        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
-        let mut fit2 = Fit::new(FitKind::Two, Pipeline::model(&config, &cal));
+        use crate::pipeline::{Frame, Front};
+        use crate::sim::Flow;
+        let (mut sim, cal, model) = simulated_2x2(23);
+        let mut fit2 = Fit::new(FitKind::Two, model);
         let mut frame = Frame::new(4);
         // one, right, swapped, search failure, ambiguity
         let mut count = [0usize; 5];
