@@ -551,12 +551,31 @@ impl Fit {
     }
 
     /// Levenberg-Marquardt at fixed weights.
-    fn lm(&mut self, mut theta: Vector4<f64>, free: usize) -> Solution {
+    fn lm(&mut self, theta: Vector4<f64>, free: usize) -> Solution {
+        self.lm_pinned(theta, free, None)
+    }
+
+    /// The normal equations with parameter `pinned` (if any) held: its
+    /// Jacobian column zeroed and a unit diagonal, so its step is exactly 0.
+    fn normal_pinned(&mut self, free: usize, pinned: Option<usize>) -> (Matrix4<f64>, Vector4<f64>) {
+        if let Some(k) = pinned {
+            self.jac.iter_mut().for_each(|r| r[k] = 0.0);
+        }
+        let (mut jtj, g) = self.normal_equations(free);
+        if let Some(k) = pinned {
+            jtj[(k, k)] = 1.0;
+        }
+        (jtj, g)
+    }
+
+    /// Levenberg-Marquardt at fixed weights, parameter `pinned` (if any)
+    /// held at its value in `theta`.
+    fn lm_pinned(&mut self, mut theta: Vector4<f64>, free: usize, pinned: Option<usize>) -> Solution {
         let p = 2 * free;
         let mut rss = self.evaluate(&theta, free, true);
         let mut lambda = 1e-3;
         for _ in 0..40 {
-            let (jtj, g) = self.normal_equations(free);
+            let (jtj, g) = self.normal_pinned(free, pinned);
             let mut accepted = false;
             let mut small = false;
             for _ in 0..12 {
@@ -588,7 +607,7 @@ impl Fit {
                 break;
             }
         }
-        let (jtj, _) = self.normal_equations(free);
+        let (jtj, _) = self.normal_pinned(free, pinned);
         Solution {
             theta,
             rss,
@@ -931,54 +950,9 @@ impl Fit {
         self.fixed = fixed0;
         let (_, v1, s1) = best.expect("scales");
         let theta = Vector4::new(phi1, v1, s1.theta[0], s1.theta[1]);
-        // LM with phi1 pinned: zero its Jacobian column each evaluation.
-        let mut theta = theta;
+        // LM with phi1 pinned.
         self.set_weights(&theta, 2);
-        let mut rss = self.evaluate(&theta, 2, true);
-        let mut lambda = 1e-3;
-        for _ in 0..40 {
-            self.jac.iter_mut().for_each(|r| r[0] = 0.0);
-            let (mut jtj, g) = self.normal_equations(2);
-            jtj[(0, 0)] = 1.0;
-            let mut accepted = false;
-            let mut small = false;
-            for _ in 0..12 {
-                let mut a = jtj;
-                for k in 1..4 {
-                    a[(k, k)] += lambda * jtj[(k, k)].max(1e-9);
-                }
-                let Some(step) = a.cholesky().map(|c| c.solve(&g)) else {
-                    lambda *= 10.0;
-                    continue;
-                };
-                let mut t = theta + step;
-                t[0] = phi1;
-                t[1] = t[1].max(0.0);
-                t[3] = t[3].max(0.0);
-                let rn = self.evaluate(&t, 2, false);
-                if rn <= rss {
-                    small = rss - rn <= 1e-12 * rss.max(1e-300) || step.norm() < 1e-10;
-                    theta = t;
-                    lambda = (lambda / 3.0).max(1e-10);
-                    accepted = true;
-                    break;
-                }
-                lambda *= 8.0;
-            }
-            rss = self.evaluate(&theta, 2, true);
-            if !accepted || small {
-                break;
-            }
-        }
-        self.jac.iter_mut().for_each(|r| r[0] = 0.0);
-        let (mut jtj, _) = self.normal_equations(2);
-        jtj[(0, 0)] = 1.0;
-        Solution {
-            theta,
-            rss,
-            jtj,
-            nll: rss + self.ln_var,
-        }
+        self.lm_pinned(theta, 2, Some(0))
     }
 
     fn fit2(&mut self, readings: &[Reading]) -> Result<Estimate, EstimateError> {
