@@ -627,11 +627,20 @@ fn cover(acc: &mut Acc, k: usize, err: f64, sigma: f64) {
     }
 }
 
-/// The turntable step of the bench: the array in one 6.5 m/s flow turned
-/// through 360 deg in 5 deg steps, 5 s (500 samples) per step.
+/// Samples per turntable step (5 s at 100 Hz).
 const TURNTABLE_SAMPLES: usize = 500;
 
-fn turntable_sweep(sim: &mut ArraySim, cal: &Calibration, window: usize) -> crate::turntable::Turntable {
+/// The bench's turntable step on this very array, as `flowshadow calibrate
+/// --turntable` does it: a copy of `array` with its own noise (`seed`) in
+/// one 6.5 m/s flow turned through 360 deg in 5 deg steps.
+fn turntable_sweep(
+    array: &ArraySim,
+    seed: u64,
+    cal: &Calibration,
+    window: usize,
+) -> crate::turntable::Turntable {
+    let mut sim = array.clone();
+    sim.reseed(seed);
     let n = sim.geometry().len();
     let mut steps = vec![];
     let mut frame = Frame::new(n);
@@ -883,11 +892,7 @@ fn table1(
     let mut eng = Engines::new(config, &cal, wake);
     eng.fits = opts.fits;
     if opts.fits {
-        // The bench's turntable step on this very array (a copy of it, with
-        // its own noise), as `flowshadow calibrate --turntable` does it.
-        let mut bench = sim.clone();
-        bench.reseed(rng.next_u64());
-        eng.set_turntable(turntable_sweep(&mut bench, &cal, window));
+        eng.set_turntable(turntable_sweep(&sim, rng.next_u64(), &cal, window));
     }
     if let Some(n) = opts.fit2_average.filter(|_| opts.fits) {
         let mut avg = eng.fit2.options().to_owned();
@@ -1017,9 +1022,7 @@ fn geometry(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams, trials: usize)
         let (mut sim, cal) = calibrated(g.clone(), opts.sim, rng);
         let window = config.file.signal.window;
         let mut eng = Engines::new(&config, &cal, wake);
-        let mut bench = sim.clone();
-        bench.reseed(rng.next_u64());
-        eng.set_turntable(turntable_sweep(&mut bench, &cal, window));
+        eng.set_turntable(turntable_sweep(&sim, rng.next_u64(), &cal, window));
         let mut cost = CostAcc::default();
         let mut cells = vec![];
         for alpha in GEOMETRY_ALPHAS {

@@ -386,8 +386,13 @@ impl Core {
 
     /// Whether the rule is due at `t` (at `[service] rule_hz`).
     fn rule_due(&self, t: u64) -> bool {
-        self.last_t
-            .is_none_or(|p| t.saturating_sub(p) + 500 >= self.rule_us)
+        self.interval_passed(self.last_t, t)
+    }
+
+    /// Whether a rule interval (less 0.5 ms of frame jitter) has passed
+    /// since `last` (or nothing has happened yet).
+    fn interval_passed(&self, last: Option<u64>, t: u64) -> bool {
+        last.is_none_or(|p| t.saturating_sub(p) + 500 >= self.rule_us)
     }
 
     /// One step of the rule: the one-flow fit's full search (`one`) against
@@ -520,10 +525,7 @@ impl Core {
     /// (or when nothing is tracked), in between Levenberg-Marquardt from
     /// the last estimate.
     fn one_flow(&mut self, t: u64, rs: &[Reading], full: bool) -> Option<Estimate> {
-        let full_due = full
-            || self
-                .last_full0
-                .is_none_or(|p| t.saturating_sub(p) + 500 >= self.rule_us);
+        let full_due = full || self.interval_passed(self.last_full0, t);
         let e = match self.track0 {
             Some((phi, v)) if !full_due => self.fit0.fit0_near(rs, phi, v),
             track => {
