@@ -11,22 +11,28 @@ fn sim_config() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml")
 }
 
-#[test]
-fn record_writes_a_recording_estimate_reads() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("rec.csv");
-    let o = bin()
+/// `flowshadow CMD --config config/sim.toml --out OUT --seconds S EXTRA...`.
+fn on_sim(cmd: &str, out: &Path, seconds: &str, extra: &[&str]) -> std::process::Output {
+    bin()
         .args([
-            "record",
+            cmd,
             "--config",
             sim_config().to_str().unwrap(),
             "--out",
             out.to_str().unwrap(),
             "--seconds",
-            "1.5",
+            seconds,
         ])
+        .args(extra)
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+#[test]
+fn record_writes_a_recording_estimate_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rec.csv");
+    let o = on_sim("record", &out, "1.5", &[]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     let text = std::fs::read_to_string(&out).unwrap();
@@ -35,18 +41,7 @@ fn record_writes_a_recording_estimate_reads() {
     assert!(err.contains(&format!("recorded {rows} frames")), "{err}");
     // The simulated array's calibration, from `calibrate`, reads it back.
     let cal = dir.path().join("cal.toml");
-    let o = bin()
-        .args([
-            "calibrate",
-            "--config",
-            sim_config().to_str().unwrap(),
-            "--out",
-            cal.to_str().unwrap(),
-            "--seconds",
-            "3",
-        ])
-        .output()
-        .unwrap();
+    let o = on_sim("calibrate", &cal, "3", &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let o = bin()
         .args([
@@ -83,18 +78,7 @@ fn calibrate_against_the_sim_source_reproduces_its_calibration() {
     use flowshadow::calibration::Calibration;
     let dir = tempfile::tempdir().unwrap();
     let cal = dir.path().join("cal.toml");
-    let o = bin()
-        .args([
-            "calibrate",
-            "--config",
-            sim_config().to_str().unwrap(),
-            "--out",
-            cal.to_str().unwrap(),
-            "--seconds",
-            "10",
-        ])
-        .output()
-        .unwrap();
+    let o = on_sim("calibrate", &cal, "10", &[]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert!(
@@ -122,22 +106,7 @@ fn calibrate_with_the_turntable_writes_the_heading_correction() {
     use flowshadow::calibration::Calibration;
     let dir = tempfile::tempdir().unwrap();
     let cal = dir.path().join("cal.toml");
-    let run = |n: &str| {
-        bin()
-            .args([
-                "calibrate",
-                "--config",
-                sim_config().to_str().unwrap(),
-                "--out",
-                cal.to_str().unwrap(),
-                "--seconds",
-                "2",
-                "--turntable",
-                n,
-            ])
-            .output()
-            .unwrap()
-    };
+    let run = |n: &str| on_sim("calibrate", &cal, "2", &["--turntable", n]);
     // Too few steps: refused before any step is asked for.
     let o = run("8");
     let err = String::from_utf8_lossy(&o.stderr);
