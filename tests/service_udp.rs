@@ -30,6 +30,11 @@ struct Setup {
 }
 
 async fn start(wind: [f64; 2], vcfg: VehicleConfig) -> Setup {
+    start_with(wind, vcfg, |_| {}).await
+}
+
+/// As [`start`], the service's config changed by `tweak` first.
+async fn start_with(wind: [f64; 2], vcfg: VehicleConfig, tweak: impl FnOnce(&mut Config)) -> Setup {
     let shutdown = CancellationToken::new();
     let vehicle = vehicle::spawn(
         "127.0.0.1:0",
@@ -44,6 +49,7 @@ async fn start(wind: [f64; 2], vcfg: VehicleConfig) -> Setup {
     let mut config = Config::default_config();
     config.file.link.connect = format!("udpout:{}", vehicle.addr);
     config.file.sim.wind_ned = wind;
+    tweak(&mut config);
     let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
     Setup {
         vehicle,
@@ -461,28 +467,24 @@ async fn reconnects_with_backoff_when_a_tcp_link_drops() {
 /// to fit1 and flow 2 is the wind.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn auto_takes_two_sources_for_two_sources() {
-    let shutdown = CancellationToken::new();
     let wind = [0.0, 7.0];
-    let mut vehicle = vehicle::spawn(
-        "127.0.0.1:0",
-        VehicleConfig {
-            legs: vec![Leg {
-                course_deg: 0.0,
-                speed_mps: 5.5,
-                seconds: 30.0,
-            }],
-            wind_ned: wind,
-            ..Default::default()
-        },
-        shutdown.clone(),
-    )
-    .await
-    .unwrap();
-    let mut config = Config::default_config();
-    config.file.link.connect = format!("udpout:{}", vehicle.addr);
-    config.file.sim.wind_ned = wind;
-    config.file.sim.mode = flowshadow::config::SimMode::TwoSources;
-    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let vcfg = VehicleConfig {
+        legs: vec![Leg {
+            course_deg: 0.0,
+            speed_mps: 5.5,
+            seconds: 30.0,
+        }],
+        ..Default::default()
+    };
+    let Setup {
+        mut vehicle,
+        running,
+        shutdown,
+        ..
+    } = start_with(wind, vcfg, |c| {
+        c.file.sim.mode = flowshadow::config::SimMode::TwoSources
+    })
+    .await;
     let snap = running.snapshot.clone();
     let t0 = tokio::time::Instant::now();
     let mut covs = vec![];
