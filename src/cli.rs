@@ -227,7 +227,9 @@ pub struct EvalArgs {
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
     /// Estimator settings (`[estimator]`, `[shadow]`, `[signal]`, `[fit]`)
-    /// for the methods; the array is the paper's 2x2 whatever the file says.
+    /// for the methods, and the simulator's physics (`[sim.params]`, all
+    /// defaults if absent); the array is the paper's 2x2 whatever the file
+    /// says.
     #[arg(long, value_name = "cfg.toml")]
     pub config: Option<PathBuf>,
     /// Only the paper's experiments and methods (sections 1-4): no fits.
@@ -247,6 +249,10 @@ pub struct EvalArgs {
     /// window-5 inputs (`[fit] average = N`), reported in its own block.
     #[arg(long, value_name = "N")]
     pub fit2_average: Option<usize>,
+    /// Also print Table I cell by cell (each flow 1 heading, signed alpha
+    /// and pair of speeds).
+    #[arg(long)]
+    pub per_cell: bool,
 }
 
 /// `flowshadow estimate`.
@@ -474,12 +480,13 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
     let opts = crate::eval::EvalOptions {
         trials: a.trials,
         seed: a.seed,
-        config,
         calibrate_wake: !a.config_model,
         geometry_trials: a.geometry.then_some(a.geometry_trials.max(1)),
         fits: !a.paper_only,
         fit2_average: a.fit2_average,
-        ..Default::default()
+        per_cell: a.per_cell,
+        sim: config.file.sim.params,
+        config,
     };
     if a.fit2_average.is_some_and(|n| !(2..=10_000).contains(&n)) {
         return Err(CliError::Usage("--fit2-average must be in 2..=10000".into()));

@@ -651,6 +651,19 @@ mod tests {
         assert_eq!(c.file.link.connect, "tcpout:127.0.0.1:5762");
         let c = Config::load(&dir.join("serial-companion.toml")).unwrap();
         assert_eq!(c.file.link.connect, "serial:/dev/ttyAMA0:921600");
+        // The eval diagnostic: the default physics but the turbulence.
+        let c = Config::load(&dir.join("eval-quiet-wakes.toml")).unwrap();
+        let q = c.file.sim.params;
+        assert_eq!(
+            q,
+            crate::sim::SimParams {
+                jitter: 0.0,
+                wake_jitter: 0.0,
+                shedding: 0.0,
+                wake_shedding: 0.0,
+                ..Default::default()
+            }
+        );
     }
 
     #[test]

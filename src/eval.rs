@@ -78,6 +78,8 @@ pub struct EvalOptions {
     /// Opt-in, temporal (`--fit2-average N`): also run fit2 with `[fit]
     /// average = N`, reported apart from Table I.
     pub fit2_average: Option<usize>,
+    /// Print Table I cell by cell too (`--per-cell`).
+    pub per_cell: bool,
 }
 
 impl Default for EvalOptions {
@@ -91,6 +93,7 @@ impl Default for EvalOptions {
             geometry_trials: None,
             fits: true,
             fit2_average: None,
+            per_cell: false,
         }
     }
 }
@@ -155,6 +158,30 @@ pub struct Table1Row {
     pub as_blown: AsBlown,
     /// The fits, same trials.
     pub fit: FitRow,
+}
+
+/// One cell of Table I before grouping (`--per-cell`): one flow 1 heading,
+/// signed alpha and pair of speeds, 1/48 of the table. RMSE, deg and m/s.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct CellRow {
+    /// Flow 1 heading, deg.
+    pub phi1_deg: f64,
+    /// Signed alpha = phi2 - phi1, deg.
+    pub alpha_deg: f64,
+    /// Flow 1 speed, m/s.
+    pub v1_mps: f64,
+    /// Flow 2 speed, m/s.
+    pub v2_mps: f64,
+    /// Method 1 phi2.
+    pub m1_phi2: f64,
+    /// Method 2 phi1 and phi2.
+    pub m2: [f64; 2],
+    /// fit1 phi2 and v2 (NaN without the fits).
+    pub fit1: [f64; 2],
+    /// fit2 phi1, phi2 and v2 (NaN without the fits).
+    pub fit2: [f64; 3],
+    /// Cramer-Rao bounds (1 sigma) of fit1 phi2 and of fit2 phi1, phi2.
+    pub crb: [f64; 3],
 }
 
 /// RMSE against the flows as they actually blew over each estimate's
@@ -312,6 +339,14 @@ pub struct EvalReport {
     pub spacing: Vec<SpacingPoint>,
     /// Table I.
     pub table1: Vec<Table1Row>,
+    /// Table I cell by cell, before grouping (printed with `--per-cell`).
+    pub cells: Vec<CellRow>,
+    /// Print `cells` in the text report.
+    #[serde(skip)]
+    pub per_cell: bool,
+    /// The simulator parameters that differ from `SimParams::default()`
+    /// (`[sim.params]` of `--config`): (name, value).
+    pub sim_changed: Vec<(String, f64)>,
     /// The forward model's wake calibration.
     pub wake: WakeFit,
     /// Coverage of the fits' intervals, every Table I cell.
@@ -880,12 +915,18 @@ fn root_mean(v: &[f64]) -> f64 {
     (v.iter().sum::<f64>() / v.len() as f64).sqrt()
 }
 
-/// Table I with every method; returns rows, plot points, coverage and cost.
-fn table1(
-    opts: &EvalOptions,
-    rng: &mut Rng,
-    wake: ModelParams,
-) -> (Vec<Table1Row>, Vec<PlotPoint>, Coverage, Cost, Vec<f64>) {
+/// What [`table1`] measured.
+struct Table1Out {
+    rows: Vec<Table1Row>,
+    points: Vec<PlotPoint>,
+    cells: Vec<CellRow>,
+    coverage: Coverage,
+    cost: Cost,
+    turntable_rms_deg: Vec<f64>,
+}
+
+/// Table I with every method, grouped and cell by cell.
+fn table1(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams) -> Table1Out {
     let config = &opts.config;
     let (mut sim, cal) = calibrated(config.geometry.clone(), opts.sim, rng);
     let window = config.file.signal.window;
@@ -903,6 +944,7 @@ fn table1(
     }
     let mut groups: Vec<((f64, f64), Acc)> = vec![];
     let mut points = vec![];
+    let mut cells = vec![];
     let mut cost = CostAcc::default();
     for (phi1, alpha, v1, v2) in table1_cells() {
         let phi2 = crate::angle::wrap_deg(phi1 + alpha);
@@ -915,6 +957,14 @@ fn table1(
             }
         };
         let cell = Cell { phi1, phi2, v1, v2 };
+        let a = &groups[idx].1;
+        let n0 = [
+            a.m1_phi2.len(),
+            a.m2_phi1.len(),
+            a.f1_phi2.len(),
+            a.f2_phi1.len(),
+            a.crb.len(),
+        ];
         run_cell(
             &mut sim,
             &cal,
@@ -928,6 +978,23 @@ fn table1(
             &mut cost,
             Some(&mut points),
         );
+        let a = &groups[idx].1;
+        let c = a.crb.get(n0[4]).copied().unwrap_or([f64::NAN; 4]);
+        cells.push(CellRow {
+            phi1_deg: phi1,
+            alpha_deg: alpha,
+            v1_mps: v1,
+            v2_mps: v2,
+            m1_phi2: rms(&a.m1_phi2[n0[0]..]),
+            m2: [rms(&a.m2_phi1[n0[1]..]), rms(&a.m2_phi2[n0[1]..])],
+            fit1: [rms(&a.f1_phi2[n0[2]..]), rms(&a.f1_v2[n0[2]..])],
+            fit2: [
+                rms(&a.f2_phi1[n0[3]..]),
+                rms(&a.f2_phi2[n0[3]..]),
+                rms(&a.f2_v2[n0[3]..]),
+            ],
+            crb: [c[0].sqrt(), c[2].sqrt(), c[3].sqrt()],
+        });
     }
     groups.sort_by(|a, b| a.0 .0.total_cmp(&b.0 .0).then(b.0 .1.total_cmp(&a.0 .1)));
     let mut all = Acc::default();
@@ -993,7 +1060,14 @@ fn table1(
         fit2_us: cost.us(3),
     };
     let tt = eng.turntable.as_ref().map(|t| t.rms_deg()).unwrap_or_default();
-    (rows, points, coverage, c, tt)
+    Table1Out {
+        rows,
+        points,
+        cells,
+        coverage,
+        cost: c,
+        turntable_rms_deg: tt,
+    }
 }
 
 /// The |alpha| values of the geometry comparison, deg.
@@ -1081,7 +1155,7 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
     let spacing = spacing(opts, &mut r3);
     let sweep = sweep(opts, &mut rng.fork(7));
     let wake = calibrate_wake(opts, &occlusion, &spacing, &sweep);
-    let (table1, table1_points, coverage, cost, turntable_rms_deg) = table1(opts, &mut r4, wake.used);
+    let t1 = table1(opts, &mut r4, wake.used);
     let vectors = vectors(opts, &mut rng.fork(5));
     let geometry = match opts.geometry_trials {
         Some(t) => geometry(opts, &mut rng.fork(6), wake.used, t),
@@ -1095,16 +1169,33 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
         sensor,
         occlusion,
         spacing,
-        table1,
+        table1: t1.rows,
+        cells: t1.cells,
+        per_cell: opts.per_cell,
+        sim_changed: sim_changed(&opts.sim),
         wake,
-        coverage,
-        cost,
-        turntable_rms_deg,
+        coverage: t1.coverage,
+        cost: t1.cost,
+        turntable_rms_deg: t1.turntable_rms_deg,
         geometry,
-        table1_points,
+        table1_points: t1.points,
         vectors,
         wall_s: start.elapsed().as_secs_f64(),
     }
+}
+
+/// The simulator parameters of `p` that differ from the defaults, by name.
+pub fn sim_changed(p: &SimParams) -> Vec<(String, f64)> {
+    let (Ok(serde_json::Value::Object(a)), Ok(serde_json::Value::Object(b))) = (
+        serde_json::to_value(p),
+        serde_json::to_value(SimParams::default()),
+    ) else {
+        return vec![];
+    };
+    a.iter()
+        .filter(|(k, v)| b.get(*k) != Some(*v))
+        .filter_map(|(k, v)| Some((k.clone(), v.as_f64()?)))
+        .collect()
 }
 
 /// The bench points of the occlusion and spacing runs.
@@ -1193,6 +1284,42 @@ fn ratio(a: f64, b: f64) -> String {
     } else {
         "   -".into()
     }
+}
+
+/// Table I cell by cell (`--per-cell`).
+fn cells_text(r: &EvalReport) -> String {
+    let mut s = String::from(
+        "4a. Table I cell by cell (heading RMSE deg, v2 RMSE m/s; CRB 1 sigma; fit columns - with --paper-only)\n   \
+         phi1  alpha   v1   v2 | M1 phi2 fit1 phi2  CRB fit1 v2 |  M2 phi1  M2 phi2 | fit2 phi1 fit2 phi2  CRB1  CRB2 fit2 v2\n",
+    );
+    let f = |v: f64, w: usize, p: usize| {
+        if v.is_finite() {
+            format!("{v:w$.p$}")
+        } else {
+            format!("{:>w$}", "-")
+        }
+    };
+    for c in &r.cells {
+        s += &format!(
+            "   {:4.0} {:6.0} {:4.1} {:4.1} | {} {} {} {} | {} {} | {} {} {} {} {}\n",
+            c.phi1_deg,
+            c.alpha_deg,
+            c.v1_mps,
+            c.v2_mps,
+            f(c.m1_phi2, 7, 1),
+            f(c.fit1[0], 9, 1),
+            f(c.crb[0], 4, 1),
+            f(c.fit1[1], 7, 2),
+            f(c.m2[0], 8, 1),
+            f(c.m2[1], 8, 1),
+            f(c.fit2[0], 9, 1),
+            f(c.fit2[1], 9, 1),
+            f(c.crb[1], 5, 1),
+            f(c.crb[2], 5, 1),
+            f(c.fit2[2], 7, 2),
+        );
+    }
+    s + "\n"
 }
 
 /// Sections 5-8: the fits beside the paper's methods.
@@ -1350,6 +1477,15 @@ pub fn text(r: &EvalReport) -> String {
         "flowshadow eval: seed {}, {} trials per cell, {} samples per trial\n\n",
         r.seed, r.trials, SAMPLES
     );
+    if r.sim_changed.is_empty() {
+        s += "simulator: the default physics (SimParams::default())\n\n";
+    } else {
+        let d: Vec<String> = r.sim_changed.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+        s += &format!(
+            "simulator: [sim.params] of the config, changed: {}\n\n",
+            d.join(", ")
+        );
+    }
     s += "1. Sensor characterisation (one whisker, 6.5 m/s, 0-350 deg by 10, 2 trials)\n";
     s += &format!(
         "   heading RMSE {:.2} deg (per filtered sample; trial means {:.2} deg)   paper {:.2} deg\n\n",
@@ -1388,6 +1524,9 @@ pub fn text(r: &EvalReport) -> String {
         );
     }
     s += "   (the paper left alpha = 45 out; v1/v2 grouped to its 0.6, 0.7, 0.9)\n\n";
+    if r.per_cell {
+        s += &cells_text(r);
+    }
     if r.fits {
         s += &fit_text(r);
     } else {

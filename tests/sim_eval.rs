@@ -256,3 +256,198 @@ fn estimate_runs_the_fits_on_a_simulated_recording() {
         assert!(o.status.success(), "{m}: {}", String::from_utf8_lossy(&o.stderr));
     }
 }
+
+#[test]
+fn eval_per_cell_rows_add_up_to_table_one() {
+    let r = eval::run(&EvalOptions {
+        trials: 1,
+        seed: 4,
+        per_cell: true,
+        ..Default::default()
+    });
+    assert_eq!(r.cells.len(), 48);
+    // Every cell scores the same number of samples, so a group's mean
+    // square error is the mean of its cells'.
+    for row in &r.table1 {
+        let cells: Vec<_> = r
+            .cells
+            .iter()
+            .filter(|c| {
+                c.alpha_deg.abs() == row.alpha_deg && eval::ratio_group(c.v1_mps, c.v2_mps) == row.ratio
+            })
+            .collect();
+        assert_eq!(cells.len(), if row.ratio == 0.7 { 8 } else { 4 }, "{row:?}");
+        let pooled = |f: &dyn Fn(&eval::CellRow) -> f64| {
+            (cells.iter().map(|c| f(c).powi(2)).sum::<f64>() / cells.len() as f64).sqrt()
+        };
+        for (a, b) in [
+            (pooled(&|c| c.m1_phi2), row.m1_phi2),
+            (pooled(&|c| c.m2[0]), row.m2_phi1),
+            (pooled(&|c| c.fit1[0]), row.fit.fit1_phi2),
+            (pooled(&|c| c.fit2[1]), row.fit.fit2_phi2),
+        ] {
+            assert!((a - b).abs() < 1e-9 * b.max(1.0), "{a} vs {b} in {row:?}");
+        }
+        assert!(cells
+            .iter()
+            .all(|c| c.crb.iter().all(|v| v.is_finite() && *v > 0.0)));
+    }
+    let text = eval::text(&r);
+    assert!(text.contains("4a. Table I cell by cell"), "{text}");
+    assert!(text.contains("simulator: the default physics"), "{text}");
+    assert!(r.sim_changed.is_empty());
+}
+
+#[test]
+fn eval_runs_the_physics_of_the_config() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = d.path().join("quiet.toml");
+    std::fs::write(&cfg, "[sim.params]\njitter = 0.0\nwake_shedding = 0.0\n").unwrap();
+    let o = bin()
+        .args(["eval", "--trials", "1", "--paper-only", "--per-cell", "--config"])
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        out.contains("simulator: [sim.params] of the config, changed: jitter = 0, wake_shedding = 0"),
+        "{out}"
+    );
+    // 48 cell rows; without the fits their columns are dashes.
+    let rows: Vec<&str> = out
+        .lines()
+        .skip_while(|l| !l.starts_with("4a."))
+        .skip(2)
+        .take_while(|l| !l.trim().is_empty())
+        .collect();
+    assert_eq!(rows.len(), 48, "{out}");
+    assert!(rows.iter().all(|l| l.trim_end().ends_with('-')), "{out}");
+    // A bad value is refused before anything runs.
+    std::fs::write(&cfg, "[sim.params]\njitter = -1.0\n").unwrap();
+    let o = bin().args(["eval", "--config"]).arg(&cfg).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("jitter"), "{err}");
+}
+
+/// The diagnosis in the README ("Where fit2's error comes from"): on the
+/// 2x2 the blind fit's large errors come from the wakes' turbulence (jitter
+/// and vortex shedding, aliased by the 100 Hz sampling). The same trials
+/// with it switched off put fit2 under 10 deg at alpha = 90 where the
+/// speeds differ (v1/v2 0.7 and 0.6); with it, it is far off.
+#[test]
+fn fit2_is_limited_by_the_wake_turbulence() {
+    let run = |quiet: bool| {
+        let mut o = EvalOptions {
+            trials: 3,
+            seed: 2,
+            ..Default::default()
+        };
+        if quiet {
+            o.sim.jitter = 0.0;
+            o.sim.wake_jitter = 0.0;
+            o.sim.shedding = 0.0;
+            o.sim.wake_shedding = 0.0;
+        }
+        eval::run(&o)
+    };
+    let (noisy, quiet) = (run(false), run(true));
+    for ratio in [0.7, 0.6] {
+        let row = |r: &eval::EvalReport| {
+            r.table1
+                .iter()
+                .find(|row| row.alpha_deg == 90.0 && row.ratio == ratio)
+                .expect("row")
+                .fit
+        };
+        let (q, n) = (row(&quiet), row(&noisy));
+        assert!(q.fit2_phi1 < 10.0 && q.fit2_phi2 < 10.0, "quiet {q:?}");
+        assert!(n.fit2_phi1 > 2.0 * q.fit2_phi1, "noisy {n:?} quiet {q:?}");
+    }
+}
+
+/// The README's "Which disturbance, and where": in a cell where fit2 is
+/// lost (phi1 15, alpha 90, 5.2 / 7.3 m/s), the wakes' turbulence is noise,
+/// not bias. On the mean of many frames fit2 finds the truth; frame by
+/// frame it does so in about half the frames with the turbulence, in
+/// nearly all without. The drag harmonics are off in both worlds (their
+/// correction, the turntable, is not the point here). Prints its figures
+/// (`cargo test --test sim_eval fit2_turbulence -- --nocapture`).
+#[test]
+fn fit2_turbulence_is_noise_not_bias() {
+    use flowshadow::calibration::Calibration;
+    use flowshadow::estimator::fit::{Fit, FitKind, FitOptions};
+    use flowshadow::estimator::forward::{ForwardModel, ModelParams};
+    use flowshadow::estimator::{Estimator, Reading};
+    use flowshadow::geometry::Geometry;
+    use flowshadow::pipeline::{Frame, Front};
+    use flowshadow::signal::SpeedLaw;
+    use flowshadow::sim::{ArraySim, Flow, SimParams};
+    use nalgebra::Vector2;
+
+    let (phi1, phi2, v1, v2) = (15.0, 105.0, 5.2, 7.3);
+    let world = |turbulence: bool| {
+        let mut p = SimParams {
+            drag_harmonic_deg: 0.0,
+            ..SimParams::default()
+        };
+        if !turbulence {
+            (p.jitter, p.wake_jitter, p.shedding, p.wake_shedding) = (0.0, 0.0, 0.0, 0.0);
+        }
+        let g = Geometry::default_2x2();
+        let mut sim = ArraySim::new(g.clone(), p, 11);
+        let cal = Calibration::from_file(&sim.calibrate(2000), &g).unwrap();
+        let model = ForwardModel::new(g, ModelParams::default(), SpeedLaw::default());
+        let mut fit = Fit::with_forward(FitKind::Two, model, FitOptions::default());
+        let flows = [Flow::deg(phi1, v1), Flow::deg(phi2, v2)];
+        let (mut sum, mut n, mut right, mut tried) = ([Vector2::zeros(); 4], 0usize, 0usize, 0usize);
+        for _ in 0..60 {
+            sim.settle(&flows);
+            let mut front = Front::new(cal.clone(), 5);
+            let mut frame = Frame::new(4);
+            for _ in 0..54 {
+                sim.step_into(&flows, &mut frame);
+                let Some(rs) = front.push(&frame) else { continue };
+                if rs.len() < 4 {
+                    continue;
+                }
+                let rs = rs.to_vec();
+                for r in &rs {
+                    sum[r.index] += r.b;
+                }
+                n += 1;
+                if n % 7 == 0 {
+                    let e = fit.estimate(&rs, None).unwrap();
+                    let near = |a: Option<f64>, b: f64| a.is_some_and(|a| (a - b).abs() < 20.0);
+                    tried += 1;
+                    right += usize::from(near(e.phi1_deg, phi1) && near(e.phi2_deg, phi2));
+                }
+            }
+        }
+        let mean: Vec<Reading> = (0..4)
+            .map(|i| Reading {
+                index: i,
+                b: sum[i] / n as f64,
+            })
+            .collect();
+        let e = fit.estimate(&mean, None).unwrap();
+        (
+            e.phi1_deg.unwrap(),
+            e.phi2_deg.unwrap(),
+            right as f64 / tried as f64,
+            n,
+        )
+    };
+    let (a1, a2, share, n) = world(true);
+    let (_, _, quiet_share, _) = world(false);
+    println!(
+        "with turbulence: fit2 on the mean of {n} frames {a1:.1} / {a2:.1} deg (truth {phi1} / {phi2}); \
+         frames right {:.0} %; without: {:.0} %",
+        100.0 * share,
+        100.0 * quiet_share
+    );
+    assert!((a1 - phi1).abs() < 3.0 && (a2 - phi2).abs() < 3.0, "{a1} {a2}");
+    assert!(share < 0.8, "{share}");
+    assert!(quiet_share > 0.95, "{quiet_share}");
+}
