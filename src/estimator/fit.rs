@@ -190,6 +190,26 @@ const SCALES: [f64; 6] = [0.7, 1.0, 1.3, 1.7, 2.2, 2.8];
 /// peak) scored in reading space puts a start on the right branch.
 const SPEED_LADDER: [f64; 7] = [2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0];
 
+/// Mixture components of fit2's covariance lighter than this (relative to
+/// the best solution) are left out.
+const AMBIGUITY: f64 = 1e-3;
+
+/// The standard normal distribution function (Abramowitz and Stegun
+/// 7.1.26 for erf; absolute error under 1.5e-7).
+fn normal_cdf(x: f64) -> f64 {
+    let z = x.abs() / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + 0.327_591_1 * z);
+    let poly = t
+        * (0.254_829_592
+            + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    let erf = 1.0 - poly * (-z * z).exp();
+    if x >= 0.0 {
+        0.5 * (1.0 + erf)
+    } else {
+        0.5 * (1.0 - erf)
+    }
+}
+
 /// Which fit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FitKind {
@@ -245,6 +265,8 @@ pub struct Fit {
     history: VecDeque<Vec<Reading>>,
     /// The turntable heading correction applied to every input.
     turntable: Option<Turntable>,
+    /// `fit2`: every local minimum its last two-flow search reached.
+    alts: Vec<Solution>,
 }
 
 impl Fit {
@@ -276,6 +298,7 @@ impl Fit {
             ln_var: 0.0,
             history: VecDeque::new(),
             turntable: None,
+            alts: vec![],
         }
     }
 
@@ -745,6 +768,7 @@ impl Fit {
         }
         let step = TAU / g as f64;
         let mut best: Option<Solution> = None;
+        self.alts.clear();
         for t in top.iter().filter(|t| t.0.is_finite()) {
             // Speeds: the velocity-space ones, or multiples (beyond the peak).
             let mut sp = (f64::INFINITY, t.3, t.4);
@@ -758,6 +782,7 @@ impl Fit {
             }
             let theta = Vector4::new(t.1 as f64 * step, sp.1, t.2 as f64 * step, sp.2);
             let s = self.refine(theta, 2);
+            self.alts.push(s);
             if best.is_none_or(|b| s.nll < b.nll) {
                 best = Some(s);
             }
@@ -955,6 +980,109 @@ impl Fit {
         self.lm_pinned(theta, 2, Some(0))
     }
 
+    /// A two-flow solution in output order `(phi1 deg, phi2 deg, v1, v2)`
+    /// under fit2's labels (flow 1 the weaker), and its raw covariance.
+    fn labelled(&self, s: &Solution) -> (Vector4<f64>, Matrix4<f64>) {
+        let raw = self.raw_cov(s, 2);
+        let (ia, ib) = if s.theta[1] > s.theta[3] { (2, 0) } else { (0, 2) };
+        // theta index -> output index and scale.
+        let map = [
+            (ia, 0usize, 180.0 / PI),
+            (ib, 1, 180.0 / PI),
+            (ia + 1, 2, 1.0),
+            (ib + 1, 3, 1.0),
+        ];
+        let mut c = Matrix4::zeros();
+        for &(a, oa, ka) in &map {
+            for &(b, ob, kb) in &map {
+                c[(oa, ob)] = raw[(a, b)] * ka * kb;
+            }
+        }
+        let mu = Vector4::new(
+            wrap_deg(s.theta[ia].to_degrees()),
+            wrap_deg(s.theta[ib].to_degrees()),
+            s.theta[ia + 1],
+            s.theta[ib + 1],
+        );
+        (mu, c)
+    }
+
+    /// fit2's estimate and covariance, honest about what the readings
+    /// cannot tell apart. The estimate is the best solution; the covariance
+    /// is that of a mixture about it ([`AMBIGUITY`]): every other local
+    /// minimum of the search, weighted by its likelihood against the best
+    /// (`exp(-(nll_k - nll_best) / 2 s^2)`, `s^2` the best fit's residual
+    /// variance, at least the configured noise, inflated by `cov_scale^2`
+    /// as the Jacobian's covariance is), and, for each, the same
+    /// flows with the labels the other way round, weighted by the chance
+    /// that the weaker fitted flow is in fact the stronger one (its speeds'
+    /// difference over its sigma, Gaussian).
+    fn ambiguous_cov(&self, best: &Solution) -> (Vector4<f64>, Matrix4<f64>) {
+        let o = &self.options;
+        let m = self.obs.len();
+        let (mu0, c0) = self.labelled(best);
+        let floors = |c: Matrix4<f64>, mu: &Vector4<f64>| self.finish_cov(c, [true; 4], [mu[2], mu[3]]);
+        // The noise variance the covariance itself is scaled by.
+        let s2 = (best.rss / (m as f64 - 4.0).max(1.0)).max(1.0) * o.cov_scale * o.cov_scale;
+        let swapped = |mu: &Vector4<f64>, c: &Matrix4<f64>| {
+            let p = [1usize, 0, 3, 2];
+            let mut out = Matrix4::zeros();
+            for a in 0..4 {
+                for b in 0..4 {
+                    out[(a, b)] = c[(p[a], p[b])];
+                }
+            }
+            (Vector4::new(mu[1], mu[0], mu[3], mu[2]), out)
+        };
+        // Distinct minima (the search's starts often meet in one).
+        let mut minima: Vec<(f64, Vector4<f64>, Matrix4<f64>)> = vec![];
+        for s in std::iter::once(best).chain(self.alts.iter()) {
+            if !s.nll.is_finite() || !s.theta.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            let (mu, c) = self.labelled(s);
+            let same = |(_, m2, _): &(f64, Vector4<f64>, Matrix4<f64>)| {
+                (0..2).all(|k| (mu[k] - m2[k]).abs().min(360.0 - (mu[k] - m2[k]).abs()) < 1.0)
+                    && (2..4).all(|k| (mu[k] - m2[k]).abs() < 0.05)
+            };
+            if minima.iter().any(same) {
+                continue;
+            }
+            let w = (-(s.nll - best.nll).max(0.0) / (2.0 * s2)).exp();
+            if w > AMBIGUITY {
+                minima.push((w, mu, c));
+            }
+        }
+        let mut parts: Vec<(f64, Vector4<f64>, Matrix4<f64>)> = vec![];
+        for (w, mu, c) in minima {
+            let full = floors(c, &mu);
+            let var = full[(2, 2)] + full[(3, 3)] - 2.0 * full[(2, 3)];
+            let p = if var > 0.0 {
+                normal_cdf(-(mu[3] - mu[2]) / var.sqrt())
+            } else {
+                0.0
+            };
+            let (smu, sc) = swapped(&mu, &c);
+            parts.push((w * (1.0 - p), mu, c));
+            parts.push((w * p, smu, sc));
+        }
+        let total: f64 = parts.iter().map(|p| p.0).sum();
+        if !(total > 0.0) || o.cov_scale == 0.0 {
+            return (mu0, floors(c0, &mu0));
+        }
+        let mut within = Matrix4::zeros();
+        let mut spread = Matrix4::zeros();
+        for (w, mu, c) in &parts {
+            let w = w / total;
+            within += c * w;
+            let mut d = mu - mu0;
+            d[0] = wrap_deg(d[0]);
+            d[1] = wrap_deg(d[1]);
+            spread += d * d.transpose() * w;
+        }
+        (mu0, floors(within, &mu0) + spread)
+    }
+
     fn fit2(&mut self, readings: &[Reading]) -> Result<Estimate, EstimateError> {
         if readings.len() < 3 {
             return Err(EstimateError::TooFewWhiskers(readings.len()));
@@ -978,31 +1106,13 @@ impl Fit {
             }
             return Ok(e);
         }
-        let raw = self.raw_cov(&two, 2);
-        // Labels: flow 1 is the weaker flow.
-        let swap = two.theta[1] > two.theta[3];
-        let (ia, ib) = if swap { (2, 0) } else { (0, 2) };
-        // theta index -> output index and scale.
-        let map = [
-            (ia, 0usize, 180.0 / PI),
-            (ib, 1, 180.0 / PI),
-            (ia + 1, 2, 1.0),
-            (ib + 1, 3, 1.0),
-        ];
-        let mut c = Matrix4::zeros();
-        for &(a, oa, ka) in &map {
-            for &(b, ob, kb) in &map {
-                c[(oa, ob)] = raw[(a, b)] * ka * kb;
-            }
-        }
-        let (v1, v2) = (two.theta[ia + 1], two.theta[ib + 1]);
-        let cov = self.finish_cov(c, [true; 4], [v1, v2]);
+        let (mu, cov) = self.ambiguous_cov(&two);
         Ok(Estimate {
             method: Method::Fit2,
-            phi1_deg: Some(wrap_deg(two.theta[ia].to_degrees())),
-            phi2_deg: Some(wrap_deg(two.theta[ib].to_degrees())),
-            v1_mps: Some(v1),
-            v2_mps: Some(v2),
+            phi1_deg: Some(mu[0]),
+            phi2_deg: Some(mu[1]),
+            v1_mps: Some(mu[2]),
+            v2_mps: Some(mu[3]),
             used: self.used(),
             uncertainty: Some(Uncertainty {
                 cov,
@@ -1391,6 +1501,85 @@ mod tests {
         eprintln!("fit1 on noisy cells: phi2 RMSE {rmse:.2} deg, coverage {cover:.3} over {n}");
         assert!(rmse < 6.0, "{rmse}");
         assert!((0.88..=1.0).contains(&cover), "{cover}");
+    }
+
+    /// fit2's covariance spans what the readings cannot tell: two flows of
+    /// nearly one speed may be either label, and its sigma says so; with
+    /// the speeds well apart it does not.
+    #[test]
+    fn fit2_covariance_spans_the_labels_it_cannot_tell() {
+        let am = default_model();
+        let mut f2 = Fit::new(FitKind::Two, am);
+        let fm = f2.forward().clone();
+        let close = f2
+            .estimate(&readings(&fm, &[(0.0, 6.5), (90.0, 6.55)]), None)
+            .unwrap();
+        let apart = f2
+            .estimate(&readings(&fm, &[(0.0, 5.2), (90.0, 8.3)]), None)
+            .unwrap();
+        for e in [&close, &apart] {
+            assert_eq!(e.uncertainty.unwrap().flows, 2, "{e:?}");
+        }
+        // The estimates themselves are exact, labels by speed.
+        assert!(diff_deg(close.phi1_deg.unwrap(), 0.0).abs() < 1e-3, "{close:?}");
+        assert!(diff_deg(apart.phi2_deg.unwrap(), 90.0).abs() < 1e-3, "{apart:?}");
+        let (uc, ua) = (close.uncertainty.unwrap(), apart.uncertainty.unwrap());
+        // Close: nearly even odds of either label, 90 deg apart.
+        assert!(uc.sigma_phi1_deg() > 45.0 && uc.sigma_phi2_deg() > 45.0, "{uc:?}");
+        assert!(uc.sigma_phi1_deg() < 90.0, "{uc:?}");
+        // Apart: the Jacobian's sigma and the floor.
+        assert!(ua.sigma_phi1_deg() < 6.0 && ua.sigma_phi2_deg() < 6.0, "{ua:?}");
+        assert!(ua.sigma_phi1_deg() >= 3.0, "{ua:?}");
+    }
+
+    /// Noisy simulator cells: fit2's 95 % intervals, with the other minima
+    /// and the labels in them, cover the truth about 95 % of the time
+    /// (the Jacobian's alone covered 70-80 %: README).
+    #[test]
+    fn fit2_coverage_on_noisy_cells() {
+        use crate::pipeline::{Frame, Front};
+        use crate::sim::Flow;
+        let (mut sim, cal, model) = simulated_2x2(23);
+        let mut fit2 = Fit::new(FitKind::Two, model);
+        let (mut n, mut hit) = (0usize, [0usize; 2]);
+        let mut frame = Frame::new(4);
+        for (phi1, alpha, v1, v2) in [
+            (0.0, 90.0, 5.2, 7.3),
+            (15.0, -135.0, 6.5, 8.3),
+            (15.0, 90.0, 5.2, 8.3),
+            (0.0, 135.0, 6.5, 7.3),
+        ] {
+            let phi2: f64 = phi1 + alpha;
+            let flows = [Flow::deg(phi1, v1), Flow::deg(phi2, v2)];
+            for _ in 0..6 {
+                sim.settle(&flows);
+                let mut front = Front::new(cal.clone(), 5);
+                for _ in 0..40 {
+                    sim.step_into(&flows, &mut frame);
+                    let Some(rs) = front.push(&frame) else { continue };
+                    let e = fit2.estimate(rs, None).unwrap();
+                    let u = e.uncertainty.unwrap();
+                    let Some(p2) = e.phi2_deg.filter(|_| u.flows == 2) else {
+                        continue;
+                    };
+                    n += 1;
+                    let errs = [diff_deg(e.phi1_deg.unwrap(), phi1), diff_deg(p2, phi2)];
+                    let sig = [u.sigma_phi1_deg(), u.sigma_phi2_deg()];
+                    for k in 0..2 {
+                        hit[k] += usize::from(errs[k].abs() < 1.96 * sig[k]);
+                    }
+                }
+            }
+        }
+        let cover = hit.map(|h| h as f64 / n as f64);
+        eprintln!(
+            "fit2 on noisy cells: coverage phi1 {:.3} phi2 {:.3} over {n}",
+            cover[0], cover[1]
+        );
+        assert!(n > 400, "{n}");
+        for c in cover {
+            assert!((0.88..=1.0).contains(&c), "{cover:?}");
+        }
     }
 
     /// The model selection on noisy single flows: mostly one flow.
