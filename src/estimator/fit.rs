@@ -1220,6 +1220,33 @@ mod tests {
         (sim, cal, model)
     }
 
+    /// Six settled trials of 40 frames of each cell `(phi1, alpha, v1, v2)`
+    /// (deg, m/s) through the calibrated pipeline: `f(cell, readings)` on
+    /// every window-5 input.
+    fn on_sim_cells(
+        seed: u64,
+        cells: &[(f64, f64, f64, f64)],
+        mut f: impl FnMut(&ArrayModel, (f64, f64, f64, f64), &[Reading]),
+    ) {
+        use crate::pipeline::{Frame, Front};
+        use crate::sim::Flow;
+        let (mut sim, cal, model) = simulated_2x2(seed);
+        let mut frame = Frame::new(4);
+        for &(phi1, alpha, v1, v2) in cells {
+            let flows = [Flow::deg(phi1, v1), Flow::deg(phi1 + alpha, v2)];
+            for _ in 0..6 {
+                sim.settle(&flows);
+                let mut front = Front::new(cal.clone(), 5);
+                for _ in 0..40 {
+                    sim.step_into(&flows, &mut frame);
+                    if let Some(rs) = front.push(&frame) {
+                        f(&model, (phi1, alpha, v1, v2), rs);
+                    }
+                }
+            }
+        }
+    }
+
     fn readings(model: &ForwardModel, flows: &[(f64, f64)]) -> Vec<Reading> {
         let f: Vec<(f64, f64)> = flows.iter().map(|&(d, v)| (d.to_radians(), v)).collect();
         model
@@ -1463,39 +1490,27 @@ mod tests {
     /// truth, and its 95 % interval covering it about 95 % of the time.
     #[test]
     fn noisy_simulator_cells_and_coverage() {
-        use crate::pipeline::{Frame, Front};
-        use crate::sim::Flow;
-        let (mut sim, cal, model) = simulated_2x2(21);
-        let mut fit1 = Fit::new(FitKind::One, model);
         let (mut n, mut hit, mut se) = (0usize, 0usize, 0.0);
-        let mut frame = Frame::new(4);
-        for (phi1, alpha, v1, v2) in [
+        let mut fit1: Option<Fit> = None;
+        let cells = [
             (0.0, 90.0, 5.2, 7.3),
             (15.0, -135.0, 6.5, 8.3),
             (0.0, 135.0, 5.2, 8.3),
-        ] {
-            let phi2: f64 = phi1 + alpha;
-            let flows = [Flow::deg(phi1, v1), Flow::deg(phi2, v2)];
+        ];
+        on_sim_cells(21, &cells, |model, (phi1, alpha, v1, _), rs| {
+            let fit1 = fit1.get_or_insert_with(|| Fit::new(FitKind::One, model.clone()));
             let hint = Some(Flow1 {
                 phi1_rad: f64::to_radians(phi1),
                 v1_mps: Some(v1),
             });
-            for _ in 0..6 {
-                sim.settle(&flows);
-                let mut front = Front::new(cal.clone(), 5);
-                for _ in 0..40 {
-                    sim.step_into(&flows, &mut frame);
-                    let Some(rs) = front.push(&frame) else { continue };
-                    let e = fit1.estimate(rs, hint).unwrap();
-                    let err = diff_deg(e.phi2_deg.unwrap(), phi2);
-                    n += 1;
-                    se += err * err;
-                    if err.abs() < 1.96 * e.uncertainty.unwrap().sigma_phi2_deg() {
-                        hit += 1;
-                    }
-                }
+            let e = fit1.estimate(rs, hint).unwrap();
+            let err = diff_deg(e.phi2_deg.unwrap(), phi1 + alpha);
+            n += 1;
+            se += err * err;
+            if err.abs() < 1.96 * e.uncertainty.unwrap().sigma_phi2_deg() {
+                hit += 1;
             }
-        }
+        });
         let rmse = (se / n as f64).sqrt();
         let cover = hit as f64 / n as f64;
         eprintln!("fit1 on noisy cells: phi2 RMSE {rmse:.2} deg, coverage {cover:.3} over {n}");
@@ -1537,40 +1552,28 @@ mod tests {
     /// (the Jacobian's alone covered 70-80 %: README).
     #[test]
     fn fit2_coverage_on_noisy_cells() {
-        use crate::pipeline::{Frame, Front};
-        use crate::sim::Flow;
-        let (mut sim, cal, model) = simulated_2x2(23);
-        let mut fit2 = Fit::new(FitKind::Two, model);
         let (mut n, mut hit) = (0usize, [0usize; 2]);
-        let mut frame = Frame::new(4);
-        for (phi1, alpha, v1, v2) in [
+        let mut fit2: Option<Fit> = None;
+        let cells = [
             (0.0, 90.0, 5.2, 7.3),
             (15.0, -135.0, 6.5, 8.3),
             (15.0, 90.0, 5.2, 8.3),
             (0.0, 135.0, 6.5, 7.3),
-        ] {
-            let phi2: f64 = phi1 + alpha;
-            let flows = [Flow::deg(phi1, v1), Flow::deg(phi2, v2)];
-            for _ in 0..6 {
-                sim.settle(&flows);
-                let mut front = Front::new(cal.clone(), 5);
-                for _ in 0..40 {
-                    sim.step_into(&flows, &mut frame);
-                    let Some(rs) = front.push(&frame) else { continue };
-                    let e = fit2.estimate(rs, None).unwrap();
-                    let u = e.uncertainty.unwrap();
-                    let Some(p2) = e.phi2_deg.filter(|_| u.flows == 2) else {
-                        continue;
-                    };
-                    n += 1;
-                    let errs = [diff_deg(e.phi1_deg.unwrap(), phi1), diff_deg(p2, phi2)];
-                    let sig = [u.sigma_phi1_deg(), u.sigma_phi2_deg()];
-                    for k in 0..2 {
-                        hit[k] += usize::from(errs[k].abs() < 1.96 * sig[k]);
-                    }
-                }
+        ];
+        on_sim_cells(23, &cells, |model, (phi1, alpha, _, _), rs| {
+            let fit2 = fit2.get_or_insert_with(|| Fit::new(FitKind::Two, model.clone()));
+            let e = fit2.estimate(rs, None).unwrap();
+            let u = e.uncertainty.unwrap();
+            let Some(p2) = e.phi2_deg.filter(|_| u.flows == 2) else {
+                return;
+            };
+            n += 1;
+            let errs = [diff_deg(e.phi1_deg.unwrap(), phi1), diff_deg(p2, phi1 + alpha)];
+            let sig = [u.sigma_phi1_deg(), u.sigma_phi2_deg()];
+            for k in 0..2 {
+                hit[k] += usize::from(errs[k].abs() < 1.96 * sig[k]);
             }
-        }
+        });
         let cover = hit.map(|h| h as f64 / n as f64);
         eprintln!(
             "fit2 on noisy cells: coverage phi1 {:.3} phi2 {:.3} over {n}",
