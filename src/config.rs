@@ -280,6 +280,12 @@ pub struct ServiceConfig {
     /// How often the rule (`auto`) runs the blind fit while telemetry is
     /// fresh, Hz (at most once a frame).
     pub rule_hz: f64,
+    /// The fastest airflow the array is trusted to measure, m/s: an
+    /// estimate whose model puts a faster flow at any whisker, or a ground
+    /// speed above it, gives no wind. 0 = the calibrated response's zero
+    /// (past which a whisker reads the flow reversed; 14.6 m/s with the
+    /// default `[model]`).
+    pub max_airflow_mps: f64,
     /// Calibration file (not needed with the sim source, which calibrates
     /// its own simulated whiskers).
     pub calibration: Option<String>,
@@ -297,6 +303,7 @@ impl Default for ServiceConfig {
             mount_yaw_deg: 0.0,
             output_window_s: 1.0,
             rule_hz: 10.0,
+            max_airflow_mps: 0.0,
             calibration: None,
         }
     }
@@ -506,6 +513,7 @@ impl Config {
             ("[service] stale_s", sv.stale_s, 0.01, 60.0),
             ("[service] output_window_s", sv.output_window_s, 0.05, 60.0),
             ("[service] rule_hz", sv.rule_hz, 0.5, 2000.0),
+            ("[service] max_airflow_mps", sv.max_airflow_mps, 0.0, 200.0),
             ("[service] mount_yaw_deg", sv.mount_yaw_deg, -360.0, 360.0),
             ("[link] stream_hz", file.link.stream_hz, 1.0, 200.0),
             ("[link] reconnect_max_s", file.link.reconnect_max_s, 0.1, 600.0),

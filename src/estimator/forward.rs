@@ -469,6 +469,26 @@ impl ForwardModel {
         self.speed_law.speed_mps * (1.0 / (3.0 * c)).sqrt().powf(1.0 / self.speed_law.exponent)
     }
 
+    /// The speed at which the response falls back to zero past its peak
+    /// (infinite without compression): past it the sensor reads the flow
+    /// reversed, the edge of what the array can measure.
+    pub fn zero_speed(&self) -> f64 {
+        let c = self.wake.compression;
+        if c <= 0.0 {
+            return f64::INFINITY;
+        }
+        self.speed_law.speed_mps * (1.0 / c.sqrt()).powf(1.0 / self.speed_law.exponent)
+    }
+
+    /// The fastest local flow at any whisker under `flows` (`(heading_rad,
+    /// speed_mps)` each), m/s.
+    pub fn max_local_speed(&self, flows: &[(f64, f64)]) -> f64 {
+        self.velocities(flows)
+            .iter()
+            .map(|v| v.norm())
+            .fold(0.0, f64::max)
+    }
+
     /// The calibrated reading of a whisker in local velocity `v` (m/s).
     pub fn reading_of(&self, v: &Vector2<f64>) -> Vector2<f64> {
         let s = v.norm();
@@ -588,6 +608,18 @@ mod tests {
         assert!((c.curve(5.5).0 - 1.0).abs() < 1e-12);
         let peak = c.peak_speed();
         assert!(c.curve(peak * 1.1).0 < c.curve(peak).0 && c.curve(peak * 0.9).0 < c.curve(peak).0);
+        let zero = c.zero_speed();
+        assert!(zero > peak && c.curve(zero).0.abs() < 1e-9, "{zero}");
+        assert!(c.curve(zero * 0.99).0 > 0.0 && c.curve(zero * 1.01).0 < 0.0);
+        let flat = ModelParams {
+            compression: 0.0,
+            ..p
+        };
+        assert!(ForwardModel::new(Geometry::default_2x2(), flat, law)
+            .zero_speed()
+            .is_infinite());
+        // The unshadowed whisker is the fastest.
+        assert!((c.max_local_speed(&[(0.0, 9.0)]) - 9.0).abs() < 1e-9);
         for s in [1.0, 5.5, 9.0, 11.0] {
             assert!((c.speed_of(c.curve(s).0) - s).abs() < 1e-9, "{s}");
         }

@@ -145,6 +145,9 @@ pub struct WindEstimate {
     pub floor_mps: f64,
     /// Whether `floor_mps` came from a fit's covariance.
     pub from_cov: bool,
+    /// The fastest local flow the estimate's model puts at any whisker,
+    /// m/s (`None` for the paper's methods, which give no speeds).
+    pub airflow_mps: Option<f64>,
 }
 
 /// Something worth saying once (log and STATUSTEXT).
@@ -159,6 +162,16 @@ pub enum CoreEvent {
     },
     /// The array tilt is too steep for the triangle.
     Tilt,
+    /// The airflow went past what the array can measure (`[service]
+    /// max_airflow_mps`): no wind until it is back.
+    PastRange {
+        /// The airflow or ground speed that was too fast, m/s.
+        speed_mps: f64,
+        /// The limit, m/s.
+        limit_mps: f64,
+    },
+    /// The airflow is back in range.
+    InRange,
 }
 
 /// What the core has counted.
@@ -174,6 +187,8 @@ pub struct CoreStats {
     pub no_estimate: u64,
     /// Steps of the rule (`auto`): one-flow and two-source fits compared.
     pub rule_fits: u64,
+    /// Estimates refused: airflow or ground speed past `max_airflow_mps`.
+    pub past_range: u64,
 }
 
 /// The core.
@@ -204,6 +219,14 @@ pub struct Core {
     events: Vec<CoreEvent>,
     tilted: bool,
     stats: CoreStats,
+    /// The forward model (the estimates' local speeds).
+    forward: ForwardModel,
+    /// `[service] max_airflow_mps`, resolved, m/s.
+    max_airflow: f64,
+    /// Whether the airflow is past the range: since the last refusal, until
+    /// estimates have been in range for an output window (`back_since`).
+    past_range: bool,
+    back_since: Option<u64>,
 }
 
 impl Core {
@@ -219,7 +242,15 @@ impl Core {
             m2: Method2::new(model.clone(), opts),
             fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
             fit2: Fit::with_forward(FitKind::Two, forward.clone(), model.fit),
-            fit0: Fit::with_forward(FitKind::Zero, forward, model.fit),
+            fit0: Fit::with_forward(FitKind::Zero, forward.clone(), model.fit),
+            max_airflow: if s.max_airflow_mps > 0.0 {
+                s.max_airflow_mps
+            } else {
+                forward.zero_speed()
+            },
+            forward,
+            past_range: false,
+            back_since: None,
             rule_stat: 0.0,
             track0: None,
             last_full0: None,
@@ -369,6 +400,33 @@ impl Core {
                 self.method2(t, &readings)
             }
         };
+        if let Some(e) = est {
+            match self.past_range_speed(&e, state.as_ref().map(|s| &s.v_ned)) {
+                Some(speed) => {
+                    self.stats.past_range += 1;
+                    self.back_since = None;
+                    if !self.past_range {
+                        self.past_range = true;
+                        self.events.push(CoreEvent::PastRange {
+                            speed_mps: speed,
+                            limit_mps: self.max_airflow,
+                        });
+                    }
+                    return None;
+                }
+                None if self.past_range => {
+                    // Said once it has held for an output window, so an
+                    // airflow at the limit does not flood the link.
+                    let since = *self.back_since.get_or_insert(t);
+                    if t.saturating_sub(since) >= self.window_us {
+                        self.past_range = false;
+                        self.back_since = None;
+                        self.events.push(CoreEvent::InRange);
+                    }
+                }
+                None => {}
+            }
+        }
         match est {
             Some(e) => {
                 self.stats.estimates += 1;
@@ -435,6 +493,26 @@ impl Core {
 
     /// 1-sigma of the wind vector `v u(phi)` from a fit's covariance of
     /// flow 2 (phi2 in deg, v2).
+    /// The fastest local flow an estimate's flows put at any whisker, m/s.
+    fn airflow(&self, e: &Estimate) -> Option<f64> {
+        let flows: Vec<(f64, f64)> = [(e.phi1_deg, e.v1_mps), (e.phi2_deg, e.v2_mps)]
+            .into_iter()
+            .filter_map(|(p, v)| Some((p?.to_radians(), v?)))
+            .collect();
+        (!flows.is_empty()).then(|| self.forward.max_local_speed(&flows))
+    }
+
+    /// The limit the estimate `e` at ground velocity `v` (if known) breaks:
+    /// the speed that is too fast.
+    fn past_range_speed(&self, e: &WindEstimate, v: Option<&Vector3<f64>>) -> Option<f64> {
+        let ground = v.map(|v| v.x.hypot(v.y));
+        [e.airflow_mps, ground]
+            .into_iter()
+            .flatten()
+            .filter(|s| *s > self.max_airflow)
+            .reduce(f64::max)
+    }
+
     fn fit_sigma(e: &Estimate) -> f64 {
         let (Some(u), Some(v)) = (e.uncertainty, e.v2_mps) else {
             return f64::INFINITY;
@@ -471,6 +549,7 @@ impl Core {
             phi2_deg: Some(phi2),
             floor_mps: Self::fit_sigma(e),
             from_cov: true,
+            airflow_mps: self.airflow(e),
         })
     }
 
@@ -495,6 +574,7 @@ impl Core {
                 phi2_deg: e.phi2_deg,
                 floor_mps: Self::fit_sigma(&e),
                 from_cov: true,
+                airflow_mps: self.airflow(&e),
             },
             e,
         ))
@@ -578,6 +658,7 @@ impl Core {
             phi2_deg: None,
             floor_mps: 0.3 + 0.1 * speed,
             from_cov: false,
+            airflow_mps: self.airflow(e),
         })
     }
 
@@ -595,6 +676,7 @@ impl Core {
             phi2_deg: Some(phi2),
             floor_mps: 0.3 * v2,
             from_cov: false,
+            airflow_mps: None,
         })
     }
 
@@ -618,6 +700,7 @@ impl Core {
             phi2_deg: Some(phi2),
             floor_mps: v2.max(1.0),
             from_cov: false,
+            airflow_mps: None,
         })
     }
 
@@ -901,6 +984,98 @@ mod tests {
         eprintln!("statistic: flight at most {one_stat:+.2}, two sources at least {two_stat:+.2}");
         assert_eq!(one_ok, cases.len(), "one air mass taken for two sources");
         assert_eq!(two_ok, cases.len(), "two sources taken for one air mass");
+    }
+
+    /// Past the array's range (the calibrated response's zero, 14.6 m/s)
+    /// the service gives no wind and says so once; back in range, wind
+    /// again. Flying at 17 m/s the ground speed alone says so; hovering in
+    /// 17 m/s of wind only the estimate can, and this prints what it did.
+    #[test]
+    fn no_wind_past_the_arrays_range() {
+        let config = Config::default_config();
+        let att = Attitude::deg(0.0, 0.0, 0.0);
+        let r = att.r_na(0.0);
+        let leg = |v: Vector3<f64>, wind: Vector3<f64>| {
+            (v, [flow_of(crate::frames::relative_array(&r, &wind, &v))])
+        };
+        let run = |legs: &[(Vector3<f64>, [Flow; 1])]| {
+            let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 41);
+            let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+            let mut core = Core::new(&config, cal);
+            let mut outs = vec![];
+            let mut t = 0;
+            for (v, flows) in legs {
+                sim.settle(flows);
+                for _ in 0..300 {
+                    core.on_incoming(t, &Incoming::Attitude(att));
+                    core.on_incoming(t, &Incoming::LocalVelocity(*v));
+                    let mut f = sim.step(flows);
+                    f.time_us = t;
+                    core.on_frame(&f);
+                    t += 10_000;
+                }
+                outs.push((core.wind_out(t - 10_000), core.stats().past_range));
+            }
+            (core, outs)
+        };
+        assert!(
+            (Core::new(&config, Calibration::identity(&config.geometry, 5.5)).max_airflow - 14.61).abs()
+                < 0.01
+        );
+        // 8 m/s, then 17 m/s, then 8 m/s again, in calm air.
+        let calm = Vector3::zeros();
+        let legs = [
+            leg(Vector3::new(8.0, 0.0, 0.0), calm),
+            leg(Vector3::new(17.0, 0.0, 0.0), calm),
+            leg(Vector3::new(8.0, 0.0, 0.0), calm),
+        ];
+        let (mut core, outs) = run(&legs);
+        let ev = core.take_events();
+        eprintln!(
+            "8, 17, 8 m/s in calm air: refused after each leg {:?}; the last leg's wind {:?}",
+            outs.iter().map(|o| o.1).collect::<Vec<_>>(),
+            outs[2].0.map(|w| Vector2::new(w.north, w.east).norm())
+        );
+        assert!(outs[0].0.is_some() && outs[0].1 == 0, "{outs:?}");
+        // The whole fast leg refused, its window empty.
+        assert!(outs[1].0.is_none(), "{outs:?}");
+        assert!(outs[1].1 >= 290, "{outs:?}");
+        let w = outs[2].0.expect("wind again");
+        assert!(Vector2::new(w.north, w.east).norm() < 1.0, "{w:?}");
+        let past: Vec<_> = ev
+            .iter()
+            .filter(|e| matches!(e, CoreEvent::PastRange { .. } | CoreEvent::InRange))
+            .collect();
+        assert_eq!(past.len(), 2, "{ev:?}");
+        match past[0] {
+            CoreEvent::PastRange { speed_mps, limit_mps } => {
+                assert!(*speed_mps > 16.9 && *speed_mps < 17.1, "{speed_mps}");
+                assert!((*limit_mps - 14.61).abs() < 0.01);
+            }
+            e => panic!("{e:?}"),
+        }
+        assert_eq!(past[1], &CoreEvent::InRange);
+        // Hovering in wind: no ground speed to go by.
+        for speed in [13.0, 15.0, 16.0, 17.0] {
+            let (core, outs) = run(&[leg(Vector3::zeros(), Vector3::new(-speed, 0.0, 0.0))]);
+            let refused = core.stats().past_range;
+            let err = outs[0]
+                .0
+                .map(|w| (Vector2::new(w.north, w.east) - Vector2::new(-speed, 0.0)).norm());
+            let said = core
+                .events
+                .iter()
+                .filter(|e| matches!(e, CoreEvent::PastRange { .. }))
+                .count();
+            eprintln!("hover in {speed} m/s of wind: {refused} of 300 estimates refused ({said} warning); the output's error {err:?} m/s");
+            assert!(said <= 1, "{said}");
+            if speed == 13.0 {
+                assert!(refused == 0 && err.is_some_and(|e| e < 1.5), "{refused} {err:?}");
+            }
+            if speed == 17.0 {
+                assert!(refused >= 270, "{refused}");
+            }
+        }
     }
 
     #[test]

@@ -233,6 +233,14 @@ impl Engine {
                     MavSeverity::MAV_SEVERITY_WARNING,
                     "flowshadow: tilt over 60 deg, no wind",
                 ),
+                CoreEvent::PastRange { speed_mps, limit_mps } => self.statustext(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("flowshadow: airflow {speed_mps:.1} m/s > {limit_mps:.1}, no wind"),
+                ),
+                CoreEvent::InRange => self.statustext(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "flowshadow: airflow back in range",
+                ),
             }
         }
         let now = self.clock.now_us();
