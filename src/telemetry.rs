@@ -153,6 +153,11 @@ impl Telemetry {
         self.att.back().map(|s| s.1)
     }
 
+    /// The newest ground velocity (NED, m/s), if any.
+    pub fn last_velocity(&self) -> Option<Vector3<f64>> {
+        self.vel.back().map(|s| s.1)
+    }
+
     /// The newest altitude, if any.
     pub fn altitude(&self) -> Option<f64> {
         self.alt.map(|a| a.1)

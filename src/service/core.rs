@@ -553,11 +553,18 @@ impl Core {
         })
     }
 
-    /// The blind fit; the wind is flow 2 (the stronger). With one flow
-    /// selected there is no second source: no wind, but the estimate (for
-    /// the rule) is returned.
+    /// The blind fit. Which of its two flows is the wind: with a ground
+    /// velocity ever received, by continuity, the flow farther from the
+    /// drone's last known motion (`-R^T v`, as velocity vectors); else
+    /// fit2's own label, flow 2 = the stronger. With one flow selected there
+    /// is no second source: no wind, but the estimate (for the rule) is
+    /// returned.
     fn fit2(&mut self, t: u64, rs: &[Reading]) -> Option<(WindEstimate, Estimate)> {
-        let e = self.fit2.estimate(rs, None).ok()?;
+        let mut e = self.fit2.estimate(rs, None).ok()?;
+        if let (Some(att), Some(v)) = (self.telemetry.last_attitude(), self.telemetry.last_velocity()) {
+            let motion = Self::hint(&att, &v, self.mount_yaw);
+            motion_first(&mut e, &motion);
+        }
         let wind_ne = match (e.phi2_deg, e.v2_mps, self.telemetry.last_attitude()) {
             (Some(phi2), Some(v2), Some(att)) => {
                 let w_a = crate::angle::unit(phi2.to_radians()) * v2;
@@ -737,6 +744,30 @@ impl Core {
             horiz_accuracy: (var + floor2).sqrt(),
             alt_amsl_m: self.telemetry.altitude(),
         })
+    }
+}
+
+/// Relabel a two-flow estimate so that flow 1 is the one nearer `motion`
+/// (the drone's own, as velocity vectors) and flow 2 the other: the
+/// headings, the speeds and the covariance's rows and columns swap.
+fn motion_first(e: &mut Estimate, motion: &Flow1) {
+    let (Some(p1), Some(p2), Some(v1), Some(v2)) = (e.phi1_deg, e.phi2_deg, e.v1_mps, e.v2_mps) else {
+        return;
+    };
+    let m = crate::angle::unit(motion.phi1_rad) * motion.v1_mps.unwrap_or(0.0);
+    let at = |p: f64, v: f64| (crate::angle::unit(p.to_radians()) * v - m).norm();
+    if at(p2, v2) >= at(p1, v1) {
+        return;
+    }
+    (e.phi1_deg, e.phi2_deg, e.v1_mps, e.v2_mps) = (Some(p2), Some(p1), Some(v2), Some(v1));
+    if let Some(u) = e.uncertainty.as_mut() {
+        let p = [1usize, 0, 3, 2];
+        let c = u.cov;
+        for a in 0..4 {
+            for b in 0..4 {
+                u.cov[(a, b)] = c[(p[a], p[b])];
+            }
+        }
     }
 }
 
@@ -1153,6 +1184,49 @@ mod tests {
         let core = run_flows_for(ServiceMethod::Auto, att, v, &flight, 12, 600, 300);
         assert!(!core.rule().0);
         assert_eq!(core.in_use(), Some(InUse::Method2));
+    }
+
+    /// Blind, the wind is the flow farther from the drone's last known
+    /// motion, not fit2's stronger flow: flying at 8 m/s across a 5 m/s
+    /// wind, the stronger flow is the drone's own.
+    #[test]
+    fn blind_two_sources_keep_the_wind_by_continuity() {
+        let att = Attitude::deg(0.0, 0.0, 0.0);
+        let r = att.r_na(0.0);
+        let (v, wind) = (Vector3::new(8.0, 0.0, 0.0), Vector3::new(0.0, 5.0, 0.0));
+        let sources = [
+            flow_of(crate::frames::flow1_array(&r, &v)),
+            flow_of(crate::frames::relative_array(&r, &wind, &Vector3::zeros())),
+        ];
+        let mut core = run_flows_for(ServiceMethod::Auto, att, v, &sources, 13, 600, 300);
+        assert!(core.rule().0, "{:?}", core.rule());
+        assert_eq!(core.in_use(), Some(InUse::Fit2));
+        let w = core.wind_out(5_990_000).unwrap();
+        let err = (Vector2::new(w.north, w.east) - Vector2::new(0.0, 5.0)).norm();
+        eprintln!("blind, flying faster than the wind: wind {w:?}, error {err:.2} m/s");
+        // fit2 on the 2x2 is poor (README), and says so; but what it sends
+        // is the wind, not the drone's own motion (-v, 8 m/s south), which
+        // fit2's stronger flow would have made of it (10.4 m/s off).
+        let from_motion = (Vector2::new(w.north, w.east) - Vector2::new(-8.0, 0.0)).norm();
+        assert!(err < 4.0 && from_motion > 2.0 * err, "{w:?}");
+        assert!(w.horiz_accuracy > err, "{w:?}");
+        // The estimate's labels follow: flow 1 is the motion (toward the tail).
+        let mut e = Estimate {
+            method: crate::estimator::Method::Fit2,
+            phi1_deg: Some(90.0),
+            phi2_deg: Some(180.0),
+            v1_mps: Some(5.0),
+            v2_mps: Some(8.0),
+            used: Default::default(),
+            uncertainty: None,
+        };
+        motion_first(&mut e, &Core::hint(&att, &v, 0.0));
+        assert_eq!(
+            (e.phi1_deg, e.v1_mps, e.phi2_deg, e.v2_mps),
+            (Some(180.0), Some(8.0), Some(90.0), Some(5.0))
+        );
+        motion_first(&mut e, &Core::hint(&att, &v, 0.0));
+        assert_eq!(e.phi1_deg, Some(180.0));
     }
 
     #[test]
