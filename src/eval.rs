@@ -182,6 +182,8 @@ pub struct CellRow {
     pub fit2: [f64; 3],
     /// Cramer-Rao bounds (1 sigma) of fit1 phi2 and of fit2 phi1, phi2.
     pub crb: [f64; 3],
+    /// Estimates scored: Method 1, Method 2, fit1, fit2.
+    pub n: [usize; 4],
 }
 
 /// RMSE against the flows as they actually blew over each estimate's
@@ -655,9 +657,12 @@ struct Cell {
     v2: f64,
 }
 
+/// Count one estimate toward coverage: a hit when the error is inside
+/// the 95 % interval. A sigma that is not finite says nothing and is not a
+/// hit.
 fn cover(acc: &mut Acc, k: usize, err: f64, sigma: f64) {
     acc.counted[k] += 1;
-    if err.abs() < 1.96 * sigma {
+    if sigma.is_finite() && err.abs() < 1.96 * sigma {
         acc.hits[k] += 1;
     }
 }
@@ -994,6 +999,12 @@ fn table1(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams) -> Table1Out {
                 rms(&a.f2_v2[n0[3]..]),
             ],
             crb: [c[0].sqrt(), c[2].sqrt(), c[3].sqrt()],
+            n: [
+                a.m1_phi2.len() - n0[0],
+                a.m2_phi1.len() - n0[1],
+                a.f1_phi2.len() - n0[2],
+                a.f2_phi1.len() - n0[3],
+            ],
         });
     }
     groups.sort_by(|a, b| a.0 .0.total_cmp(&b.0 .0).then(b.0 .1.total_cmp(&a.0 .1)));

@@ -266,8 +266,8 @@ fn eval_per_cell_rows_add_up_to_table_one() {
         ..Default::default()
     });
     assert_eq!(r.cells.len(), 48);
-    // Every cell scores the same number of samples, so a group's mean
-    // square error is the mean of its cells'.
+    // A group's mean square error is its cells', weighted by the
+    // estimates each scored.
     for row in &r.table1 {
         let cells: Vec<_> = r
             .cells
@@ -277,17 +277,24 @@ fn eval_per_cell_rows_add_up_to_table_one() {
             })
             .collect();
         assert_eq!(cells.len(), if row.ratio == 0.7 { 8 } else { 4 }, "{row:?}");
-        let pooled = |f: &dyn Fn(&eval::CellRow) -> f64| {
-            (cells.iter().map(|c| f(c).powi(2)).sum::<f64>() / cells.len() as f64).sqrt()
+        let pooled = |k: usize, f: &dyn Fn(&eval::CellRow) -> f64| {
+            let n: usize = cells.iter().map(|c| c.n[k]).sum();
+            (cells.iter().map(|c| c.n[k] as f64 * f(c).powi(2)).sum::<f64>() / n as f64).sqrt()
         };
+        let f = &row.fit;
         for (a, b) in [
-            (pooled(&|c| c.m1_phi2), row.m1_phi2),
-            (pooled(&|c| c.m2[0]), row.m2_phi1),
-            (pooled(&|c| c.fit1[0]), row.fit.fit1_phi2),
-            (pooled(&|c| c.fit2[1]), row.fit.fit2_phi2),
+            (pooled(0, &|c| c.m1_phi2), row.m1_phi2),
+            (pooled(1, &|c| c.m2[0]), row.m2_phi1),
+            (pooled(1, &|c| c.m2[1]), row.m2_phi2),
+            (pooled(2, &|c| c.fit1[0]), f.fit1_phi2),
+            (pooled(2, &|c| c.fit1[1]), f.fit1_v2),
+            (pooled(3, &|c| c.fit2[0]), f.fit2_phi1),
+            (pooled(3, &|c| c.fit2[1]), f.fit2_phi2),
+            (pooled(3, &|c| c.fit2[2]), f.fit2_v2),
         ] {
             assert!((a - b).abs() < 1e-9 * b.max(1.0), "{a} vs {b} in {row:?}");
         }
+        assert_eq!(cells.iter().map(|c| c.n[0]).sum::<usize>(), row.samples);
         assert!(cells
             .iter()
             .all(|c| c.crb.iter().all(|v| v.is_finite() && *v > 0.0)));

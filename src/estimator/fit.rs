@@ -1041,11 +1041,21 @@ impl Fit {
                 continue;
             }
             let (mu, c) = self.labelled(s);
-            let same = |(_, m2, _): &(f64, Vector4<f64>, Matrix4<f64>)| {
-                (0..2).all(|k| (mu[k] - m2[k]).abs().min(360.0 - (mu[k] - m2[k]).abs()) < 1.0)
-                    && (2..4).all(|k| (mu[k] - m2[k]).abs() < 0.05)
+            // An alternative the Jacobian cannot bound (a flow at zero speed
+            // has no heading) would make every sigma infinite: left out.
+            if !std::ptr::eq(s, best) && !c.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            // The same two flows, in either order.
+            let close = |a: &Vector4<f64>, b: &Vector4<f64>| {
+                (0..2).all(|k| wrap_deg(a[k] - b[k]).abs() < 1.0)
+                    && (2..4).all(|k| (a[k] - b[k]).abs() < 0.05)
             };
-            if minima.iter().any(same) {
+            let flipped = Vector4::new(mu[1], mu[0], mu[3], mu[2]);
+            if minima
+                .iter()
+                .any(|(_, m2, _)| close(&mu, m2) || close(&flipped, m2))
+            {
                 continue;
             }
             let w = (-(s.nll - best.nll).max(0.0) / (2.0 * s2)).exp();
@@ -1552,7 +1562,7 @@ mod tests {
     /// (the Jacobian's alone covered 70-80 %: README).
     #[test]
     fn fit2_coverage_on_noisy_cells() {
-        let (mut n, mut hit) = (0usize, [0usize; 2]);
+        let (mut n, mut hit, mut finite) = (0usize, [0usize; 2], 0usize);
         let mut fit2: Option<Fit> = None;
         let cells = [
             (0.0, 90.0, 5.2, 7.3),
@@ -1570,18 +1580,22 @@ mod tests {
             n += 1;
             let errs = [diff_deg(e.phi1_deg.unwrap(), phi1), diff_deg(p2, phi1 + alpha)];
             let sig = [u.sigma_phi1_deg(), u.sigma_phi2_deg()];
+            finite += usize::from(sig.iter().all(|s| s.is_finite()));
             for k in 0..2 {
-                hit[k] += usize::from(errs[k].abs() < 1.96 * sig[k]);
+                hit[k] += usize::from(sig[k].is_finite() && errs[k].abs() < 1.96 * sig[k]);
             }
         });
+        assert_eq!(finite, n, "every sigma finite");
         let cover = hit.map(|h| h as f64 / n as f64);
         eprintln!(
             "fit2 on noisy cells: coverage phi1 {:.3} phi2 {:.3} over {n}",
             cover[0], cover[1]
         );
         assert!(n > 400, "{n}");
+        // About 95 %: neither the Jacobian's alone nor a covariance so wide
+        // it says nothing.
         for c in cover {
-            assert!((0.88..=1.0).contains(&c), "{cover:?}");
+            assert!((0.88..=0.98).contains(&c), "{cover:?}");
         }
     }
 

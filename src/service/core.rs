@@ -145,8 +145,8 @@ pub struct WindEstimate {
     pub floor_mps: f64,
     /// Whether `floor_mps` came from a fit's covariance.
     pub from_cov: bool,
-    /// The fastest local flow the estimate's model puts at any whisker,
-    /// m/s (`None` for the paper's methods, which give no speeds).
+    /// The fastest local flow the estimate's flows put at any whisker
+    /// through the forward model, m/s (`None` without speeds).
     pub airflow_mps: Option<f64>,
 }
 
@@ -187,7 +187,8 @@ pub struct CoreStats {
     pub no_estimate: u64,
     /// Steps of the rule (`auto`): one-flow and two-source fits compared.
     pub rule_fits: u64,
-    /// Estimates refused: airflow or ground speed past `max_airflow_mps`.
+    /// Estimates refused: past `max_airflow_mps`, or since, until back in
+    /// range for an output window.
     pub past_range: u64,
 }
 
@@ -227,6 +228,10 @@ pub struct Core {
     /// estimates have been in range for an output window (`back_since`).
     past_range: bool,
     back_since: Option<u64>,
+    /// The wind of the last estimate accepted (north, east), m/s.
+    last_wind: Option<Vector2<f64>>,
+    /// Over the last output window: when, and whether past the range.
+    range_seen: VecDeque<(u64, bool)>,
 }
 
 impl Core {
@@ -251,6 +256,8 @@ impl Core {
             forward,
             past_range: false,
             back_since: None,
+            last_wind: None,
+            range_seen: VecDeque::new(),
             rule_stat: 0.0,
             track0: None,
             last_full0: None,
@@ -401,36 +408,16 @@ impl Core {
             }
         };
         if let Some(e) = est {
-            match self.past_range_speed(&e, state.as_ref().map(|s| &s.v_ned)) {
-                Some(speed) => {
-                    self.stats.past_range += 1;
-                    self.back_since = None;
-                    if !self.past_range {
-                        self.past_range = true;
-                        self.events.push(CoreEvent::PastRange {
-                            speed_mps: speed,
-                            limit_mps: self.max_airflow,
-                        });
-                    }
-                    return None;
-                }
-                None if self.past_range => {
-                    // Said once it has held for an output window, so an
-                    // airflow at the limit does not flood the link.
-                    let since = *self.back_since.get_or_insert(t);
-                    if t.saturating_sub(since) >= self.window_us {
-                        self.past_range = false;
-                        self.back_since = None;
-                        self.events.push(CoreEvent::InRange);
-                    }
-                }
-                None => {}
+            if self.refuse_past_range(t, &e, state.as_ref().map(|s| &s.v_ned)) {
+                self.stats.past_range += 1;
+                return None;
             }
         }
         match est {
             Some(e) => {
                 self.stats.estimates += 1;
-                if e.wind_ne.is_some() {
+                if let Some(w) = e.wind_ne {
+                    self.last_wind = Some(w);
                     self.recent.push_back(e);
                 }
                 Some(e)
@@ -491,8 +478,6 @@ impl Core {
         }
     }
 
-    /// 1-sigma of the wind vector `v u(phi)` from a fit's covariance of
-    /// flow 2 (phi2 in deg, v2).
     /// The fastest local flow an estimate's flows put at any whisker, m/s.
     fn airflow(&self, e: &Estimate) -> Option<f64> {
         let flows: Vec<(f64, f64)> = [(e.phi1_deg, e.v1_mps), (e.phi2_deg, e.v2_mps)]
@@ -502,17 +487,90 @@ impl Core {
         (!flows.is_empty()).then(|| self.forward.max_local_speed(&flows))
     }
 
-    /// The limit the estimate `e` at ground velocity `v` (if known) breaks:
-    /// the speed that is too fast.
-    fn past_range_speed(&self, e: &WindEstimate, v: Option<&Vector3<f64>>) -> Option<f64> {
-        let ground = v.map(|v| v.x.hypot(v.y));
-        [e.airflow_mps, ground]
-            .into_iter()
-            .flatten()
-            .filter(|s| *s > self.max_airflow)
-            .reduce(f64::max)
+    /// Whether to refuse the estimate `e` at `t` for the range. An estimate
+    /// past it is refused on its own; once most of an output window's
+    /// estimates are past it, the airflow is: the window is emptied, said
+    /// once, and every estimate refused until a whole output window has been
+    /// in range, so an airflow at the limit neither floods the link nor
+    /// sends the estimates that fold back onto slower flows.
+    fn refuse_past_range(&mut self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>) -> bool {
+        let verdict = self.range(e, v);
+        let from = t.saturating_sub(self.window_us);
+        while self.range_seen.front().is_some_and(|(at, _)| *at < from) {
+            self.range_seen.pop_front();
+        }
+        let past = match verdict {
+            Range::Past(_) => true,
+            Range::In => false,
+            // Nothing to tell by: as before.
+            Range::Unknown => return self.past_range,
+        };
+        self.range_seen.push_back((t, past));
+        if past {
+            self.back_since = None;
+        }
+        let n = self.range_seen.len();
+        let n_past = self.range_seen.iter().filter(|(_, p)| *p).count();
+        if !self.past_range {
+            if let (Range::Past(speed), true) = (verdict, n >= 5 && 2 * n_past > n) {
+                self.past_range = true;
+                self.recent.clear();
+                self.events.push(CoreEvent::PastRange {
+                    speed_mps: speed,
+                    limit_mps: self.max_airflow,
+                });
+            }
+            return past;
+        }
+        if past {
+            return true;
+        }
+        let since = *self.back_since.get_or_insert(t);
+        if t.saturating_sub(since) >= self.window_us {
+            self.past_range = false;
+            self.back_since = None;
+            self.events.push(CoreEvent::InRange);
+            return false;
+        }
+        true
     }
 
+    /// Whether the estimate `e`, at ground velocity `v` (if fresh), is past
+    /// `max_airflow`. With fresh telemetry and a wind known (the output
+    /// window's mean, else the last wind accepted), the airflow is the
+    /// ground velocity less that wind: the estimate's own speed is noisy
+    /// near the response's zero. Without a wind known, the faster of the
+    /// estimate's own airflow and the ground speed; without telemetry, the
+    /// estimate's own.
+    fn range(&self, e: &WindEstimate, v: Option<&Vector3<f64>>) -> Range {
+        let winds: Vec<Vector2<f64>> = self.recent.iter().filter_map(|e| e.wind_ne).collect();
+        let known = if winds.is_empty() {
+            self.last_wind
+        } else {
+            Some(winds.iter().sum::<Vector2<f64>>() / winds.len() as f64)
+        };
+        let speeds: Vec<f64> = match (v, known) {
+            (Some(v), Some(w)) => vec![(Vector2::new(v.x, v.y) - w).norm()],
+            (Some(v), None) => [e.airflow_mps, Some(v.x.hypot(v.y))]
+                .into_iter()
+                .flatten()
+                .collect(),
+            (None, _) => e.airflow_mps.into_iter().collect(),
+        };
+        match speeds
+            .iter()
+            .copied()
+            .filter(|s| *s > self.max_airflow)
+            .reduce(f64::max)
+        {
+            Some(s) => Range::Past(s),
+            None if speeds.is_empty() => Range::Unknown,
+            None => Range::In,
+        }
+    }
+
+    /// 1-sigma of the wind vector `v u(phi)` from a fit's covariance of
+    /// flow 2 (phi2 in deg, v2).
     fn fit_sigma(e: &Estimate) -> f64 {
         let (Some(u), Some(v)) = (e.uncertainty, e.v2_mps) else {
             return f64::INFINITY;
@@ -683,7 +741,7 @@ impl Core {
             phi2_deg: Some(phi2),
             floor_mps: 0.3 * v2,
             from_cov: false,
-            airflow_mps: None,
+            airflow_mps: self.airflow(&e),
         })
     }
 
@@ -707,7 +765,7 @@ impl Core {
             phi2_deg: Some(phi2),
             floor_mps: v2.max(1.0),
             from_cov: false,
-            airflow_mps: None,
+            airflow_mps: self.airflow(&e),
         })
     }
 
@@ -745,6 +803,17 @@ impl Core {
             alt_amsl_m: self.telemetry.altitude(),
         })
     }
+}
+
+/// An estimate against `[service] max_airflow_mps`.
+#[derive(Clone, Copy)]
+enum Range {
+    /// Past it, by this speed (m/s).
+    Past(f64),
+    /// Within it.
+    In,
+    /// Nothing to tell by: no speed in the estimate, no fresh telemetry.
+    Unknown,
 }
 
 /// Relabel a two-flow estimate so that flow 1 is the one nearer `motion`
@@ -1068,9 +1137,11 @@ mod tests {
             outs[2].0.map(|w| Vector2::new(w.north, w.east).norm())
         );
         assert!(outs[0].0.is_some() && outs[0].1 == 0, "{outs:?}");
-        // The whole fast leg refused, its window empty.
+        // The whole fast leg refused, its window empty; back in range, an
+        // output window held before the wind goes out again.
         assert!(outs[1].0.is_none(), "{outs:?}");
         assert!(outs[1].1 >= 290, "{outs:?}");
+        assert!((95..=110).contains(&(outs[2].1 - outs[1].1)), "{outs:?}");
         let w = outs[2].0.expect("wind again");
         assert!(Vector2::new(w.north, w.east).norm() < 1.0, "{w:?}");
         let past: Vec<_> = ev
@@ -1080,12 +1151,27 @@ mod tests {
         assert_eq!(past.len(), 2, "{ev:?}");
         match past[0] {
             CoreEvent::PastRange { speed_mps, limit_mps } => {
-                assert!(*speed_mps > 16.9 && *speed_mps < 17.1, "{speed_mps}");
+                // 17 m/s less the last wind accepted, or the estimate's own.
+                assert!(*speed_mps > 15.5 && *speed_mps < 18.0, "{speed_mps}");
                 assert!((*limit_mps - 14.61).abs() < 0.01);
             }
             e => panic!("{e:?}"),
         }
         assert_eq!(past[1], &CoreEvent::InRange);
+        // Flying at 16 m/s with a 5 m/s tailwind is 11 m/s of airflow: in
+        // range once the wind is known (here from a slower leg before).
+        let tail = Vector3::new(5.0, 0.0, 0.0);
+        let (_, outs) = run(&[
+            leg(Vector3::new(8.0, 0.0, 0.0), tail),
+            leg(Vector3::new(16.0, 0.0, 0.0), tail),
+        ]);
+        let w = outs[1].0.expect("wind");
+        eprintln!("16 m/s with a 5 m/s tailwind: refused {}; wind {w:?}", outs[1].1);
+        assert_eq!(outs[1].1, 0, "{outs:?}");
+        assert!(
+            (Vector2::new(w.north, w.east) - Vector2::new(5.0, 0.0)).norm() < 1.5,
+            "{w:?}"
+        );
         // Hovering in wind: no ground speed to go by.
         for speed in [13.0, 15.0, 16.0, 17.0] {
             let (core, outs) = run(&[leg(Vector3::zeros(), Vector3::new(-speed, 0.0, 0.0))]);
