@@ -494,7 +494,7 @@ impl Core {
     /// in range, so an airflow at the limit neither floods the link nor
     /// sends the estimates that fold back onto slower flows.
     fn refuse_past_range(&mut self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>) -> bool {
-        let verdict = self.range(e, v);
+        let verdict = self.range(t, e, v);
         let from = t.saturating_sub(self.window_us);
         while self.range_seen.front().is_some_and(|(at, _)| *at < from) {
             self.range_seen.pop_front();
@@ -512,8 +512,13 @@ impl Core {
         let n = self.range_seen.len();
         let n_past = self.range_seen.iter().filter(|(_, p)| *p).count();
         if !self.past_range {
-            if let (Range::Past(speed), true) = (verdict, n >= 5 && 2 * n_past > n) {
+            if let (Range::Past(speed), true) = (verdict, n_past >= MIN_PAST && 2 * n_past > n) {
                 self.past_range = true;
+                // The wind known from before: the window's mean, not its
+                // last estimate, which may already fold back.
+                if let Some(w) = self.window_wind(t) {
+                    self.last_wind = Some(w);
+                }
                 self.recent.clear();
                 self.events.push(CoreEvent::PastRange {
                     speed_mps: speed,
@@ -525,8 +530,10 @@ impl Core {
         if past {
             return true;
         }
+        // Back once a whole output window has been in range, with at least
+        // MIN_PAST estimates in it and none past.
         let since = *self.back_since.get_or_insert(t);
-        if t.saturating_sub(since) >= self.window_us {
+        if t.saturating_sub(since) >= self.window_us && n >= MIN_PAST && n_past == 0 {
             self.past_range = false;
             self.back_since = None;
             self.events.push(CoreEvent::InRange);
@@ -535,19 +542,36 @@ impl Core {
         true
     }
 
-    /// Whether the estimate `e`, at ground velocity `v` (if fresh), is past
-    /// `max_airflow`. With fresh telemetry and a wind known (the output
-    /// window's mean, else the last wind accepted), the airflow is the
-    /// ground velocity less that wind: the estimate's own speed is noisy
-    /// near the response's zero. Without a wind known, the faster of the
-    /// estimate's own airflow and the ground speed; without telemetry, the
-    /// estimate's own.
-    fn range(&self, e: &WindEstimate, v: Option<&Vector3<f64>>) -> Range {
-        let winds: Vec<Vector2<f64>> = self.recent.iter().filter_map(|e| e.wind_ne).collect();
-        let known = if winds.is_empty() {
-            self.last_wind
+    /// The mean wind of the accepted estimates of the output window ending
+    /// at `t`, if any.
+    fn window_wind(&self, t: u64) -> Option<Vector2<f64>> {
+        let from = t.saturating_sub(self.window_us);
+        let winds: Vec<Vector2<f64>> = self
+            .recent
+            .iter()
+            .filter(|e| e.time_us >= from)
+            .filter_map(|e| e.wind_ne)
+            .filter(|w| w.iter().all(|c| c.is_finite()))
+            .collect();
+        (!winds.is_empty()).then(|| winds.iter().sum::<Vector2<f64>>() / winds.len() as f64)
+    }
+
+    /// Whether the estimate `e` at `t`, at ground velocity `v` (if fresh),
+    /// is past `max_airflow`. With fresh telemetry and a wind known (the
+    /// output window's mean, else the last wind accepted), the airflow is
+    /// the ground velocity less that wind: the estimate's own speed is
+    /// noisy near the response's zero. While past the range, or without a
+    /// wind known, the faster of the estimate's own airflow and the ground
+    /// speed (a wind known from before says nothing of the wind now);
+    /// without telemetry, the estimate's own. Speeds that are not finite
+    /// say nothing.
+    fn range(&self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>) -> Range {
+        let known = if self.past_range {
+            None
         } else {
-            Some(winds.iter().sum::<Vector2<f64>>() / winds.len() as f64)
+            self.window_wind(t)
+                .or(self.last_wind)
+                .filter(|w| w.iter().all(|c| c.is_finite()))
         };
         let speeds: Vec<f64> = match (v, known) {
             (Some(v), Some(w)) => vec![(Vector2::new(v.x, v.y) - w).norm()],
@@ -557,6 +581,7 @@ impl Core {
                 .collect(),
             (None, _) => e.airflow_mps.into_iter().collect(),
         };
+        let speeds: Vec<f64> = speeds.into_iter().filter(|s| s.is_finite()).collect();
         match speeds
             .iter()
             .copied()
@@ -804,6 +829,11 @@ impl Core {
         })
     }
 }
+
+/// Estimates past the range an output window must hold (and more than
+/// half of it) before the airflow is taken as past it; and the estimates an
+/// output window must hold, none past, to be back.
+const MIN_PAST: usize = 3;
 
 /// An estimate against `[service] max_airflow_mps`.
 #[derive(Clone, Copy)]
@@ -1172,6 +1202,17 @@ mod tests {
             (Vector2::new(w.north, w.east) - Vector2::new(5.0, 0.0)).norm() < 1.5,
             "{w:?}"
         );
+        // Hovering in 17 m/s of wind, then in 5: back in range once the
+        // estimates are (a wind known from before does not hold it past).
+        let (mut core, outs) = run(&[
+            leg(Vector3::zeros(), Vector3::new(-17.0, 0.0, 0.0)),
+            leg(Vector3::zeros(), Vector3::new(-5.0, 0.0, 0.0)),
+        ]);
+        let w = outs[1].0.expect("wind again");
+        let err = (Vector2::new(w.north, w.east) - Vector2::new(-5.0, 0.0)).norm();
+        eprintln!("hover in 17 m/s, then 5: wind again, {err:.2} m/s off");
+        assert!(err < 1.5, "{w:?}");
+        assert!(core.take_events().contains(&CoreEvent::InRange));
         // Hovering in wind: no ground speed to go by.
         for speed in [13.0, 15.0, 16.0, 17.0] {
             let (core, outs) = run(&[leg(Vector3::zeros(), Vector3::new(-speed, 0.0, 0.0))]);
