@@ -190,6 +190,13 @@ const SCALES: [f64; 6] = [0.7, 1.0, 1.3, 1.7, 2.2, 2.8];
 /// peak) scored in reading space puts a start on the right branch.
 const SPEED_LADDER: [f64; 7] = [2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0];
 
+/// A covariance of `(phi1, phi2, v1, v2)` with the two flows' labels the
+/// other way round.
+pub fn swap_flows(c: &Matrix4<f64>) -> Matrix4<f64> {
+    let p = [1usize, 0, 3, 2];
+    Matrix4::from_fn(|a, b| c[(p[a], p[b])])
+}
+
 /// Mixture components of fit2's covariance lighter than this (relative to
 /// the best solution) are left out.
 const AMBIGUITY: f64 = 1e-3;
@@ -1024,16 +1031,8 @@ impl Fit {
         let floors = |c: Matrix4<f64>, mu: &Vector4<f64>| self.finish_cov(c, [true; 4], [mu[2], mu[3]]);
         // The noise variance the covariance itself is scaled by.
         let s2 = (best.rss / (m as f64 - 4.0).max(1.0)).max(1.0) * o.cov_scale * o.cov_scale;
-        let swapped = |mu: &Vector4<f64>, c: &Matrix4<f64>| {
-            let p = [1usize, 0, 3, 2];
-            let mut out = Matrix4::zeros();
-            for a in 0..4 {
-                for b in 0..4 {
-                    out[(a, b)] = c[(p[a], p[b])];
-                }
-            }
-            (Vector4::new(mu[1], mu[0], mu[3], mu[2]), out)
-        };
+        let swapped =
+            |mu: &Vector4<f64>, c: &Matrix4<f64>| (Vector4::new(mu[1], mu[0], mu[3], mu[2]), swap_flows(c));
         // Distinct minima (the search's starts often meet in one).
         let mut minima: Vec<(f64, Vector4<f64>, Matrix4<f64>)> = vec![];
         for s in std::iter::once(best).chain(self.alts.iter()) {

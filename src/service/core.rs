@@ -860,13 +860,7 @@ fn motion_first(e: &mut Estimate, motion: &Flow1) {
     }
     (e.phi1_deg, e.phi2_deg, e.v1_mps, e.v2_mps) = (Some(p2), Some(p1), Some(v2), Some(v1));
     if let Some(u) = e.uncertainty.as_mut() {
-        let p = [1usize, 0, 3, 2];
-        let c = u.cov;
-        for a in 0..4 {
-            for b in 0..4 {
-                u.cov[(a, b)] = c[(p[a], p[b])];
-            }
-        }
+        u.cov = crate::estimator::fit::swap_flows(&u.cov);
     }
 }
 
