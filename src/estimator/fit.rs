@@ -190,6 +190,25 @@ const SCALES: [f64; 6] = [0.7, 1.0, 1.3, 1.7, 2.2, 2.8];
 /// peak) scored in reading space puts a start on the right branch.
 const SPEED_LADDER: [f64; 7] = [2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0];
 
+/// A covariance of fitted parameters carried to output order: `map` holds
+/// (parameter index, output index, scale) for each output given; the rest
+/// stays zero.
+fn project(raw: &Matrix4<f64>, map: &[(usize, usize, f64)]) -> Matrix4<f64> {
+    let mut c = Matrix4::zeros();
+    for &(a, oa, ka) in map {
+        for &(b, ob, kb) in map {
+            c[(oa, ob)] = raw[(a, b)] * ka * kb;
+        }
+    }
+    c
+}
+
+/// Estimates `(phi1, phi2, v1, v2)` with the two flows' labels the other
+/// way round.
+fn flip(mu: &Vector4<f64>) -> Vector4<f64> {
+    Vector4::new(mu[1], mu[0], mu[3], mu[2])
+}
+
 /// A covariance of `(phi1, phi2, v1, v2)` with the two flows' labels the
 /// other way round.
 pub fn swap_flows(c: &Matrix4<f64>) -> Matrix4<f64> {
@@ -857,13 +876,8 @@ impl Fit {
     fn one_flow_estimate(&self, method: Method, s: &Solution) -> Estimate {
         let raw = self.raw_cov(s, 1);
         // theta (phi, v) -> output (phi1 deg, v1).
-        let mut c = Matrix4::zeros();
         let map = [(0usize, 0usize, 180.0 / PI), (1, 2, 1.0)];
-        for &(a, oa, ka) in &map {
-            for &(b, ob, kb) in &map {
-                c[(oa, ob)] = raw[(a, b)] * ka * kb;
-            }
-        }
+        let c = project(&raw, &map);
         let cov = self.finish_cov(c, [true, false, true, false], [s.theta[1], 0.0]);
         let m = self.obs.len();
         Estimate {
@@ -903,13 +917,8 @@ impl Fit {
                 self.subtract(phi1, v1);
                 let s = self.solve_one_with(&SPEED_LADDER);
                 let raw = self.raw_cov(&s, 1);
-                let mut c = Matrix4::zeros();
                 let map = [(0usize, 1usize, 180.0 / PI), (1, 3, 1.0)];
-                for &(a, oa, ka) in &map {
-                    for &(b, ob, kb) in &map {
-                        c[(oa, ob)] = raw[(a, b)] * ka * kb;
-                    }
-                }
+                let c = project(&raw, &map);
                 let cov = self.finish_cov(c, [false, true, false, true], [v1, s.theta[1]]);
                 (s, cov, v1)
             }
@@ -918,13 +927,8 @@ impl Fit {
                 // two-flow fit whose phi1 step is pinned.
                 let sol = self.solve_pinned(phi1);
                 let raw = self.raw_cov(&sol, 2);
-                let mut c = Matrix4::zeros();
                 let map = [(1usize, 2usize, 1.0), (2, 1, 180.0 / PI), (3, 3, 1.0)];
-                for &(a, oa, ka) in &map {
-                    for &(b, ob, kb) in &map {
-                        c[(oa, ob)] = raw[(a, b)] * ka * kb;
-                    }
-                }
+                let c = project(&raw, &map);
                 let cov = self.finish_cov(c, [false, true, true, true], [sol.theta[1], sol.theta[3]]);
                 let v1 = sol.theta[1];
                 let sol = Solution {
@@ -999,12 +1003,7 @@ impl Fit {
             (ia + 1, 2, 1.0),
             (ib + 1, 3, 1.0),
         ];
-        let mut c = Matrix4::zeros();
-        for &(a, oa, ka) in &map {
-            for &(b, ob, kb) in &map {
-                c[(oa, ob)] = raw[(a, b)] * ka * kb;
-            }
-        }
+        let c = project(&raw, &map);
         let mu = Vector4::new(
             wrap_deg(s.theta[ia].to_degrees()),
             wrap_deg(s.theta[ib].to_degrees()),
@@ -1031,29 +1030,27 @@ impl Fit {
         let floors = |c: Matrix4<f64>, mu: &Vector4<f64>| self.finish_cov(c, [true; 4], [mu[2], mu[3]]);
         // The noise variance the covariance itself is scaled by.
         let s2 = (best.rss / (m as f64 - 4.0).max(1.0)).max(1.0) * o.cov_scale * o.cov_scale;
-        let swapped =
-            |mu: &Vector4<f64>, c: &Matrix4<f64>| (Vector4::new(mu[1], mu[0], mu[3], mu[2]), swap_flows(c));
-        // Distinct minima (the search's starts often meet in one).
-        let mut minima: Vec<(f64, Vector4<f64>, Matrix4<f64>)> = vec![];
-        for s in std::iter::once(best).chain(self.alts.iter()) {
-            if !s.nll.is_finite() || !s.theta.iter().all(|v| v.is_finite()) {
-                continue;
-            }
+        let finite = |s: &Solution| s.nll.is_finite() && s.theta.iter().all(|v| v.is_finite());
+        if !finite(best) {
+            return (mu0, floors(c0, &mu0));
+        }
+        // The same two flows, in either order.
+        let close = |a: &Vector4<f64>, b: &Vector4<f64>| {
+            (0..2).all(|k| wrap_deg(a[k] - b[k]).abs() < 1.0) && (2..4).all(|k| (a[k] - b[k]).abs() < 0.05)
+        };
+        // Distinct minima (the search's starts often meet in one), the best
+        // first.
+        let mut minima: Vec<(f64, Vector4<f64>, Matrix4<f64>)> = vec![(1.0, mu0, c0)];
+        for s in self.alts.iter().filter(|s| finite(s)) {
             let (mu, c) = self.labelled(s);
             // An alternative the Jacobian cannot bound (a flow at zero speed
             // has no heading) would make every sigma infinite: left out.
-            if !std::ptr::eq(s, best) && !c.iter().all(|v| v.is_finite()) {
+            if !c.iter().all(|v| v.is_finite()) {
                 continue;
             }
-            // The same two flows, in either order.
-            let close = |a: &Vector4<f64>, b: &Vector4<f64>| {
-                (0..2).all(|k| wrap_deg(a[k] - b[k]).abs() < 1.0)
-                    && (2..4).all(|k| (a[k] - b[k]).abs() < 0.05)
-            };
-            let flipped = Vector4::new(mu[1], mu[0], mu[3], mu[2]);
             if minima
                 .iter()
-                .any(|(_, m2, _)| close(&mu, m2) || close(&flipped, m2))
+                .any(|(_, m2, _)| close(&mu, m2) || close(&flip(&mu), m2))
             {
                 continue;
             }
@@ -1071,12 +1068,11 @@ impl Fit {
             } else {
                 0.0
             };
-            let (smu, sc) = swapped(&mu, &c);
             parts.push((w * (1.0 - p), mu, c));
-            parts.push((w * p, smu, sc));
+            parts.push((w * p, flip(&mu), swap_flows(&c)));
         }
         let total: f64 = parts.iter().map(|p| p.0).sum();
-        if !(total > 0.0) || o.cov_scale == 0.0 {
+        if !(total > 0.0) {
             return (mu0, floors(c0, &mu0));
         }
         let mut within = Matrix4::zeros();

@@ -574,14 +574,14 @@ impl Core {
                 .filter(|w| w.iter().all(|c| c.is_finite()))
         };
         let speeds: Vec<f64> = match (v, known) {
-            (Some(v), Some(w)) => vec![(Vector2::new(v.x, v.y) - w).norm()],
-            (Some(v), None) => [e.airflow_mps, Some(v.x.hypot(v.y))]
-                .into_iter()
-                .flatten()
-                .collect(),
-            (None, _) => e.airflow_mps.into_iter().collect(),
-        };
-        let speeds: Vec<f64> = speeds.into_iter().filter(|s| s.is_finite()).collect();
+            (Some(v), Some(w)) => [Some((Vector2::new(v.x, v.y) - w).norm()), None],
+            (Some(v), None) => [e.airflow_mps, Some(v.x.hypot(v.y))],
+            (None, _) => [e.airflow_mps, None],
+        }
+        .into_iter()
+        .flatten()
+        .filter(|s| s.is_finite())
+        .collect();
         match speeds
             .iter()
             .copied()
