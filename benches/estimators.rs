@@ -24,15 +24,21 @@ fn one_estimate(c: &mut Criterion) {
     let readings: Vec<Reading> = resp
         .into_iter()
         .enumerate()
-        .map(|(index, b)| Reading { index, b })
+        .map(|(index, b)| Reading::xy(index, b))
         .collect();
     // The fits on what the physical forward model says the array reads.
     let forward = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
+    // With the z reading the hardware gives (Bz), as the fits use it.
+    let flows = [(0.0, 6.5), (90f64.to_radians(), 8.3)];
     let fit_readings: Vec<Reading> = forward
-        .response(&[(0.0, 6.5), (90f64.to_radians(), 8.3)])
+        .response(&flows)
         .into_iter()
+        .zip(forward.velocities(&flows))
         .enumerate()
-        .map(|(index, b)| Reading { index, b })
+        .map(|(index, (b, v))| Reading {
+            z: Some(forward.z_of(v.norm())),
+            ..Reading::xy(index, b)
+        })
         .collect();
     let flow1 = Some(Flow1 {
         phi1_rad: 0.0,

@@ -443,10 +443,7 @@ mod tests {
                 }
             }
             for (i, b) in sum.iter().enumerate() {
-                let mut r = [crate::estimator::Reading {
-                    index: i,
-                    b: *b / 1000.0,
-                }];
+                let mut r = [crate::estimator::Reading::xy(i, *b / 1000.0)];
                 raw_err += crate::angle::diff_deg(crate::angle::heading_deg(&r[0].b), h).powi(2);
                 t.apply(&mut r);
                 cor_err += crate::angle::diff_deg(crate::angle::heading_deg(&r[0].b), h).powi(2);

@@ -21,6 +21,17 @@
 //! for an unshadowed whisker at `speed_mps`. `M` absorbs axis misalignment,
 //! gain and cross-talk between the Hall axes.
 //!
+//! ## Bz: the tilt's size
+//! As the magnet tilts, the field's z part changes by about the square of
+//! the tilt, whichever way it tilts. With `dz_d = bz_d - bz_zero` for the
+//! four directions, the z gain is their mean, and a calibrated z reading is
+//! `z = (bz - bz_zero) / gain`: 1.0 at the calibration speed, growing as
+//! the deflection squared. It is kept only when the four agree (each of
+//! the same sign, within a factor 2 of their mean) and the mean moved by at
+//! least [`MIN_Z_MT`]; otherwise the whisker has no z reading and the fits
+//! use (bx, by) alone. No error: a magnet set far off the die's axis may
+//! barely move Bz.
+//!
 //! ## Checks (each error names the whisker)
 //! - every number finite, `speed_mps` positive;
 //! - each direction moved the reading by more than [`MIN_RESPONSE_MT`];
@@ -37,6 +48,10 @@ use crate::turntable::{Turntable, HARMONICS};
 /// Smallest raw response (mT) a directional reading must show: about 4 LSB
 /// of the TLE493D's full range.
 pub const MIN_RESPONSE_MT: f64 = 0.5;
+
+/// Smallest mean Bz change (mT) at the calibration speed for a whisker's z
+/// reading to be used: 5 times the TLE493D's noise of about 0.1 mT.
+pub const MIN_Z_MT: f64 = 0.5;
 
 /// One whisker's readings, as stored in the calibration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -80,6 +95,17 @@ pub struct WhiskerCal {
     pub offset: Vector2<f64>,
     /// Maps `raw_xy - offset` to calibrated units.
     pub matrix: Matrix2<f64>,
+    /// The z reading's calibration, when Bz responds (see the module docs).
+    pub z: Option<ZCal>,
+}
+
+/// A whisker's Bz calibration: `z = (bz - offset_mt) / gain_mt`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ZCal {
+    /// Bz with no flow, mT.
+    pub offset_mt: f64,
+    /// Mean Bz change at the calibration speed, mT (either sign).
+    pub gain_mt: f64,
 }
 
 impl WhiskerCal {
@@ -87,6 +113,24 @@ impl WhiskerCal {
     pub fn apply(&self, raw: &[f64; 3]) -> Vector2<f64> {
         self.matrix * (Vector2::new(raw[0], raw[1]) - self.offset)
     }
+
+    /// Calibrated z reading (1.0 at the calibration speed, about the
+    /// deflection squared) from a raw reading, when Bz was calibrated.
+    pub fn apply_z(&self, raw: &[f64; 3]) -> Option<f64> {
+        self.z.map(|z| (raw[2] - z.offset_mt) / z.gain_mt)
+    }
+}
+
+/// The Bz calibration of one whisker's readings, when the four directions
+/// agree (see the module docs).
+fn derive_z(r: &WhiskerReadings) -> Option<ZCal> {
+    let d = [r.plus_x, r.minus_x, r.plus_y, r.minus_y].map(|v| v[2] - r.zero[2]);
+    let mean = d.iter().sum::<f64>() / 4.0;
+    let agree = d.iter().all(|x| x / mean >= 0.5 && x / mean <= 2.0);
+    (mean.abs() >= MIN_Z_MT && agree).then_some(ZCal {
+        offset_mt: r.zero[2],
+        gain_mt: mean,
+    })
 }
 
 /// A calibration for a whole array, in the geometry's whisker order.
@@ -213,6 +257,7 @@ pub fn derive(r: &WhiskerReadings) -> Result<WhiskerCal, CalibrationError> {
         id: r.id,
         offset: zero,
         matrix,
+        z: derive_z(r),
     })
 }
 
@@ -297,6 +342,7 @@ impl Calibration {
                     id: w.id,
                     offset: Vector2::zeros(),
                     matrix: Matrix2::identity(),
+                    z: None,
                 })
                 .collect(),
             turntable: None,
@@ -369,6 +415,28 @@ mod tests {
         let r = a * b;
         let got = cal.apply(&[off[0] + r.x, off[1] + r.y, 0.0]);
         assert!((got - b).norm() < 1e-12);
+    }
+
+    #[test]
+    fn bz_is_calibrated_when_the_four_directions_agree() {
+        let a = Matrix2::identity() * 3.0;
+        // The helper's Bz moves 0.1 mT: too little to use.
+        let mut r = readings(5, [0.0, 0.0, 30.0], a);
+        assert_eq!(derive(&r).unwrap().z, None);
+        // A falling Bz, -1.4 to -1.6 mT at the calibration speed.
+        for (v, dz) in [&mut r.plus_x, &mut r.minus_x, &mut r.plus_y, &mut r.minus_y]
+            .into_iter()
+            .zip([-1.4, -1.6, -1.5, -1.5])
+        {
+            v[2] = 30.0 + dz;
+        }
+        let cal = derive(&r).unwrap();
+        let z = cal.z.unwrap();
+        assert!((z.offset_mt - 30.0).abs() < 1e-12 && (z.gain_mt + 1.5).abs() < 1e-12);
+        assert!((cal.apply_z(&[0.0, 0.0, 30.0 - 6.0]).unwrap() - 4.0).abs() < 1e-12);
+        // One direction moving the other way: no z reading, and no error.
+        r.plus_y[2] = 30.5;
+        assert_eq!(derive(&r).unwrap().z, None);
     }
 
     #[test]

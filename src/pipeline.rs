@@ -48,6 +48,7 @@ pub enum Step {
 pub struct Front {
     calibration: Calibration,
     filter: MovingAverage,
+    z_filter: MovingAverage,
     readings: Vec<Reading>,
     frames: u64,
 }
@@ -58,6 +59,7 @@ impl Front {
         let n = calibration.whiskers.len();
         Self {
             filter: MovingAverage::new(n, window),
+            z_filter: MovingAverage::new(n, window),
             calibration,
             readings: Vec::with_capacity(n),
             frames: 0,
@@ -76,9 +78,20 @@ impl Front {
             .take(self.calibration.whiskers.len())
         {
             let Some(raw) = s else { continue };
-            let b = self.calibration.whiskers[i].apply(raw);
+            let cal = &self.calibration.whiskers[i];
+            let b = cal.apply(raw);
+            // z rides in its own filter, pushed exactly when b is, so the
+            // two windows hold the same frames.
+            let z = cal
+                .apply_z(raw)
+                .filter(|z| z.is_finite())
+                .and_then(|z| self.z_filter.push(i, nalgebra::Vector2::new(z, 0.0)));
             if let Some(avg) = self.filter.push(i, b) {
-                self.readings.push(Reading { index: i, b: avg });
+                self.readings.push(Reading {
+                    index: i,
+                    b: avg,
+                    z: z.map(|v| v.x),
+                });
             }
         }
         (self.frames >= self.filter.window() as u64).then_some(&self.readings[..])

@@ -213,10 +213,7 @@ mod tests {
         assert!(rms[1] < 1e-6, "{rms:?}");
         for k in 0..50 {
             let h = -3.0 + 0.12 * k as f64;
-            let mut rs = [Reading {
-                index: 0,
-                b: unit(h + bias(h)) * 0.7,
-            }];
+            let mut rs = [Reading::xy(0, unit(h + bias(h)) * 0.7)];
             t.apply(&mut rs);
             let got = rs[0].b.y.atan2(rs[0].b.x);
             assert!(

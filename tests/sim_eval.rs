@@ -432,12 +432,7 @@ fn fit2_turbulence_is_noise_not_bias() {
                 }
             }
         }
-        let mean: Vec<Reading> = (0..4)
-            .map(|i| Reading {
-                index: i,
-                b: sum[i] / n as f64,
-            })
-            .collect();
+        let mean: Vec<Reading> = (0..4).map(|i| Reading::xy(i, sum[i] / n as f64)).collect();
         let e = fit.estimate(&mean, None).unwrap();
         (
             e.phi1_deg.unwrap(),

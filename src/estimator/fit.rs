@@ -89,6 +89,18 @@ pub struct FitOptions {
     /// local speed `s`, so readings past the response's peak, where `g`
     /// is steep and falling, weigh little.
     pub speed_error: f64,
+    /// Spread (1 sigma) of the relative difference `(a - b) / ((a + b) / 2)`,
+    /// `a = z + 1`, `b = z_model + 1`, of a whisker's calibrated z reading
+    /// `z` against the model's `z_model` ([`ForwardModel::z_of`]); 0 = the
+    /// fits ignore z. For small differences it is `ln(a / b)`; it is
+    /// bounded (by 2), so one whisker's odd z cannot outweigh the rest
+    /// without bound. Loose on purpose:
+    /// the z reading also holds the whisker's oscillation (its mean square
+    /// tilt exceeds the square of its mean tilt, most in a wake) and any
+    /// drift of Bz with temperature, which the model leaves out. So z does
+    /// not place a minimum; it ranks them: it tells 13 m/s past the
+    /// response's peak from 2 m/s that reads the same in (bx, by).
+    pub z_sigma: f64,
     /// `fit2` only, opt-in and temporal: fit the mean of the readings of
     /// the last `average` calls (a longer moving average on top of the
     /// `[signal]` window, as a tracker with static flows could use); 1 =
@@ -108,6 +120,7 @@ impl Default for FitOptions {
             select: true,
             noise: 0.03,
             speed_error: 0.0,
+            z_sigma: 0.5,
             average: 1,
         }
     }
@@ -125,6 +138,7 @@ impl FitOptions {
             ("two_flow_f", self.two_flow_f, 0.0, 1e6),
             ("noise", self.noise, 1e-6, 10.0),
             ("speed_error", self.speed_error, 0.0, 10.0),
+            ("z_sigma", self.z_sigma, 0.0, 100.0),
         ] {
             if !ok(v, lo, hi) {
                 return Err(format!("[fit] {name} must be in {lo}..={hi}, got {v}"));
@@ -256,8 +270,27 @@ struct Solution {
     rss: f64,
     /// `J^T J` at the solution (unused rows identity).
     jtj: Matrix4<f64>,
-    /// Negative log-likelihood (x2, less constants): `rss + sum ln sigma^2`.
+    /// Negative log-likelihood (x2, less constants) of the (bx, by)
+    /// readings: `rss + sum ln sigma^2`.
     nll: f64,
+    /// The z terms at the solution ([`FitOptions::z_sigma`]).
+    zpen: f64,
+}
+
+impl Solution {
+    /// Ranking score among minima: the (bx, by) part over the residual
+    /// variance `s2` the candidates share (see [`Fit::rank_scale`]), plus
+    /// the z terms, which carry their own scale.
+    fn score(&self, s2: f64) -> f64 {
+        self.nll / s2 + self.zpen
+    }
+}
+
+/// The best of `sols` by [`Solution::score`] at `s2`.
+fn best_of(sols: &[Solution], s2: f64) -> Option<Solution> {
+    sols.iter()
+        .copied()
+        .min_by(|a, b| a.score(s2).total_cmp(&b.score(s2)))
 }
 
 /// The fit estimators.
@@ -270,6 +303,16 @@ pub struct Fit {
     obs: Vec<f64>,
     /// The same in velocity space (coarse search).
     vobs: Vec<f64>,
+    /// `z + 1` of the calibrated z reading of each used whisker (z below 0
+    /// taken as 0; NaN: none, or z off).
+    zobs: Vec<f64>,
+    /// Whether a z reading says its whisker is near or past the response's
+    /// peak: only then does the coarse search score z (below it the
+    /// velocity-space speeds are on the right branch already, and z would
+    /// only cost time).
+    z_coarse: bool,
+    /// The coarse search's scores, reused between calls.
+    coarse: Vec<(f64, f64)>,
     /// Velocity of the known flows at each used whisker.
     fixed: Vec<Vector2<f64>>,
     /// Whisker index of each observation pair.
@@ -312,6 +355,9 @@ impl Fit {
             options,
             obs: vec![],
             vobs: vec![],
+            zobs: vec![],
+            z_coarse: false,
+            coarse: vec![],
             fixed: vec![],
             idx: vec![],
             cols: vec![],
@@ -358,12 +404,15 @@ impl Fit {
             .iter()
             .map(|r| Reading {
                 b: Vector2::zeros(),
+                z: r.z.map(|_| 0.0),
                 ..*r
             })
             .collect();
         for h in &self.history {
             for (m, r) in mean.iter_mut().zip(h) {
                 m.b += r.b / n;
+                // z only when every input of the history has it.
+                m.z = m.z.zip(r.z).map(|(a, z)| a + z / n);
             }
         }
         mean
@@ -409,6 +458,7 @@ impl Fit {
     fn prepare(&mut self, readings: &[Reading]) {
         self.obs.clear();
         self.vobs.clear();
+        self.zobs.clear();
         self.idx.clear();
         self.fixed.clear();
         for r in readings {
@@ -421,9 +471,15 @@ impl Fit {
             self.obs.push(r.b.y);
             self.vobs.push(w.x);
             self.vobs.push(w.y);
+            let z = r.z.filter(|z| z.is_finite() && self.options.z_sigma > 0.0);
+            self.zobs.push(z.map_or(f64::NAN, |z| z.max(0.0) + 1.0));
             self.idx.push(r.index);
             self.fixed.push(Vector2::zeros());
         }
+        // 0.9 x the peak: the z reading's own excess (a whisker's
+        // oscillation adds to its mean square tilt) stays below it.
+        let near_peak = self.model.z_of(0.9 * self.model.peak_speed()) + 1.0;
+        self.z_coarse = self.zobs.iter().any(|&a| a >= near_peak);
         let m = self.obs.len();
         self.pred.resize(m, 0.0);
         self.res.resize(m, 0.0);
@@ -441,6 +497,29 @@ impl Fit {
         }
         let dg = self.model.curve(s).1;
         o.noise * o.noise + (o.speed_error * s * dg).powi(2)
+    }
+
+    /// The z term of whisker `j` at model local speed `s` (0 without z):
+    /// see [`FitOptions::z_sigma`].
+    #[inline]
+    fn z_term(&self, j: usize, s: f64) -> f64 {
+        let a = self.zobs[j];
+        if a.is_nan() {
+            return 0.0;
+        }
+        let b = self.model.z_of(s) + 1.0;
+        let r = 2.0 * (a - b) / ((a + b) * self.options.z_sigma);
+        r * r
+    }
+
+    /// The z terms of every used whisker at `theta`.
+    fn z_penalty(&self, theta: &Vector4<f64>, free: usize) -> f64 {
+        if self.zobs.iter().all(|z| z.is_nan()) {
+            return 0.0;
+        }
+        (0..self.idx.len())
+            .map(|j| self.z_term(j, self.velocity(j, theta, free).norm()))
+            .sum()
     }
 
     /// Local velocity of the model at used whisker `j`.
@@ -595,6 +674,7 @@ impl Fit {
         }
         Solution {
             nll: s.rss + self.ln_var,
+            zpen: self.z_penalty(&s.theta, free),
             ..s
         }
     }
@@ -662,16 +742,19 @@ impl Fit {
             rss,
             jtj,
             nll: rss + self.ln_var,
+            zpen: self.z_penalty(&theta, free),
         }
     }
 
     /// Reading-space negative log-likelihood (x2, up to a constant) of the
     /// known flows plus `v_a` times grid column `a` plus `v_b` times column
     /// `b` (coarse search).
-    fn coarse_rss(&self, a: usize, va: f64, b: Option<(usize, f64)>) -> f64 {
+    /// Also returns the candidate's z terms when the coarse search scores z
+    /// (`z_coarse`), else 0.
+    fn coarse_rss(&self, a: usize, va: f64, b: Option<(usize, f64)>) -> (f64, f64) {
         let m = self.obs.len();
         let ca = &self.cols[a * m..(a + 1) * m];
-        let mut rss = 0.0;
+        let (mut rss, mut zpen) = (0.0, 0.0);
         // Equal weights: the log-variances are the same for every
         // candidate and are left out (only rankings use this).
         let equal = self.options.speed_error == 0.0;
@@ -688,8 +771,27 @@ impl Fit {
             if !equal {
                 rss += 2.0 * var.ln();
             }
+            if self.z_coarse {
+                zpen += self.z_term(j, s);
+            }
         }
-        rss
+        (rss, zpen)
+    }
+
+    /// The residual variance (per observation, at least 1: the configured
+    /// noise) that candidates fitting `free` flows share when they are
+    /// ranked: that of the best (bx, by) fit among `xy` (their `rss` or
+    /// coarse scores). The (bx, by) scores are divided by it, so that the
+    /// z terms weigh against the readings' actual scatter, not the
+    /// nominal noise.
+    fn rank_scale(&self, xy: impl Iterator<Item = f64>, free: usize) -> f64 {
+        let dof = (self.obs.len() as f64 - 2.0 * free as f64).max(1.0);
+        let best = xy.filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
+        if best.is_finite() {
+            (best / dof).max(1.0)
+        } else {
+            1.0
+        }
     }
 
     /// One free flow: at every grid heading the velocity-space speed and
@@ -705,21 +807,32 @@ impl Fit {
     fn solve_one_with(&mut self, extra: &[f64]) -> Solution {
         self.grid_columns();
         let g = self.grid_len();
-        let mut scored: Vec<(f64, usize, f64)> = Vec::with_capacity(g);
+        // Every (heading, speed) candidate, `per` speeds a heading.
+        let per = SCALES.len() + extra.len();
+        let speeds = |v0: f64| SCALES.iter().map(move |&sc| v0 * sc).chain(extra.iter().copied());
+        let mut coarse = std::mem::take(&mut self.coarse);
+        coarse.clear();
+        let mut heads: Vec<(usize, f64)> = Vec::with_capacity(g);
         for k in 0..g {
             if !(self.nn[k] > 0.0 && self.cy[k] > 0.0) {
                 continue;
             }
             let v0 = self.cy[k] / self.nn[k];
-            let best = SCALES
-                .iter()
-                .map(|&sc| v0 * sc)
-                .chain(extra.iter().copied())
-                .map(|v| (self.coarse_rss(k, v, None), v))
+            heads.push((k, v0));
+            coarse.extend(speeds(v0).map(|v| self.coarse_rss(k, v, None)));
+        }
+        let s2 = self.rank_scale(coarse.iter().map(|c| c.0), 1);
+        // The best speed at each heading, the headings best first.
+        let mut scored: Vec<(f64, usize, f64)> = Vec::with_capacity(heads.len());
+        for (h, &(k, v0)) in heads.iter().enumerate() {
+            let best = speeds(v0)
+                .zip(&coarse[h * per..(h + 1) * per])
+                .map(|(v, &(xy, z))| (xy / s2 + z, v))
                 .min_by(|a, b| a.0.total_cmp(&b.0))
                 .expect("scales");
             scored.push((best.0, k, best.1));
         }
+        self.coarse = coarse;
         scored.sort_by(|a, b| a.0.total_cmp(&b.0));
         let mut starts: Vec<(usize, f64)> = vec![];
         for &(_, k, v) in &scored {
@@ -737,15 +850,12 @@ impl Fit {
         if starts.is_empty() {
             starts.push((0, 0.0));
         }
-        let mut best: Option<Solution> = None;
-        for (k, v) in starts {
-            let theta = Vector4::new(k as f64 * TAU / g as f64, v, 0.0, 0.0);
-            let s = self.refine(theta, 1);
-            if best.is_none_or(|b| s.nll < b.nll) {
-                best = Some(s);
-            }
-        }
-        best.expect("at least one start")
+        let sols: Vec<Solution> = starts
+            .into_iter()
+            .map(|(k, v)| self.refine(Vector4::new(k as f64 * TAU / g as f64, v, 0.0, 0.0), 1))
+            .collect();
+        let s2 = self.rank_scale(sols.iter().map(|s| s.rss), 1);
+        best_of(&sols, s2).expect("at least one start")
     }
 
     /// Two free flows: grid over pairs, then LM from the best few.
@@ -793,27 +903,34 @@ impl Fit {
             }
         }
         let step = TAU / g as f64;
-        let mut best: Option<Solution> = None;
         self.alts.clear();
+        // Speeds of each kept pair: the velocity-space ones, or multiples
+        // (beyond the peak), scored in reading space.
+        // (xy, z, speed a, speed b) of each kept pair's speed candidates.
+        let mut cands: Vec<(f64, f64, f64, f64)> = vec![];
         for t in top.iter().filter(|t| t.0.is_finite()) {
-            // Speeds: the velocity-space ones, or multiples (beyond the peak).
-            let mut sp = (f64::INFINITY, t.3, t.4);
             for &sa in &SCALES {
                 for &sb in &SCALES {
-                    let r = self.coarse_rss(t.1, t.3 * sa, Some((t.2, t.4 * sb)));
-                    if r < sp.0 {
-                        sp = (r, t.3 * sa, t.4 * sb);
-                    }
+                    let (va, vb) = (t.3 * sa, t.4 * sb);
+                    let (xy, z) = self.coarse_rss(t.1, va, Some((t.2, vb)));
+                    cands.push((xy, z, va, vb));
                 }
             }
-            let theta = Vector4::new(t.1 as f64 * step, sp.1, t.2 as f64 * step, sp.2);
+        }
+        let s2 = self.rank_scale(cands.iter().map(|c| c.0), 2);
+        let per_pair = SCALES.len() * SCALES.len();
+        for (n, t) in top.iter().filter(|t| t.0.is_finite()).enumerate() {
+            let (_, _, va, vb) = cands[n * per_pair..(n + 1) * per_pair]
+                .iter()
+                .copied()
+                .min_by(|a, b| (a.0 / s2 + a.1).total_cmp(&(b.0 / s2 + b.1)))
+                .expect("scales");
+            let theta = Vector4::new(t.1 as f64 * step, va, t.2 as f64 * step, vb);
             let s = self.refine(theta, 2);
             self.alts.push(s);
-            if best.is_none_or(|b| s.nll < b.nll) {
-                best = Some(s);
-            }
         }
-        match best {
+        let s2 = self.rank_scale(self.alts.iter().map(|s| s.rss), 2);
+        match best_of(&self.alts, s2) {
             Some(b) => b,
             // No pair with both speeds positive: one flow and a zero one.
             None => {
@@ -971,20 +1088,21 @@ impl Fit {
             c1 += ax * orig[2 * j] + ay * orig[2 * j + 1];
         }
         let v1_ls = (c1 / n1.max(1e-300)).max(0.1);
-        let mut best: Option<(f64, f64, Solution)> = None;
         let tries = [0.7, 1.0, 1.4].map(|sc| v1_ls * sc);
+        let mut sols: Vec<(f64, Solution)> = vec![];
         for v1 in tries.into_iter().chain([2.0, 4.0, 6.0, 8.0, 11.0]) {
             self.vobs.clone_from(&orig);
             self.fixed.clone_from(&fixed0);
             self.subtract(phi1, v1);
-            let s = self.solve_one();
-            if best.as_ref().is_none_or(|b| s.nll < b.0) {
-                best = Some((s.nll, v1, s));
-            }
+            sols.push((v1, self.solve_one()));
         }
         self.vobs = orig;
         self.fixed = fixed0;
-        let (_, v1, s1) = best.expect("scales");
+        let s2 = self.rank_scale(sols.iter().map(|s| s.1.rss), 2);
+        let (v1, s1) = sols
+            .into_iter()
+            .min_by(|a, b| a.1.score(s2).total_cmp(&b.1.score(s2)))
+            .expect("scales");
         let theta = Vector4::new(phi1, v1, s1.theta[0], s1.theta[1]);
         // LM with phi1 pinned.
         self.set_weights(&theta, 2);
@@ -1054,7 +1172,9 @@ impl Fit {
             {
                 continue;
             }
-            let w = (-(s.nll - best.nll).max(0.0) / (2.0 * s2)).exp();
+            // The z terms carry their own scale (see Solution::score).
+            let d = (s.nll - best.nll) / s2 + (s.zpen - best.zpen);
+            let w = (-d.max(0.0) / 2.0).exp();
             if w > AMBIGUITY {
                 minima.push((w, mu, c));
             }
@@ -1258,7 +1378,7 @@ mod tests {
             .response(&f)
             .into_iter()
             .enumerate()
-            .map(|(index, b)| Reading { index, b })
+            .map(|(index, b)| Reading::xy(index, b))
             .collect()
     }
 
@@ -1432,15 +1552,19 @@ mod tests {
     }
 
     /// The simulator's hardest fit1 cell: 6.5 + 8.3 m/s at 45 deg, every
-    /// whisker near or past the response's peak.
+    /// whisker near or past the response's peak; with and without the z
+    /// readings, on the same frames.
     #[test]
     fn fit1_noisy_cell_past_the_peak() {
         use crate::pipeline::{Frame, Front};
         use crate::sim::Flow;
         let (mut sim, cal, model) = simulated_2x2(23);
-        let mut fit1 = Fit::new(FitKind::One, model);
+        let mut fit1 = Fit::new(FitKind::One, model.clone());
+        let mut no_z = model;
+        no_z.fit.z_sigma = 0.0;
+        let mut fit1_xy = Fit::new(FitKind::One, no_z);
         let mut frame = Frame::new(4);
-        let mut errs = vec![];
+        let (mut errs, mut errs_xy) = (vec![], vec![]);
         for alpha in [45.0, -45.0] {
             let flows = [Flow::deg(0.0, 6.5), Flow::deg(alpha, 8.3)];
             let hint = Some(Flow1 {
@@ -1454,19 +1578,78 @@ mod tests {
                     sim.step_into(&flows, &mut frame);
                     let Some(rs) = front.push(&frame) else { continue };
                     if step % 4 == 0 {
+                        assert!(rs.iter().all(|r| r.z.is_some()));
                         let e = fit1.estimate(rs, hint).unwrap();
                         errs.push(diff_deg(e.phi2_deg.unwrap(), alpha));
+                        let e = fit1_xy.estimate(rs, hint).unwrap();
+                        errs_xy.push(diff_deg(e.phi2_deg.unwrap(), alpha));
                     }
                 }
             }
         }
-        let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
-        let wrong = errs.iter().filter(|e| e.abs() > 20.0).count() as f64 / errs.len() as f64;
-        eprintln!("fit1 at 45 deg, 6.5 + 8.3 m/s: phi2 RMSE {rmse:.1} deg, {wrong:.3} off by > 20 deg");
+        let score = |errs: &[f64]| {
+            let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+            let wrong = errs.iter().filter(|e| e.abs() > 20.0).count() as f64 / errs.len() as f64;
+            (rmse, wrong)
+        };
+        let ((rmse, wrong), (rmse_xy, wrong_xy)) = (score(&errs), score(&errs_xy));
+        eprintln!(
+            "fit1 at 45 deg, 6.5 + 8.3 m/s: phi2 RMSE {rmse:.1} deg, {wrong:.3} off by > 20 deg; \
+             without z {rmse_xy:.1} deg, {wrong_xy:.3}"
+        );
         // Without SPEED_LADDER: RMSE 37 deg, 19 % off by > 20 deg; with them
         // 20 deg and 4 %.
-        assert!(wrong < 0.1, "{wrong}");
-        assert!(rmse < 28.0, "{rmse}");
+        assert!(wrong_xy < 0.1, "{wrong_xy}");
+        assert!(rmse_xy < 28.0, "{rmse_xy}");
+        assert!(rmse < rmse_xy && wrong <= wrong_xy, "{rmse} {wrong}");
+    }
+
+    /// One flow of 13-14 m/s, past the response's peak (11 m/s), where the
+    /// in-plane reading of 14 m/s is that of 5.4 m/s: the z readings keep
+    /// fit0 on the right branch.
+    #[test]
+    fn fit0_past_the_peak_with_z() {
+        use crate::pipeline::{Frame, Front};
+        use crate::sim::Flow;
+        let (mut sim, cal, model) = simulated_2x2(29);
+        let mut with_z = Fit::new(FitKind::Zero, model.clone());
+        let mut no_z = model;
+        no_z.fit.z_sigma = 0.0;
+        let mut xy = Fit::new(FitKind::Zero, no_z);
+        let mut frame = Frame::new(4);
+        let mut errs: [Vec<(f64, f64)>; 2] = [vec![], vec![]];
+        for (heading, speed) in [(180.0, 13.0), (180.0, 14.0), (30.0, 14.0)] {
+            let flows = [Flow::deg(heading, speed)];
+            for _ in 0..4 {
+                sim.settle(&flows);
+                let mut front = Front::new(cal.clone(), 5);
+                for _ in 0..60 {
+                    sim.step_into(&flows, &mut frame);
+                    let Some(rs) = front.push(&frame) else { continue };
+                    for (k, f) in [&mut with_z, &mut xy].into_iter().enumerate() {
+                        let e = f.estimate(rs, None).unwrap();
+                        errs[k].push((diff_deg(e.phi1_deg.unwrap(), heading), e.v1_mps.unwrap() - speed));
+                    }
+                }
+            }
+        }
+        // Headings more than 90 deg off (the reading reversed, near the
+        // response's zero at 14.6 m/s) counted apart.
+        let score = |e: &[(f64, f64)]| {
+            let ok: Vec<_> = e.iter().filter(|x| x.0.abs() <= 90.0).collect();
+            let rms = |f: fn(&(f64, f64)) -> f64| {
+                (ok.iter().map(|x| f(x).powi(2)).sum::<f64>() / ok.len() as f64).sqrt()
+            };
+            (rms(|x| x.0), rms(|x| x.1), 1.0 - ok.len() as f64 / e.len() as f64)
+        };
+        let [(hz, vz, fz), (hx, vx, fx)] = [0, 1].map(|k| score(&errs[k]));
+        eprintln!(
+            "fit0 at 13-14 m/s: heading RMSE {hz:.1} deg, speed {vz:.2} m/s, {fz:.3} reversed; \
+             without z {hx:.1} deg, {vx:.2} m/s, {fx:.3} reversed"
+        );
+        assert!(vz < 2.0 && vz < 0.5 * vx, "{vz} {vx}");
+        assert!(hz < 10.0 && hz < hx, "{hz} {hx}");
+        assert!(fz < 0.15 && fz <= fx, "{fz} {fx}");
     }
 
     #[test]
@@ -1474,10 +1657,7 @@ mod tests {
         let am = default_model();
         let mut f1 = Fit::new(FitKind::One, am.clone());
         let rs: Vec<Reading> = (0..4)
-            .map(|index| Reading {
-                index,
-                b: Vector2::new(1.0, 0.0),
-            })
+            .map(|index| Reading::xy(index, Vector2::new(1.0, 0.0)))
             .collect();
         assert_eq!(f1.estimate(&rs, None), Err(EstimateError::NeedsPhi1));
         let mut f2 = Fit::new(FitKind::Two, am);
@@ -1718,9 +1898,9 @@ mod tests {
             .collect();
         let mean = |s: &[Vec<Reading>]| -> Vec<Reading> {
             (0..s[0].len())
-                .map(|i| Reading {
-                    index: s[0][i].index,
-                    b: s.iter().map(|r| r[i].b).sum::<Vector2<f64>>() / s.len() as f64,
+                .map(|i| {
+                    let b = s.iter().map(|r| r[i].b).sum::<Vector2<f64>>() / s.len() as f64;
+                    Reading::xy(s[0][i].index, b)
                 })
                 .collect()
         };

@@ -460,6 +460,31 @@ impl ForwardModel {
         response_curve(&self.speed_law, self.wake.compression, s)
     }
 
+    /// The expected calibrated z reading at local speed `s`: the
+    /// deflection squared, `((s / v_cal)^e)^2` with the speed law's
+    /// exponent `e` (Bz changes with the square of the magnet's tilt; the
+    /// tilt follows the drag). 1.0 at the calibration speed, and, unlike
+    /// the in-plane response, it keeps rising past the response's peak.
+    #[inline]
+    pub fn z_of(&self, s: f64) -> f64 {
+        if !(s > 0.0) {
+            return 0.0;
+        }
+        let r = s / self.speed_law.speed_mps;
+        let e = self.speed_law.exponent;
+        let d = if e == 2.0 { r * r } else { r.powf(e) };
+        d * d
+    }
+
+    /// The local speed whose z reading is `z`: the inverse of
+    /// [`z_of`](Self::z_of) (0 for `z <= 0`).
+    pub fn speed_of_z(&self, z: f64) -> f64 {
+        if !(z > 0.0) {
+            return 0.0;
+        }
+        self.speed_law.speed_mps * z.powf(0.5 / self.speed_law.exponent)
+    }
+
     /// The speed at which the response peaks (infinite without compression).
     pub fn peak_speed(&self) -> f64 {
         let c = self.wake.compression;

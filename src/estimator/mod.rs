@@ -39,6 +39,17 @@ pub struct Reading {
     pub index: usize,
     /// Calibrated vector (1.0 = unshadowed at the calibration speed).
     pub b: Vector2<f64>,
+    /// Calibrated z reading (1.0 at the calibration speed, about the
+    /// deflection squared: see [`crate::calibration`]), when the whisker's
+    /// Bz was calibrated.
+    pub z: Option<f64>,
+}
+
+impl Reading {
+    /// An in-plane reading without z.
+    pub fn xy(index: usize, b: Vector2<f64>) -> Self {
+        Self { index, b, z: None }
+    }
 }
 
 /// What is known of flow 1 (the drone's own motion).
@@ -356,7 +367,7 @@ pub(crate) mod testutil {
             .array_response(&model.geometry, &f)
             .into_iter()
             .enumerate()
-            .map(|(index, b)| Reading { index, b })
+            .map(|(index, b)| Reading::xy(index, b))
             .collect()
     }
 

@@ -97,12 +97,7 @@ mod tests {
     #[test]
     fn zero_signal_is_an_error_not_a_nan() {
         let mut est = Single::new(default_model());
-        let rs: Vec<Reading> = (0..4)
-            .map(|index| Reading {
-                index,
-                b: Vector2::zeros(),
-            })
-            .collect();
+        let rs: Vec<Reading> = (0..4).map(|index| Reading::xy(index, Vector2::zeros())).collect();
         assert_eq!(est.estimate(&rs, None), Err(EstimateError::NoSignal));
         assert_eq!(
             est.estimate(&rs[..1], None),

@@ -232,6 +232,8 @@ pub struct Core {
     last_wind: Option<Vector2<f64>>,
     /// Over the last output window: when, and whether past the range.
     range_seen: VecDeque<(u64, bool)>,
+    /// The z readings' airflow of every frame of the output window.
+    bz_seen: VecDeque<(u64, f64)>,
 }
 
 impl Core {
@@ -258,6 +260,7 @@ impl Core {
             back_since: None,
             last_wind: None,
             range_seen: VecDeque::new(),
+            bz_seen: VecDeque::new(),
             rule_stat: 0.0,
             track0: None,
             last_full0: None,
@@ -407,8 +410,9 @@ impl Core {
                 self.method2(t, &readings)
             }
         };
+        let bz = self.bz_airflow(t, &readings);
         if let Some(e) = est {
-            if self.refuse_past_range(t, &e, state.as_ref().map(|s| &s.v_ned)) {
+            if self.refuse_past_range(t, &e, state.as_ref().map(|s| &s.v_ned), bz) {
                 self.stats.past_range += 1;
                 return None;
             }
@@ -487,14 +491,40 @@ impl Core {
         (!flows.is_empty()).then(|| self.forward.max_local_speed(&flows))
     }
 
+    /// The airflow the z readings say, whatever the estimate (Bz keeps
+    /// growing with the tilt past the in-plane response's peak and zero):
+    /// the fastest whisker's [`ForwardModel::speed_of_z`] each frame,
+    /// averaged over the output window, as one frame's scatters by about
+    /// 5 % (the whisker's oscillation). `None` without z readings.
+    fn bz_airflow(&mut self, t: u64, readings: &[Reading]) -> Option<f64> {
+        let from = t.saturating_sub(self.window_us);
+        while self.bz_seen.front().is_some_and(|(at, _)| *at < from) {
+            self.bz_seen.pop_front();
+        }
+        let now = readings
+            .iter()
+            .filter_map(|r| r.z)
+            .filter(|z| z.is_finite())
+            .map(|z| self.forward.speed_of_z(z))
+            .reduce(f64::max)?;
+        self.bz_seen.push_back((t, now));
+        Some(self.bz_seen.iter().map(|(_, s)| s).sum::<f64>() / self.bz_seen.len() as f64)
+    }
+
     /// Whether to refuse the estimate `e` at `t` for the range. An estimate
     /// past it is refused on its own; once most of an output window's
     /// estimates are past it, the airflow is: the window is emptied, said
     /// once, and every estimate refused until a whole output window has been
     /// in range, so an airflow at the limit neither floods the link nor
     /// sends the estimates that fold back onto slower flows.
-    fn refuse_past_range(&mut self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>) -> bool {
-        let verdict = self.range(t, e, v);
+    fn refuse_past_range(
+        &mut self,
+        t: u64,
+        e: &WindEstimate,
+        v: Option<&Vector3<f64>>,
+        bz: Option<f64>,
+    ) -> bool {
+        let verdict = self.range(t, e, v, bz);
         let from = t.saturating_sub(self.window_us);
         while self.range_seen.front().is_some_and(|(at, _)| *at < from) {
             self.range_seen.pop_front();
@@ -542,6 +572,24 @@ impl Core {
         true
     }
 
+    /// The mean 1-sigma (`floor_mps`) of the accepted estimates of the
+    /// output window ending at `t` (0 if none is finite).
+    fn window_floor(&self, t: u64) -> f64 {
+        let from = t.saturating_sub(self.window_us);
+        let f: Vec<f64> = self
+            .recent
+            .iter()
+            .filter(|e| e.time_us >= from && e.wind_ne.is_some())
+            .map(|e| e.floor_mps)
+            .filter(|f| f.is_finite() && *f >= 0.0)
+            .collect();
+        if f.is_empty() {
+            0.0
+        } else {
+            f.iter().sum::<f64>() / f.len() as f64
+        }
+    }
+
     /// The mean wind of the accepted estimates of the output window ending
     /// at `t`, if any.
     fn window_wind(&self, t: u64) -> Option<Vector2<f64>> {
@@ -558,27 +606,33 @@ impl Core {
 
     /// Whether the estimate `e` at `t`, at ground velocity `v` (if fresh),
     /// is past `max_airflow`. With fresh telemetry and a wind known (the
-    /// output window's mean, else the last wind accepted), the airflow is
-    /// the ground velocity less that wind: the estimate's own speed is
-    /// noisy near the response's zero. While past the range, or without a
-    /// wind known, the faster of the estimate's own airflow and the ground
-    /// speed (a wind known from before says nothing of the wind now);
-    /// without telemetry, the estimate's own. Speeds that are not finite
-    /// say nothing.
-    fn range(&self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>) -> Range {
+    /// output window's mean less its mean 1-sigma, else the last wind
+    /// accepted), the airflow is the ground velocity less that wind: the
+    /// estimate's own speed is noisy near the response's zero. While past
+    /// the range, or without a wind known, the faster of the estimate's own
+    /// airflow and the ground speed (a wind known from before says nothing
+    /// of the wind now); without telemetry, the estimate's own. In every
+    /// case also `bz`, the fastest local flow the whiskers' z readings say
+    /// ([`ForwardModel::speed_of_z`]), when calibrated: it needs no
+    /// estimate and does not fold back. Speeds that are not finite say
+    /// nothing.
+    fn range(&self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>, bz: Option<f64>) -> Range {
         let known = if self.past_range {
             None
         } else {
             self.window_wind(t)
-                .or(self.last_wind)
-                .filter(|w| w.iter().all(|c| c.is_finite()))
+                .map(|w| (w, self.window_floor(t)))
+                .or(self.last_wind.map(|w| (w, 0.0)))
+                .filter(|(w, _)| w.iter().all(|c| c.is_finite()))
         };
         let speeds: Vec<f64> = match (v, known) {
-            (Some(v), Some(w)) => [Some((Vector2::new(v.x, v.y) - w).norm()), None],
+            // Less the window's 1-sigma, as each estimate's own airflow is.
+            (Some(v), Some((w, s))) => [Some((Vector2::new(v.x, v.y) - w).norm() - s), None],
             (Some(v), None) => [e.airflow_mps, Some(v.x.hypot(v.y))],
             (None, _) => [e.airflow_mps, None],
         }
         .into_iter()
+        .chain([bz])
         .flatten()
         .filter(|s| s.is_finite())
         .collect();
@@ -836,7 +890,7 @@ impl Core {
 const MIN_PAST: usize = 3;
 
 /// An estimate against `[service] max_airflow_mps`.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Debug)]
 enum Range {
     /// Past it, by this speed (m/s).
     Past(f64),
@@ -1113,7 +1167,8 @@ mod tests {
     /// Past the array's range (the calibrated response's zero, 14.6 m/s)
     /// the service gives no wind and says so once; back in range, wind
     /// again. Flying at 17 m/s the ground speed alone says so; hovering in
-    /// 17 m/s of wind only the estimate can, and this prints what it did.
+    /// 15-17 m/s of wind the z readings do (the estimate alone folds back),
+    /// and this prints what it did.
     #[test]
     fn no_wind_past_the_arrays_range() {
         let config = Config::default_config();
@@ -1162,10 +1217,12 @@ mod tests {
         );
         assert!(outs[0].0.is_some() && outs[0].1 == 0, "{outs:?}");
         // The whole fast leg refused, its window empty; back in range, an
-        // output window held before the wind goes out again.
+        // output window held before the wind goes out again (and before it,
+        // the time the z readings' window mean takes to fall under the
+        // limit: at most another output window).
         assert!(outs[1].0.is_none(), "{outs:?}");
         assert!(outs[1].1 >= 290, "{outs:?}");
-        assert!((95..=110).contains(&(outs[2].1 - outs[1].1)), "{outs:?}");
+        assert!((95..=200).contains(&(outs[2].1 - outs[1].1)), "{outs:?}");
         let w = outs[2].0.expect("wind again");
         assert!(Vector2::new(w.north, w.east).norm() < 1.0, "{w:?}");
         let past: Vec<_> = ev
@@ -1224,6 +1281,11 @@ mod tests {
             if speed == 13.0 {
                 assert!(refused == 0 && err.is_some_and(|e| e < 1.5), "{refused} {err:?}");
             }
+            // Past the response's zero, where the in-plane readings fold
+            // back onto slower flows, the z readings still tell.
+            if speed >= 15.0 {
+                assert!(refused >= 200 && err.is_none() && said == 1, "{refused} {err:?}");
+            }
             if speed == 17.0 {
                 assert!(refused >= 270, "{refused}");
             }
@@ -1232,17 +1294,19 @@ mod tests {
 
     #[test]
     fn the_triangle_past_the_response_peak() {
-        // 10 m/s into a 4 m/s headwind: 14 m/s of relative airflow, past the
-        // sensor's response peak (11 m/s); the one-flow fit's speed ladder
-        // keeps it on the right branch.
+        // 10 m/s into a 3.5 m/s headwind: 13.5 m/s of relative airflow, past
+        // the sensor's response peak (11 m/s); the one-flow fit's speed
+        // ladder and the z readings keep it on the right branch. (At 14 m/s
+        // the simulator's 5 % gusts carry the airflow itself past the range,
+        // 14.6 m/s, for seconds at a time, and the z readings say so.)
         let att = Attitude::deg(0.0, 0.0, 0.0);
-        let (v, wind) = (Vector3::new(10.0, 0.0, 0.0), Vector3::new(-4.0, 0.0, 0.0));
+        let (v, wind) = (Vector3::new(10.0, 0.0, 0.0), Vector3::new(-3.5, 0.0, 0.0));
         let flight = [flow_of(crate::frames::relative_array(&att.r_na(0.0), &wind, &v))];
         let mut core = run_flows(ServiceMethod::Auto, att, v, &flight, 31);
         assert_eq!(core.in_use(), Some(InUse::Triangle), "{:?}", core.rule());
         let w = core.wind_out(2_990_000).unwrap();
-        let err = (Vector2::new(w.north, w.east) - Vector2::new(-4.0, 0.0)).norm();
-        eprintln!("14 m/s relative airflow: triangle error {err:.2} m/s");
+        let err = (Vector2::new(w.north, w.east) - Vector2::new(-3.5, 0.0)).norm();
+        eprintln!("13.5 m/s relative airflow: triangle error {err:.2} m/s");
         assert!(err < 1.5, "{w:?}");
     }
 
