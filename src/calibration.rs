@@ -317,6 +317,27 @@ impl Calibration {
         })
     }
 
+    /// A line saying which whiskers have a z (Bz) reading, for logs.
+    pub fn z_summary(&self) -> String {
+        let with: Vec<u32> = self
+            .whiskers
+            .iter()
+            .filter(|w| w.z.is_some())
+            .map(|w| w.id)
+            .collect();
+        let without: Vec<u32> = self
+            .whiskers
+            .iter()
+            .filter(|w| w.z.is_none())
+            .map(|w| w.id)
+            .collect();
+        match (with.is_empty(), without.is_empty()) {
+            (true, _) => "no whisker's Bz moved enough to calibrate: the fits use (bx, by) alone".into(),
+            (false, true) => format!("Bz calibrated on every whisker {with:?}"),
+            (false, false) => format!("Bz calibrated on whiskers {with:?}; {without:?} use (bx, by) alone"),
+        }
+    }
+
     /// Read, parse and derive a calibration file.
     pub fn load(path: &Path, geometry: &Geometry) -> Result<Self, CalibrationError> {
         let p = path.display().to_string();

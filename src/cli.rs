@@ -982,6 +982,9 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
         &mut on_progress,
     )
     .map_err(|e| CliError::Usage(format!("calibrate: {e}")))?;
+    if let Ok(c) = Calibration::from_file(&file, &config.geometry) {
+        report(&c.z_summary());
+    }
     let write = |file: &crate::calibration::CalibrationFile| {
         std::fs::write(&a.out, file.to_toml()).map_err(|source| CliError::Io {
             path: a.out.display().to_string(),

@@ -81,16 +81,17 @@ impl Front {
             let cal = &self.calibration.whiskers[i];
             let b = cal.apply(raw);
             // z rides in its own filter, pushed exactly when b is, so the
-            // two windows hold the same frames.
-            let z = cal
-                .apply_z(raw)
-                .filter(|z| z.is_finite())
-                .and_then(|z| self.z_filter.push(i, nalgebra::Vector2::new(z, 0.0)));
+            // two windows hold the same frames: `(z, 1)`, or `(0, 0)` for
+            // a z that is missing or not finite; the average is a z only
+            // when every frame of the window had one.
+            let z = cal.apply_z(raw).filter(|z| z.is_finite());
+            let zs = nalgebra::Vector2::new(z.unwrap_or(0.0), if z.is_some() { 1.0 } else { 0.0 });
+            let z = self.z_filter.push(i, zs);
             if let Some(avg) = self.filter.push(i, b) {
                 self.readings.push(Reading {
                     index: i,
                     b: avg,
-                    z: z.map(|v| v.x),
+                    z: z.filter(|v| v.y > 1.0 - 1e-9).map(|v| v.x),
                 });
             }
         }
@@ -149,5 +150,51 @@ impl Pipeline {
                 Err(e) => Step::NoEstimate(e),
             },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibration::ZCal;
+    use crate::geometry::Geometry;
+
+    /// A z that is not finite leaves the z out of every window that holds
+    /// its frame, and (bx, by) go on: the two filters stay in step.
+    #[test]
+    fn z_is_averaged_in_step_with_b() {
+        let g = Geometry::default_2x2();
+        let mut cal = Calibration::identity(&g, 5.5);
+        for w in cal.whiskers.iter_mut() {
+            w.z = Some(ZCal {
+                offset_mt: 30.0,
+                gain_mt: -1.5,
+            });
+        }
+        let mut front = Front::new(cal, 3);
+        let mut zs = vec![];
+        for k in 0..8 {
+            // z = 2 (Bz 27 mT), but frame 3's Bz of whisker 0 is NaN.
+            let mut samples = vec![Some([1.0, 0.0, 27.0]); 4];
+            if k == 3 {
+                samples[0] = Some([1.0, 0.0, f64::NAN]);
+            }
+            let frame = Frame {
+                time_us: k * 10_000,
+                samples,
+            };
+            if let Some(rs) = front.push(&frame) {
+                assert_eq!(rs.len(), 4);
+                assert!(rs.iter().all(|r| (r.b.x - 1.0).abs() < 1e-12));
+                assert!(rs[1..]
+                    .iter()
+                    .all(|r| r.z.is_some_and(|z| (z - 2.0).abs() < 1e-12)));
+                zs.push(rs[0].z);
+            }
+        }
+        // Windows of frames 0-2 .. 5-7: those holding frame 3 have no z.
+        assert_eq!(zs.len(), 6);
+        assert!(zs[0].is_some() && zs[4].is_some() && zs[5].is_some(), "{zs:?}");
+        assert!(zs[1..4].iter().all(|z| z.is_none()), "{zs:?}");
     }
 }

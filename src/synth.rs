@@ -15,14 +15,15 @@ use crate::shadow::ShadowModel;
 use crate::signal::SpeedLaw;
 use nalgebra::{Matrix2, Vector2};
 
-/// A Hall sensor's raw response: `raw_xy = offset + a * b`, `bz = offset_z + bz_gain*|b|`.
+/// A Hall sensor's raw response: `raw_xy = offset + a * b`, `bz = offset_z + bz_gain*|b|^2`
+/// (the field's z part changes with the square of the magnet's tilt).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorModel {
     /// Raw reading with no flow, mT.
     pub offset: [f64; 3],
     /// Raw (bx, by) per calibrated unit, mT.
     pub a: Matrix2<f64>,
-    /// Bz change per calibrated unit of deflection, mT.
+    /// Bz change at one calibrated unit of deflection, mT.
     pub bz_gain: f64,
 }
 
@@ -33,7 +34,7 @@ impl SensorModel {
         [
             self.offset[0] + r.x,
             self.offset[1] + r.y,
-            self.offset[2] + self.bz_gain * b.norm(),
+            self.offset[2] + self.bz_gain * b.norm_squared(),
         ]
     }
 

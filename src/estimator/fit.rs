@@ -46,6 +46,20 @@
 //! averaging over more frames (`average`, opt-in) helps only partly, since
 //! part of the error is a per-whisker bias that does not average out.
 //!
+//! ## The z readings (Bz)
+//! Where the calibration has them ([`crate::calibration`]), each reading
+//! also carries `z`, the magnet's tilt squared as Bz sees it (1.0 at the
+//! calibration speed). The model's is [`ForwardModel::z_of`] at the local
+//! speed. Unlike (bx, by), z keeps rising past the response's peak, so it
+//! tells a fast flow from the slow one that reads the same in-plane. It
+//! does not place a minimum (LM fits (bx, by) alone: z also holds the
+//! whisker's oscillation and Bz's drift, which the model leaves out); it
+//! ranks them: candidates and minima are compared by `nll / s2 + zpen`,
+//! `s2` the (bx, by) residual variance they share (the best one's, at
+//! least the configured noise), `zpen` the bounded z terms of
+//! [`FitOptions::z_sigma`]. The coarse search scores z only when a z
+//! reading is near or past the response's peak.
+//!
 //! ## Uncertainty
 //! The Gauss-Newton covariance `s^2 (J^T J)^-1` with `s^2 = RSS / (m - p)`
 //! from the fit's own residual, inflated by `cov_scale` and combined in
@@ -169,9 +183,35 @@ pub struct Uncertainty {
     pub dof: u32,
     /// `fit2`: the F statistic of two flows over one.
     pub two_flow_f: Option<f64>,
+    /// The z terms at the estimate ([`FitOptions::z_sigma`]; 0 without z):
+    /// to compare two fits of the same readings as the fits rank their
+    /// minima, `rss / s2 + zpen` ([`Uncertainty::rank`]).
+    pub zpen: f64,
+}
+
+/// The residual variance per degree of freedom (at least 1) that fits of
+/// the same readings share when ranked: the best one's.
+pub fn shared_scale(fits: &[&Uncertainty]) -> f64 {
+    let best = fits
+        .iter()
+        .map(|u| u.rss / f64::from(u.dof.max(1)))
+        .filter(|v| v.is_finite())
+        .fold(f64::INFINITY, f64::min);
+    if best.is_finite() {
+        best.max(1.0)
+    } else {
+        1.0
+    }
 }
 
 impl Uncertainty {
+    /// The ranking score of this fit among fits of the same readings,
+    /// `rss / s2 + zpen`, with `s2` the residual variance they share
+    /// ([`shared_scale`]).
+    pub fn rank(&self, s2: f64) -> f64 {
+        self.rss / s2 + self.zpen
+    }
+
     /// 1-sigma of phi1, deg.
     pub fn sigma_phi1_deg(&self) -> f64 {
         self.cov[(0, 0)].max(0.0).sqrt()
@@ -784,7 +824,12 @@ impl Fit {
     /// coarse scores). The (bx, by) scores are divided by it, so that the
     /// z terms weigh against the readings' actual scatter, not the
     /// nominal noise.
+    /// With `speed_error > 0` the scores hold `ln sigma^2` terms, and the
+    /// weights already carry the scale: 1.
     fn rank_scale(&self, xy: impl Iterator<Item = f64>, free: usize) -> f64 {
+        if self.options.speed_error > 0.0 {
+            return 1.0;
+        }
         let dof = (self.obs.len() as f64 - 2.0 * free as f64).max(1.0);
         let best = xy.filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
         if best.is_finite() {
@@ -1010,6 +1055,7 @@ impl Fit {
                 rss: s.rss,
                 dof: (m - 2) as u32,
                 two_flow_f: None,
+                zpen: s.zpen,
             }),
         }
     }
@@ -1068,6 +1114,7 @@ impl Fit {
                 rss: s.rss,
                 dof: (m - if f1.v1_mps.is_some() { 2 } else { 3 }) as u32,
                 two_flow_f: None,
+                zpen: s.zpen,
             }),
         })
     }
@@ -1135,7 +1182,7 @@ impl Fit {
     /// cannot tell apart. The estimate is the best solution; the covariance
     /// is that of a mixture about it ([`AMBIGUITY`]): every other local
     /// minimum of the search, weighted by its likelihood against the best
-    /// (`exp(-(nll_k - nll_best) / 2 s^2)`, `s^2` the best fit's residual
+    /// (`exp(-((nll_k - nll_best) / s^2 + zpen_k - zpen_best) / 2)`, `s^2` the best fit's residual
     /// variance, at least the configured noise, inflated by `cov_scale^2`
     /// as the Jacobian's covariance is), and, for each, the same
     /// flows with the labels the other way round, weighted by the chance
@@ -1245,6 +1292,7 @@ impl Fit {
                 rss: two.rss,
                 dof: (m - 4) as u32,
                 two_flow_f: Some(f_stat),
+                zpen: two.zpen,
             }),
         })
     }

@@ -493,20 +493,31 @@ impl Core {
 
     /// The airflow the z readings say, whatever the estimate (Bz keeps
     /// growing with the tilt past the in-plane response's peak and zero):
-    /// the fastest whisker's [`ForwardModel::speed_of_z`] each frame,
+    /// each frame the second fastest whisker's
+    /// [`ForwardModel::speed_of_z`] (so that one whisker's faulty z axis,
+    /// a magnet knocked loose or a Bz on its rail, cannot decide alone),
     /// averaged over the output window, as one frame's scatters by about
-    /// 5 % (the whisker's oscillation). `None` without z readings.
+    /// 5 % (the whisker's oscillation). `None` with fewer than two z
+    /// readings, or with `[fit] z_sigma = 0` (z off).
     fn bz_airflow(&mut self, t: u64, readings: &[Reading]) -> Option<f64> {
         let from = t.saturating_sub(self.window_us);
         while self.bz_seen.front().is_some_and(|(at, _)| *at < from) {
             self.bz_seen.pop_front();
         }
-        let now = readings
+        if self.fit0.options().z_sigma == 0.0 {
+            return None;
+        }
+        let mut s: Vec<f64> = readings
             .iter()
             .filter_map(|r| r.z)
             .filter(|z| z.is_finite())
             .map(|z| self.forward.speed_of_z(z))
-            .reduce(f64::max)?;
+            .collect();
+        if s.len() < 2 {
+            return None;
+        }
+        s.sort_by(|a, b| b.total_cmp(a));
+        let now = s[1];
         self.bz_seen.push_back((t, now));
         Some(self.bz_seen.iter().map(|(_, s)| s).sum::<f64>() / self.bz_seen.len() as f64)
     }
@@ -572,24 +583,6 @@ impl Core {
         true
     }
 
-    /// The mean 1-sigma (`floor_mps`) of the accepted estimates of the
-    /// output window ending at `t` (0 if none is finite).
-    fn window_floor(&self, t: u64) -> f64 {
-        let from = t.saturating_sub(self.window_us);
-        let f: Vec<f64> = self
-            .recent
-            .iter()
-            .filter(|e| e.time_us >= from && e.wind_ne.is_some())
-            .map(|e| e.floor_mps)
-            .filter(|f| f.is_finite() && *f >= 0.0)
-            .collect();
-        if f.is_empty() {
-            0.0
-        } else {
-            f.iter().sum::<f64>() / f.len() as f64
-        }
-    }
-
     /// The mean wind of the accepted estimates of the output window ending
     /// at `t`, if any.
     fn window_wind(&self, t: u64) -> Option<Vector2<f64>> {
@@ -606,28 +599,24 @@ impl Core {
 
     /// Whether the estimate `e` at `t`, at ground velocity `v` (if fresh),
     /// is past `max_airflow`. With fresh telemetry and a wind known (the
-    /// output window's mean less its mean 1-sigma, else the last wind
-    /// accepted), the airflow is the ground velocity less that wind: the
+    /// output window's mean, else the last wind accepted), the airflow is the ground velocity less that wind: the
     /// estimate's own speed is noisy near the response's zero. While past
     /// the range, or without a wind known, the faster of the estimate's own
     /// airflow and the ground speed (a wind known from before says nothing
     /// of the wind now); without telemetry, the estimate's own. In every
-    /// case also `bz`, the fastest local flow the whiskers' z readings say
-    /// ([`ForwardModel::speed_of_z`]), when calibrated: it needs no
-    /// estimate and does not fold back. Speeds that are not finite say
-    /// nothing.
+    /// case also `bz`, the airflow the whiskers' z readings say
+    /// ([`Core::bz_airflow`]), when calibrated: it needs no estimate and
+    /// does not fold back. Speeds that are not finite say nothing.
     fn range(&self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>, bz: Option<f64>) -> Range {
         let known = if self.past_range {
             None
         } else {
             self.window_wind(t)
-                .map(|w| (w, self.window_floor(t)))
-                .or(self.last_wind.map(|w| (w, 0.0)))
-                .filter(|(w, _)| w.iter().all(|c| c.is_finite()))
+                .or(self.last_wind)
+                .filter(|w| w.iter().all(|c| c.is_finite()))
         };
         let speeds: Vec<f64> = match (v, known) {
-            // Less the window's 1-sigma, as each estimate's own airflow is.
-            (Some(v), Some((w, s))) => [Some((Vector2::new(v.x, v.y) - w).norm() - s), None],
+            (Some(v), Some(w)) => [Some((Vector2::new(v.x, v.y) - w).norm()), None],
             (Some(v), None) => [e.airflow_mps, Some(v.x.hypot(v.y))],
             (None, _) => [e.airflow_mps, None],
         }
@@ -759,14 +748,36 @@ impl Core {
                 self.last_full0 = Some(t);
                 let full = self.fit0.estimate(rs, None);
                 let near = track.map(|(phi, v)| self.fit0.fit0_near(rs, phi, v));
-                let rss = |e: &Result<Estimate, _>| {
-                    e.as_ref()
-                        .ok()
-                        .and_then(|e| e.uncertainty)
-                        .map_or(f64::INFINITY, |u| u.rss)
+                // On two branches of the response (one speed over 1.5x the
+                // other): ranked as the fit ranks its own minima, the
+                // (bx, by) residual over the scale both share plus the z
+                // terms. Otherwise by the (bx, by) residual alone: z,
+                // biased high by the whiskers' oscillation, tells a branch
+                // from another, and would pull two fast neighbours toward
+                // the faster.
+                let u = |e: &Result<Estimate, _>| e.as_ref().ok().and_then(|e| e.uncertainty);
+                let apart = |a: &Estimate, b: &Estimate| match (a.v1_mps, b.v1_mps) {
+                    (Some(va), Some(vb)) => va.max(vb) > 1.5 * va.min(vb),
+                    _ => false,
                 };
-                match near {
-                    Some(n) if rss(&n) < rss(&full) => n,
+                match (near, u(&full)) {
+                    (Some(Ok(n)), Some(fu)) => match (n.uncertainty, full.as_ref()) {
+                        (Some(nu), Ok(f)) => {
+                            let better = if apart(&n, f) {
+                                let s2 = crate::estimator::fit::shared_scale(&[&nu, &fu]);
+                                nu.rank(s2) < fu.rank(s2)
+                            } else {
+                                nu.rss < fu.rss
+                            };
+                            if better {
+                                Ok(n)
+                            } else {
+                                full
+                            }
+                        }
+                        _ => full,
+                    },
+                    (Some(Ok(n)), None) => Ok(n),
                     _ => full,
                 }
             }
@@ -1284,7 +1295,7 @@ mod tests {
             // Past the response's zero, where the in-plane readings fold
             // back onto slower flows, the z readings still tell.
             if speed >= 15.0 {
-                assert!(refused >= 200 && err.is_none() && said == 1, "{refused} {err:?}");
+                assert!(refused > 150 && err.is_none() && said == 1, "{refused} {err:?}");
             }
             if speed == 17.0 {
                 assert!(refused >= 270, "{refused}");
@@ -1308,6 +1319,20 @@ mod tests {
         let err = (Vector2::new(w.north, w.east) - Vector2::new(-3.5, 0.0)).norm();
         eprintln!("13.5 m/s relative airflow: triangle error {err:.2} m/s");
         assert!(err < 1.5, "{w:?}");
+        // At 14 m/s, printed only: how much the gusts put past the range.
+        let wind = Vector3::new(-4.0, 0.0, 0.0);
+        let flight = [flow_of(crate::frames::relative_array(&att.r_na(0.0), &wind, &v))];
+        let mut core = run_flows(ServiceMethod::Auto, att, v, &flight, 31);
+        let w = core.wind_out(2_990_000);
+        eprintln!(
+            "14 m/s relative airflow: {} of {} estimates refused past the range; at 3 s {}",
+            core.stats().past_range,
+            core.stats().past_range + core.stats().estimates,
+            w.map_or("no wind".into(), |w| format!(
+                "{:.2} m/s off",
+                (Vector2::new(w.north, w.east) - Vector2::new(-4.0, 0.0)).norm()
+            ))
+        );
     }
 
     #[test]

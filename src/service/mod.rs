@@ -133,6 +133,7 @@ where
             Calibration::load(std::path::Path::new(path), &config.geometry)?
         }
     };
+    tracing::info!("calibration: {}", calibration.z_summary());
     let core = core::Core::new(config, calibration);
     let (engine, snapshot, engine_state) = Engine::new(config, core, clock, out_tx);
     // The sim source follows the engine's view of the vehicle.
