@@ -455,8 +455,25 @@ mod tests {
         let z = cal.z.unwrap();
         assert!((z.offset_mt - 30.0).abs() < 1e-12 && (z.gain_mt + 1.5).abs() < 1e-12);
         assert!((cal.apply_z(&[0.0, 0.0, 30.0 - 6.0]).unwrap() - 4.0).abs() < 1e-12);
-        // One direction moving the other way: no z reading, and no error.
-        r.plus_y[2] = 30.5;
+        // One direction moving the other way, or more than twice the mean,
+        // or less than half of it: no z reading, and no error.
+        for bad in [
+            [-1.4, -1.6, 0.5, -1.5],
+            [-0.6, -0.6, -0.6, -3.0],
+            [-0.3, -1.7, -1.5, -1.5],
+        ] {
+            for (v, dz) in [&mut r.plus_x, &mut r.minus_x, &mut r.plus_y, &mut r.minus_y]
+                .into_iter()
+                .zip(bad)
+            {
+                v[2] = 30.0 + dz;
+            }
+            assert_eq!(derive(&r).unwrap().z, None, "{bad:?}");
+        }
+        // Agreeing but under MIN_Z_MT.
+        for v in [&mut r.plus_x, &mut r.minus_x, &mut r.plus_y, &mut r.minus_y] {
+            v[2] = 30.0 - 0.4;
+        }
         assert_eq!(derive(&r).unwrap().z, None);
     }
 

@@ -393,6 +393,9 @@ pub fn estimate(a: EstimateArgs) -> Result<(), CliError> {
     let config = load_config(a.config.as_deref())?;
     let calibration = Calibration::load(&a.calibration, &config.geometry)?;
     let method = a.method.unwrap_or(config.file.estimator.method);
+    if method.name().starts_with("fit") {
+        eprintln!("flowshadow estimate: {}", calibration.z_summary());
+    }
     if method.needs_phi1() && a.phi1.is_none() {
         return Err(CliError::Usage(format!(
             "--method {} needs --phi1 phi1.csv",

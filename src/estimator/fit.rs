@@ -106,7 +106,8 @@ pub struct FitOptions {
     /// Spread (1 sigma) of the relative difference `(a - b) / ((a + b) / 2)`,
     /// `a = z + 1`, `b = z_model + 1`, of a whisker's calibrated z reading
     /// `z` against the model's `z_model` ([`ForwardModel::z_of`]); 0 = the
-    /// fits ignore z. For small differences it is `ln(a / b)`; it is
+    /// fits ignore z, and so does the service's range guard. For small
+    /// differences it is `ln(a / b)`; it is
     /// bounded (by 2), so one whisker's odd z cannot outweigh the rest
     /// without bound. Loose on purpose:
     /// the z reading also holds the whisker's oscillation (its mean square
@@ -1645,15 +1646,15 @@ mod tests {
             "fit1 at 45 deg, 6.5 + 8.3 m/s: phi2 RMSE {rmse:.1} deg, {wrong:.3} off by > 20 deg; \
              without z {rmse_xy:.1} deg, {wrong_xy:.3}"
         );
-        // Without SPEED_LADDER: RMSE 37 deg, 19 % off by > 20 deg; with them
-        // 20 deg and 4 %.
+        // Without z: before SPEED_LADDER RMSE 37 deg, 19 % off by > 20 deg;
+        // with it 20 deg and 4 %. With z (measured): 18.6 deg and 3.1 %.
         assert!(wrong_xy < 0.1, "{wrong_xy}");
         assert!(rmse_xy < 28.0, "{rmse_xy}");
-        assert!(rmse < rmse_xy && wrong <= wrong_xy, "{rmse} {wrong}");
+        assert!(rmse < 0.95 * rmse_xy && wrong <= wrong_xy, "{rmse} {wrong}");
     }
 
     /// One flow of 13-14 m/s, past the response's peak (11 m/s), where the
-    /// in-plane reading of 14 m/s is that of 5.4 m/s: the z readings keep
+    /// in-plane reading of 14 m/s is that of 5.6 m/s: the z readings keep
     /// fit0 on the right branch.
     #[test]
     fn fit0_past_the_peak_with_z() {

@@ -43,7 +43,7 @@
 //! with a per-method floor, each measured on the simulator by `eval` or the
 //! service tests: triangle `0.3 m/s + 10 %` of the relative airspeed (set
 //! for the `single` estimator, whose heading RMSE is 5 deg; kept for
-//! `fit0`, whose triangle errors the rule's test measures at 0.01-0.85 m/s);
+//! `fit0`, whose triangle errors the rule's test measures at 0.01-0.91 m/s);
 //! Method 1 `30 %` of the wind speed (its phi2 RMSE of 10-17 deg);
 //! Method 2 the wind speed itself, at least 1 m/s (its headings are off by
 //! 40-90 deg RMS). For `fit1` and `fit2` the per-estimate 1-sigma comes from
@@ -493,9 +493,11 @@ impl Core {
 
     /// The airflow the z readings say, whatever the estimate (Bz keeps
     /// growing with the tilt past the in-plane response's peak and zero):
-    /// each frame the second fastest whisker's
-    /// [`ForwardModel::speed_of_z`] (so that one whisker's faulty z axis,
-    /// a magnet knocked loose or a Bz on its rail, cannot decide alone),
+    /// each frame the fastest whisker's [`ForwardModel::speed_of_z`] when
+    /// the second fastest is within 10 % of it, else the second fastest's
+    /// (so that one whisker's z axis reading high, a Bz on its rail or a
+    /// magnet knocked loose, cannot decide alone; one reading low, with
+    /// only two whiskers with z, leaves the guard to the other speeds),
     /// averaged over the output window, as one frame's scatters by about
     /// 5 % (the whisker's oscillation). `None` with fewer than two z
     /// readings, or with `[fit] z_sigma = 0` (z off).
@@ -517,7 +519,9 @@ impl Core {
             return None;
         }
         s.sort_by(|a, b| b.total_cmp(a));
-        let now = s[1];
+        // The fastest when the second agrees with it (within 10 %): one
+        // whisker high alone is a fault, not the airflow.
+        let now = if s[1] >= 0.9 * s[0] { s[0] } else { s[1] };
         self.bz_seen.push_back((t, now));
         Some(self.bz_seen.iter().map(|(_, s)| s).sum::<f64>() / self.bz_seen.len() as f64)
     }
@@ -748,26 +752,35 @@ impl Core {
                 self.last_full0 = Some(t);
                 let full = self.fit0.estimate(rs, None);
                 let near = track.map(|(phi, v)| self.fit0.fit0_near(rs, phi, v));
-                // On two branches of the response (one speed over 1.5x the
-                // other): ranked as the fit ranks its own minima, the
-                // (bx, by) residual over the scale both share plus the z
-                // terms. Otherwise by the (bx, by) residual alone: z,
-                // biased high by the whiskers' oscillation, tells a branch
-                // from another, and would pull two fast neighbours toward
-                // the faster.
+                // On two branches of the response (the fastest local flow
+                // of one past the response's peak, of the other not, and
+                // more than 15 % apart: closer than that z cannot tell):
+                // ranked as the fit ranks its own minima, the (bx, by)
+                // residual over the scale both share plus the z terms.
+                // Otherwise by the (bx, by) residual alone: z, biased high
+                // by the whiskers' oscillation, tells a branch from
+                // another, and would pull two fast neighbours toward the
+                // faster. (Not under speed weights, where the fit ranks by
+                // its likelihood at unit scale.)
                 let u = |e: &Result<Estimate, _>| e.as_ref().ok().and_then(|e| e.uncertainty);
-                let apart = |a: &Estimate, b: &Estimate| match (a.v1_mps, b.v1_mps) {
-                    (Some(va), Some(vb)) => va.max(vb) > 1.5 * va.min(vb),
+                let peak = self.forward.peak_speed();
+                let weighted = self.fit0.options().speed_error > 0.0;
+                let apart = |a: &Estimate, b: &Estimate| match (self.airflow(a), self.airflow(b)) {
+                    (Some(sa), Some(sb)) => {
+                        !weighted && (sa > peak) != (sb > peak) && sa.max(sb) > 1.15 * sa.min(sb)
+                    }
                     _ => false,
                 };
+                // A residual that is not a number loses.
+                let num = |x: f64| if x.is_nan() { f64::INFINITY } else { x };
                 match (near, u(&full)) {
                     (Some(Ok(n)), Some(fu)) => match (n.uncertainty, full.as_ref()) {
                         (Some(nu), Ok(f)) => {
                             let better = if apart(&n, f) {
                                 let s2 = crate::estimator::fit::shared_scale(&[&nu, &fu]);
-                                nu.rank(s2) < fu.rank(s2)
+                                num(nu.rank(s2)) < num(fu.rank(s2))
                             } else {
-                                nu.rss < fu.rss
+                                num(nu.rss) < num(fu.rss)
                             };
                             if better {
                                 Ok(n)
@@ -1233,7 +1246,7 @@ mod tests {
         // limit: at most another output window).
         assert!(outs[1].0.is_none(), "{outs:?}");
         assert!(outs[1].1 >= 290, "{outs:?}");
-        assert!((95..=200).contains(&(outs[2].1 - outs[1].1)), "{outs:?}");
+        assert!((110..=170).contains(&(outs[2].1 - outs[1].1)), "{outs:?}");
         let w = outs[2].0.expect("wind again");
         assert!(Vector2::new(w.north, w.east).norm() < 1.0, "{w:?}");
         let past: Vec<_> = ev
@@ -1295,12 +1308,60 @@ mod tests {
             // Past the response's zero, where the in-plane readings fold
             // back onto slower flows, the z readings still tell.
             if speed >= 15.0 {
-                assert!(refused > 150 && err.is_none() && said == 1, "{refused} {err:?}");
+                assert!(refused >= 200 && err.is_none() && said == 1, "{refused} {err:?}");
             }
             if speed == 17.0 {
                 assert!(refused >= 270, "{refused}");
             }
         }
+    }
+
+    /// The z readings' airflow: the fastest whisker's when the second
+    /// agrees, else the second's; none with fewer than two z readings or
+    /// with z off; the output window's mean.
+    #[test]
+    fn bz_airflow_needs_two_whiskers_and_can_be_off() {
+        let config = Config::default_config();
+        let cal = Calibration::identity(&config.geometry, 5.5);
+        let mut core = Core::new(&config, cal.clone());
+        let fm = core.forward.clone();
+        let at = |zs: &[Option<f64>]| -> Vec<Reading> {
+            zs.iter()
+                .enumerate()
+                .map(|(i, &z)| Reading {
+                    z,
+                    ..Reading::xy(i, Vector2::new(1.0, 0.0))
+                })
+                .collect()
+        };
+        let (z15, z14, z13) = (fm.z_of(15.0), fm.z_of(14.0), fm.z_of(13.0));
+        // Agreeing whiskers: the fastest.
+        let s = core
+            .bz_airflow(0, &at(&[Some(z15), Some(z14), Some(z13), None]))
+            .unwrap();
+        assert!((s - 15.0).abs() < 1e-9, "{s}");
+        // One whisker's z on its rail: the second fastest (window mean of
+        // the two frames: (15 + 13) / 2).
+        let s = core
+            .bz_airflow(10_000, &at(&[Some(fm.z_of(25.0)), Some(z13), Some(z13), None]))
+            .unwrap();
+        assert!((s - 14.0).abs() < 1e-9, "{s}");
+        // One z reading, or none: nothing to say (and nothing added).
+        assert_eq!(core.bz_airflow(20_000, &at(&[Some(z15), None, None, None])), None);
+        assert_eq!(
+            core.bz_airflow(30_000, &at(&[Some(f64::NAN), Some(z15), None, None])),
+            None
+        );
+        // Past the output window, the old frames are gone.
+        let s = core
+            .bz_airflow(5_000_000, &at(&[Some(z13), Some(z13), None, None]))
+            .unwrap();
+        assert!((s - 13.0).abs() < 1e-9, "{s}");
+        // z off.
+        let mut off = config.clone();
+        off.file.fit.z_sigma = 0.0;
+        let mut core = Core::new(&off, cal);
+        assert_eq!(core.bz_airflow(0, &at(&[Some(z15), Some(z15), None, None])), None);
     }
 
     #[test]
@@ -1323,6 +1384,12 @@ mod tests {
         let wind = Vector3::new(-4.0, 0.0, 0.0);
         let flight = [flow_of(crate::frames::relative_array(&att.r_na(0.0), &wind, &v))];
         let mut core = run_flows(ServiceMethod::Auto, att, v, &flight, 31);
+        let said = core
+            .take_events()
+            .iter()
+            .filter(|e| matches!(e, CoreEvent::PastRange { .. }))
+            .count();
+        assert!(said <= 1, "{said}");
         let w = core.wind_out(2_990_000);
         eprintln!(
             "14 m/s relative airflow: {} of {} estimates refused past the range; at 3 s {}",
