@@ -951,8 +951,8 @@ impl Fit {
         let step = TAU / g as f64;
         self.alts.clear();
         // Speeds of each kept pair: the velocity-space ones, or multiples
-        // (beyond the peak), scored in reading space.
-        // (xy, z, speed a, speed b) of each kept pair's speed candidates.
+        // (beyond the peak), scored in reading space, as (xy, z, speed a,
+        // speed b).
         let mut cands: Vec<(f64, f64, f64, f64)> = vec![];
         for t in top.iter().filter(|t| t.0.is_finite()) {
             for &sa in &SCALES {
