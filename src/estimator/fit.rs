@@ -713,9 +713,9 @@ impl Fit {
             self.set_weights(&s.theta, free);
             s = self.lm(s.theta, free);
         }
+        // lm's z terms are already at its final theta.
         Solution {
             nll: s.rss + self.ln_var,
-            zpen: self.z_penalty(&s.theta, free),
             ..s
         }
     }

@@ -603,14 +603,15 @@ impl Core {
 
     /// Whether the estimate `e` at `t`, at ground velocity `v` (if fresh),
     /// is past `max_airflow`. With fresh telemetry and a wind known (the
-    /// output window's mean, else the last wind accepted), the airflow is the ground velocity less that wind: the
-    /// estimate's own speed is noisy near the response's zero. While past
-    /// the range, or without a wind known, the faster of the estimate's own
-    /// airflow and the ground speed (a wind known from before says nothing
-    /// of the wind now); without telemetry, the estimate's own. In every
-    /// case also `bz`, the airflow the whiskers' z readings say
-    /// ([`Core::bz_airflow`]), when calibrated: it needs no estimate and
-    /// does not fold back. Speeds that are not finite say nothing.
+    /// output window's mean, else the last wind accepted), the airflow is
+    /// the ground velocity less that wind: the estimate's own speed is
+    /// noisy near the response's zero. While past the range, or without a
+    /// wind known, the faster of the estimate's own airflow and the ground
+    /// speed (a wind known from before says nothing of the wind now);
+    /// without telemetry, the estimate's own. In every case also `bz`, the
+    /// airflow the whiskers' z readings say ([`Core::bz_airflow`]), when
+    /// calibrated: it needs no estimate and does not fold back. Speeds
+    /// that are not finite say nothing.
     fn range(&self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>, bz: Option<f64>) -> Range {
         let known = if self.past_range {
             None
