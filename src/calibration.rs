@@ -319,18 +319,10 @@ impl Calibration {
 
     /// A line saying which whiskers have a z (Bz) reading, for logs.
     pub fn z_summary(&self) -> String {
-        let with: Vec<u32> = self
-            .whiskers
-            .iter()
-            .filter(|w| w.z.is_some())
-            .map(|w| w.id)
-            .collect();
-        let without: Vec<u32> = self
-            .whiskers
-            .iter()
-            .filter(|w| w.z.is_none())
-            .map(|w| w.id)
-            .collect();
+        let (with, without): (Vec<&WhiskerCal>, Vec<&WhiskerCal>) =
+            self.whiskers.iter().partition(|w| w.z.is_some());
+        let ids = |ws: &[&WhiskerCal]| ws.iter().map(|w| w.id).collect::<Vec<u32>>();
+        let (with, without) = (ids(&with), ids(&without));
         match (with.is_empty(), without.is_empty()) {
             (true, _) => "no whisker's Bz moved enough to calibrate: the fits use (bx, by) alone".into(),
             (false, true) => format!("Bz calibrated on every whisker {with:?}"),

@@ -193,11 +193,13 @@ pub struct Uncertainty {
 /// The residual variance per degree of freedom (at least 1) that fits of
 /// the same readings share when ranked: the best one's.
 pub fn shared_scale(fits: &[&Uncertainty]) -> f64 {
-    let best = fits
-        .iter()
-        .map(|u| u.rss / f64::from(u.dof.max(1)))
-        .filter(|v| v.is_finite())
-        .fold(f64::INFINITY, f64::min);
+    best_variance(fits.iter().map(|u| u.rss / f64::from(u.dof.max(1))))
+}
+
+/// The smallest finite of residual variances per degree of freedom, at
+/// least 1 (the configured noise); 1 if none is finite.
+fn best_variance(vars: impl Iterator<Item = f64>) -> f64 {
+    let best = vars.filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
     if best.is_finite() {
         best.max(1.0)
     } else {
@@ -832,12 +834,7 @@ impl Fit {
             return 1.0;
         }
         let dof = (self.obs.len() as f64 - 2.0 * free as f64).max(1.0);
-        let best = xy.filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
-        if best.is_finite() {
-            (best / dof).max(1.0)
-        } else {
-            1.0
-        }
+        best_variance(xy.map(|v| v / dof))
     }
 
     /// One free flow: at every grid heading the velocity-space speed and
@@ -1394,6 +1391,13 @@ mod tests {
         (sim, cal, model)
     }
 
+    /// A fit of `kind` on `model`, and the same with the z readings off.
+    fn with_and_without_z(kind: FitKind, model: ArrayModel) -> (Fit, Fit) {
+        let mut no_z = model.clone();
+        no_z.fit.z_sigma = 0.0;
+        (Fit::new(kind, model), Fit::new(kind, no_z))
+    }
+
     /// Six settled trials of 40 frames of each cell `(phi1, alpha, v1, v2)`
     /// (deg, m/s) through the calibrated pipeline: `f(cell, readings)` on
     /// every window-5 input.
@@ -1608,10 +1612,7 @@ mod tests {
         use crate::pipeline::{Frame, Front};
         use crate::sim::Flow;
         let (mut sim, cal, model) = simulated_2x2(23);
-        let mut fit1 = Fit::new(FitKind::One, model.clone());
-        let mut no_z = model;
-        no_z.fit.z_sigma = 0.0;
-        let mut fit1_xy = Fit::new(FitKind::One, no_z);
+        let (mut fit1, mut fit1_xy) = with_and_without_z(FitKind::One, model);
         let mut frame = Frame::new(4);
         let (mut errs, mut errs_xy) = (vec![], vec![]);
         for alpha in [45.0, -45.0] {
@@ -1654,17 +1655,14 @@ mod tests {
     }
 
     /// One flow of 13-14 m/s, past the response's peak (11 m/s), where the
-    /// in-plane reading of 14 m/s is that of 5.6 m/s: the z readings keep
-    /// fit0 on the right branch.
+    /// in-plane reading of 14 m/s is that of a flow under half as fast: the
+    /// z readings keep fit0 on the right branch.
     #[test]
     fn fit0_past_the_peak_with_z() {
         use crate::pipeline::{Frame, Front};
         use crate::sim::Flow;
         let (mut sim, cal, model) = simulated_2x2(29);
-        let mut with_z = Fit::new(FitKind::Zero, model.clone());
-        let mut no_z = model;
-        no_z.fit.z_sigma = 0.0;
-        let mut xy = Fit::new(FitKind::Zero, no_z);
+        let (mut with_z, mut xy) = with_and_without_z(FitKind::Zero, model);
         let mut frame = Frame::new(4);
         let mut errs: [Vec<(f64, f64)>; 2] = [vec![], vec![]];
         for (heading, speed) in [(180.0, 13.0), (180.0, 14.0), (30.0, 14.0)] {

@@ -498,8 +498,8 @@ impl Core {
     /// (so that one whisker's z axis reading high, a Bz on its rail or a
     /// magnet knocked loose, cannot decide alone; one reading low, with
     /// only two whiskers with z, leaves the guard to the other speeds),
-    /// averaged over the output window, as one frame's scatters by about
-    /// 5 % (the whisker's oscillation). `None` with fewer than two z
+    /// averaged over the output window, as one frame's scatters with the
+    /// whisker's oscillation. `None` with fewer than two z
     /// readings, or with `[fit] z_sigma = 0` (z off).
     fn bz_airflow(&mut self, t: u64, readings: &[Reading]) -> Option<f64> {
         let from = t.saturating_sub(self.window_us);
@@ -763,7 +763,6 @@ impl Core {
                 // another, and would pull two fast neighbours toward the
                 // faster. (Not under speed weights, where the fit ranks by
                 // its likelihood at unit scale.)
-                let u = |e: &Result<Estimate, _>| e.as_ref().ok().and_then(|e| e.uncertainty);
                 let peak = self.forward.peak_speed();
                 let weighted = self.fit0.options().speed_error > 0.0;
                 let apart = |a: &Estimate, b: &Estimate| match (self.airflow(a), self.airflow(b)) {
@@ -774,24 +773,21 @@ impl Core {
                 };
                 // A residual that is not a number loses.
                 let num = |x: f64| if x.is_nan() { f64::INFINITY } else { x };
-                match (near, u(&full)) {
-                    (Some(Ok(n)), Some(fu)) => match (n.uncertainty, full.as_ref()) {
-                        (Some(nu), Ok(f)) => {
-                            let better = if apart(&n, f) {
-                                let s2 = crate::estimator::fit::shared_scale(&[&nu, &fu]);
-                                num(nu.rank(s2)) < num(fu.rank(s2))
-                            } else {
-                                num(nu.rss) < num(fu.rss)
-                            };
-                            if better {
-                                Ok(n)
-                            } else {
-                                full
-                            }
+                let keep_near = match (&near, &full) {
+                    (Some(Ok(n)), Ok(f)) => match (n.uncertainty, f.uncertainty) {
+                        (Some(nu), Some(fu)) if apart(n, f) => {
+                            let s2 = crate::estimator::fit::shared_scale(&[&nu, &fu]);
+                            num(nu.rank(s2)) < num(fu.rank(s2))
                         }
-                        _ => full,
+                        (Some(nu), Some(fu)) => num(nu.rss) < num(fu.rss),
+                        (None, Some(_)) => false,
+                        (_, None) => true,
                     },
-                    (Some(Ok(n)), None) => Ok(n),
+                    (Some(Ok(_)), Err(_)) => true,
+                    _ => false,
+                };
+                match near {
+                    Some(Ok(n)) if keep_near => Ok(n),
                     _ => full,
                 }
             }
