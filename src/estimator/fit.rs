@@ -362,6 +362,8 @@ pub struct Fit {
     idx: Vec<usize>,
     /// Grid columns: `cols[g * m + k]`.
     cols: Vec<f64>,
+    /// The whiskers (`idx`) `cols` was built for.
+    cols_idx: Vec<usize>,
     /// `a_g . y` and `|a_g|^2`.
     cy: Vec<f64>,
     nn: Vec<f64>,
@@ -404,6 +406,7 @@ impl Fit {
             fixed: vec![],
             idx: vec![],
             cols: vec![],
+            cols_idx: vec![],
             cy: vec![],
             nn: vec![],
             pred: vec![],
@@ -601,20 +604,28 @@ impl Fit {
     fn grid_columns(&mut self) {
         let g = self.grid_len();
         let m = self.obs.len();
-        self.cols.resize(g * m, 0.0);
+        // The columns depend only on the model, the grid and which
+        // whiskers read: kept while those stay the same.
+        if self.cols_idx != self.idx || self.cols.len() != g * m {
+            self.cols.resize(g * m, 0.0);
+            for k in 0..g {
+                let u = unit(k as f64 * TAU / g as f64);
+                for (j, &i) in self.idx.iter().enumerate() {
+                    let f = self.model.factor(i, k as f64 * TAU / g as f64).0;
+                    self.cols[k * m + 2 * j] = f * u.x;
+                    self.cols[k * m + 2 * j + 1] = f * u.y;
+                }
+            }
+            self.cols_idx.clone_from(&self.idx);
+        }
         self.cy.resize(g, 0.0);
         self.nn.resize(g, 0.0);
         for k in 0..g {
-            let phi = k as f64 * TAU / g as f64;
-            let u = unit(phi);
+            let col = &self.cols[k * m..(k + 1) * m];
             let (mut cy, mut nn) = (0.0, 0.0);
-            for (j, &i) in self.idx.iter().enumerate() {
-                let f = self.model.factor(i, phi).0;
-                let (ax, ay) = (f * u.x, f * u.y);
-                self.cols[k * m + 2 * j] = ax;
-                self.cols[k * m + 2 * j + 1] = ay;
-                cy += ax * self.vobs[2 * j] + ay * self.vobs[2 * j + 1];
-                nn += ax * ax + ay * ay;
+            for (a, y) in col.chunks_exact(2).zip(self.vobs.chunks_exact(2)) {
+                cy += a[0] * y[0] + a[1] * y[1];
+                nn += a[0] * a[0] + a[1] * a[1];
             }
             self.cy[k] = cy;
             self.nn[k] = nn;
@@ -626,6 +637,11 @@ impl Fit {
     /// the known ones.
     fn evaluate(&mut self, theta: &Vector4<f64>, free: usize, with_jac: bool) -> f64 {
         let mut rss = 0.0;
+        // Each free flow's heading's sine and cosine, once for all whiskers.
+        let mut sc = [(0.0, 0.0); 2];
+        for (f, sc) in sc.iter_mut().enumerate().take(free) {
+            *sc = theta[2 * f].sin_cos();
+        }
         for (j, &i) in self.idx.iter().enumerate() {
             let mut vel = self.fixed[j];
             // dV/dtheta, columns per parameter.
@@ -634,7 +650,7 @@ impl Fit {
             for f in 0..free {
                 let (phi, v) = (theta[2 * f], theta[2 * f + 1]);
                 let (fa, dfa) = self.model.factor(i, phi);
-                let (s, c) = phi.sin_cos();
+                let (s, c) = sc[f];
                 vel += Vector2::new(c, s) * (fa * v);
                 if with_jac {
                     dvx[2 * f] = v * (dfa * c - fa * s);
@@ -797,14 +813,19 @@ impl Fit {
     fn coarse_rss(&self, a: usize, va: f64, b: Option<(usize, f64)>) -> (f64, f64) {
         let m = self.obs.len();
         let ca = &self.cols[a * m..(a + 1) * m];
+        let cb = b.map(|(b, vb)| (&self.cols[b * m..(b + 1) * m], vb));
+        let law = self.model.speed_law();
+        if self.options.speed_error == 0.0 && law.exponent == 2.0 {
+            return self.coarse_rss_quadratic(ca, va, cb);
+        }
         let (mut rss, mut zpen) = (0.0, 0.0);
         // Equal weights: the log-variances are the same for every
         // candidate and are left out (only rankings use this).
         let equal = self.options.speed_error == 0.0;
         for j in 0..m / 2 {
             let mut v = self.fixed[j] + Vector2::new(ca[2 * j], ca[2 * j + 1]) * va;
-            if let Some((b, vb)) = b {
-                v += Vector2::new(self.cols[b * m + 2 * j], self.cols[b * m + 2 * j + 1]) * vb;
+            if let Some((cb, vb)) = cb {
+                v += Vector2::new(cb[2 * j], cb[2 * j + 1]) * vb;
             }
             let s = v.norm();
             let g = if s > 1e-12 { self.model.curve(s).0 / s } else { 0.0 };
@@ -819,6 +840,49 @@ impl Fit {
             }
         }
         (rss, zpen)
+    }
+
+    /// [`coarse_rss`](Self::coarse_rss) in the common case, equal weights
+    /// and the quadratic speed law, without a division or a power per
+    /// whisker: `g(s) / s = s (1 - c d^2) / ((1 - c) v_cal^2)` with `d =
+    /// s^2 / v_cal^2`, and the model's z is `d^2`. The log-variances are
+    /// the same for every candidate and are left out (only rankings use
+    /// this).
+    #[inline]
+    fn coarse_rss_quadratic(&self, ca: &[f64], va: f64, cb: Option<(&[f64], f64)>) -> (f64, f64) {
+        let m = self.obs.len();
+        let vc = self.model.speed_law().speed_mps;
+        let c = self.model.wake().compression;
+        let inv_vc2 = 1.0 / (vc * vc);
+        let gain = inv_vc2 / (1.0 - c);
+        let (obs, fixed) = (&self.obs[..m], &self.fixed[..m / 2]);
+        let (mut sq, mut zpen) = (0.0, 0.0);
+        for j in 0..m / 2 {
+            let (mut vx, mut vy) = (fixed[j].x + ca[2 * j] * va, fixed[j].y + ca[2 * j + 1] * va);
+            if let Some((cb, vb)) = cb {
+                vx += cb[2 * j] * vb;
+                vy += cb[2 * j + 1] * vb;
+            }
+            let s2 = vx * vx + vy * vy;
+            let s = s2.sqrt();
+            let d = s2 * inv_vc2;
+            let g = if s > 1e-12 {
+                s * gain * (1.0 - c * d * d)
+            } else {
+                0.0
+            };
+            let (rx, ry) = (obs[2 * j] - vx * g, obs[2 * j + 1] - vy * g);
+            sq += rx * rx + ry * ry;
+            if self.z_coarse {
+                let a = self.zobs[j];
+                if !a.is_nan() {
+                    let b = if s > 0.0 { d * d } else { 0.0 } + 1.0;
+                    let r = 2.0 * (a - b) / ((a + b) * self.options.z_sigma);
+                    zpen += r * r;
+                }
+            }
+        }
+        (sq / (self.options.noise * self.options.noise), zpen)
     }
 
     /// The residual variance (per observation, at least 1: the configured
