@@ -762,6 +762,10 @@ impl Fit {
         let p = 2 * free;
         let mut rss = self.evaluate(&theta, free, true);
         let mut lambda = 1e-3;
+        // Whether the prediction and Jacobian buffers are at `theta`: each
+        // trial point is evaluated with its Jacobian, so an accepted step
+        // needs no second evaluation.
+        let mut at_theta = true;
         for _ in 0..40 {
             let (jtj, g) = self.normal_pinned(free, pinned);
             let mut accepted = false;
@@ -779,21 +783,25 @@ impl Fit {
                 for f in 0..free {
                     t[2 * f + 1] = t[2 * f + 1].max(0.0);
                 }
-                let rn = self.evaluate(&t, free, false);
+                let rn = self.evaluate(&t, free, true);
+                at_theta = false;
                 if rn <= rss {
                     small = rss - rn <= 1e-12 * rss.max(1e-300) || step.norm() < 1e-10;
                     theta = t;
+                    rss = rn;
+                    at_theta = true;
                     lambda = (lambda / 3.0).max(1e-10);
                     accepted = true;
                     break;
                 }
                 lambda *= 8.0;
             }
-            // Refresh the Jacobian (and the prediction) at the new point.
-            rss = self.evaluate(&theta, free, true);
             if !accepted || small {
                 break;
             }
+        }
+        if !at_theta {
+            rss = self.evaluate(&theta, free, true);
         }
         let (jtj, _) = self.normal_pinned(free, pinned);
         Solution {
