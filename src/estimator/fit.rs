@@ -364,6 +364,9 @@ pub struct Fit {
     cols: Vec<f64>,
     /// The whiskers (`idx`) `cols` was built for.
     cols_idx: Vec<usize>,
+    /// The grid columns' dot products, `gram[a * g + b]` (`a < b`), for
+    /// the pair search; built on first use for `cols`, empty until then.
+    gram: Vec<f64>,
     /// `a_g . y` and `|a_g|^2`.
     cy: Vec<f64>,
     nn: Vec<f64>,
@@ -407,6 +410,7 @@ impl Fit {
             idx: vec![],
             cols: vec![],
             cols_idx: vec![],
+            gram: vec![],
             cy: vec![],
             nn: vec![],
             pred: vec![],
@@ -617,6 +621,7 @@ impl Fit {
                 }
             }
             self.cols_idx.clone_from(&self.idx);
+            self.gram.clear();
         }
         self.cy.resize(g, 0.0);
         self.nn.resize(g, 0.0);
@@ -980,23 +985,34 @@ impl Fit {
         let g = self.grid_len();
         let m = self.obs.len();
         const KEEP: usize = 6;
+        if self.gram.len() != g * g {
+            self.gram.resize(g * g, 0.0);
+            for a in 0..g {
+                let ca_col = &self.cols[a * m..(a + 1) * m];
+                for b in (a + 1)..g {
+                    let cb_col = &self.cols[b * m..(b + 1) * m];
+                    self.gram[a * g + b] = ca_col.iter().zip(cb_col).map(|(x, y)| x * y).sum();
+                }
+            }
+        }
         let mut top: [(f64, usize, usize, f64, f64); KEEP] = [(f64::INFINITY, 0, 0, 0.0, 0.0); KEEP];
         for a in 0..g {
             let (na, ca) = (self.nn[a], self.cy[a]);
-            let ca_col = &self.cols[a * m..(a + 1) * m];
             for b in (a + 1)..g {
-                let cb_col = &self.cols[b * m..(b + 1) * m];
-                let mab: f64 = ca_col.iter().zip(cb_col).map(|(x, y)| x * y).sum();
+                let mab = self.gram[a * g + b];
                 let (nb, cb) = (self.nn[b], self.cy[b]);
                 let det = na * nb - mab * mab;
                 if !(det > 1e-9 * na * nb) {
                     continue;
                 }
-                let va = (nb * ca - mab * cb) / det;
-                let vb = (na * cb - mab * ca) / det;
-                if va < 0.0 || vb < 0.0 {
+                // det > 0: a speed is negative exactly when its numerator
+                // is, so only pairs with both positive pay the divisions.
+                let (na_num, nb_num) = (nb * ca - mab * cb, na * cb - mab * ca);
+                if na_num < 0.0 || nb_num < 0.0 {
                     continue;
                 }
+                let va = na_num / det;
+                let vb = nb_num / det;
                 let r = yy - va * ca - vb * cb;
                 if r < top[KEEP - 1].0 {
                     // Keep distinct candidates: replace a near neighbour if better.
