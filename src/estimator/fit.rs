@@ -364,6 +364,13 @@ pub struct Fit {
     cols: Vec<f64>,
     /// The whiskers (`idx`) `cols` was built for.
     cols_idx: Vec<usize>,
+    /// Upper bound of a fitted flow's speed, m/s (infinite: none). fit2's
+    /// flows stop at the response's zero speed, the array's range: two
+    /// free flows nearly opposite each other cancel, and without a bound
+    /// a family of ever faster, ever more opposite pairs (40-60 m/s) reads
+    /// about as the truth does. fit0's and fit1's free flow is unbounded:
+    /// past the range is what the service's range guard must see.
+    max_speed: f64,
     /// The grid columns' dot products, `gram[a * g + b]` (`a < b`), for
     /// the pair search; built on first use for `cols`, empty until then.
     gram: Vec<f64>,
@@ -397,6 +404,11 @@ impl Fit {
 
     /// A fit estimator on an existing forward model.
     pub fn with_forward(kind: FitKind, model: ForwardModel, options: FitOptions) -> Self {
+        let max_speed = if kind == FitKind::Two {
+            model.zero_speed()
+        } else {
+            f64::INFINITY
+        };
         Self {
             kind,
             model,
@@ -410,6 +422,7 @@ impl Fit {
             idx: vec![],
             cols: vec![],
             cols_idx: vec![],
+            max_speed,
             gram: vec![],
             cy: vec![],
             nn: vec![],
@@ -786,7 +799,7 @@ impl Fit {
                 };
                 let mut t = theta + step;
                 for f in 0..free {
-                    t[2 * f + 1] = t[2 * f + 1].max(0.0);
+                    t[2 * f + 1] = t[2 * f + 1].clamp(0.0, self.max_speed);
                 }
                 let rn = self.evaluate(&t, free, true);
                 at_theta = false;
@@ -1042,7 +1055,7 @@ impl Fit {
         for t in top.iter().filter(|t| t.0.is_finite()) {
             for &sa in &SCALES {
                 for &sb in &SCALES {
-                    let (va, vb) = (t.3 * sa, t.4 * sb);
+                    let (va, vb) = ((t.3 * sa).min(self.max_speed), (t.4 * sb).min(self.max_speed));
                     let (xy, z) = self.coarse_rss(t.1, va, Some((t.2, vb)));
                     cands.push((xy, z, va, vb));
                 }
@@ -1907,6 +1920,38 @@ mod tests {
         for c in cover {
             assert!((0.88..=0.98).contains(&c), "{cover:?}");
         }
+    }
+
+    /// Two flows about opposite each other can cancel: much faster flows,
+    /// nearly opposite, add up to the same small local velocities. fit2
+    /// keeps every flow within the array's range (the response's zero
+    /// speed), so that family cannot run off to 40-50 m/s.
+    #[test]
+    fn fit2_speeds_stay_within_the_arrays_range() {
+        let cells = [(0.0, 135.0, 5.2, 7.3), (0.0, -135.0, 5.2, 8.3)];
+        let (mut sq, mut n, mut top) = (0.0, 0usize, 0f64);
+        let mut fit2: Option<Fit> = None;
+        on_sim_cells(31, &cells, |model, (_, _, v1, v2), rs| {
+            let fit2 = fit2.get_or_insert_with(|| Fit::new(FitKind::Two, model.clone()));
+            let e = fit2.estimate(rs, None).unwrap();
+            let (Some(a), Some(b)) = (e.v1_mps, e.v2_mps) else {
+                return;
+            };
+            if e.uncertainty.is_none_or(|u| u.flows != 2) {
+                return;
+            }
+            top = top.max(a).max(b);
+            sq += (a - v1).powi(2) + (b - v2).powi(2);
+            n += 2;
+        });
+        let zero = Fit::new(FitKind::Two, default_model()).forward().zero_speed();
+        let rmse = (sq / n as f64).sqrt();
+        eprintln!(
+            "fit2 at alpha +-135: speed RMSE {rmse:.2} m/s over {n}, fastest {top:.2} (zero {zero:.2})"
+        );
+        assert!(n > 300, "{n}");
+        assert!(top <= zero + 1e-9, "{top} > {zero}");
+        assert!(rmse < 2.5, "{rmse}");
     }
 
     /// The model selection on noisy single flows: mostly one flow.
