@@ -12,7 +12,8 @@
 //! 2. **Levenberg-Marquardt** in reading space (calibrated units, where the
 //!    sensor's compression is modelled exactly) from the best few distinct
 //!    grid points, on headings and speeds together, with the analytic
-//!    Jacobian of the tabulated model; speeds are kept >= 0.
+//!    Jacobian of the tabulated model; speeds are kept >= 0, and in a
+//!    two-flow fit at most [`FitOptions::max_flow_mps`].
 //!
 //! Variants:
 //! - `fit0`: one flow, `(phi1, v1)`; its coarse search also scores the
@@ -122,6 +123,15 @@ pub struct FitOptions {
     /// off, every estimate from its own readings. The history restarts when
     /// the set of whiskers changes, or on [`Fit::reset`].
     pub average: usize,
+    /// `fit2` only: the fastest a flow of a two-flow fit may be, m/s; 0 =
+    /// the response's zero speed ([`ForwardModel::zero_speed`], 14.6 m/s
+    /// with the shipped model; none without compression). Velocities add,
+    /// so two flows nearly opposite each other cancel, and unbounded a
+    /// family of ever faster, ever more opposite pairs reads about as the
+    /// truth does. Raise it if the drone's own airspeed can pass the
+    /// array's range with the wind behind it (the local airflow then stays
+    /// in range); fit2's one-flow fit, fit0 and fit1 are unbounded.
+    pub max_flow_mps: f64,
 }
 
 impl Default for FitOptions {
@@ -137,6 +147,7 @@ impl Default for FitOptions {
             speed_error: 0.0,
             z_sigma: 0.5,
             average: 1,
+            max_flow_mps: 0.0,
         }
     }
 }
@@ -154,6 +165,7 @@ impl FitOptions {
             ("noise", self.noise, 1e-6, 10.0),
             ("speed_error", self.speed_error, 0.0, 10.0),
             ("z_sigma", self.z_sigma, 0.0, 100.0),
+            ("max_flow_mps", self.max_flow_mps, 0.0, 1000.0),
         ] {
             if !ok(v, lo, hi) {
                 return Err(format!("[fit] {name} must be in {lo}..={hi}, got {v}"));
@@ -364,11 +376,12 @@ pub struct Fit {
     cols: Vec<f64>,
     /// The whiskers (`idx`) `cols` was built for.
     cols_idx: Vec<usize>,
-    /// Upper bound of a fitted flow's speed, m/s (infinite: none). fit2's
-    /// flows stop at the response's zero speed, the array's range: two
-    /// free flows nearly opposite each other cancel, and without a bound
-    /// a family of ever faster, ever more opposite pairs (40-60 m/s) reads
-    /// about as the truth does. fit0's and fit1's free flow is unbounded:
+    /// Upper bound of each flow's speed in a two-flow fit, m/s (infinite:
+    /// none): [`FitOptions::max_flow_mps`] for fit2. Two free flows nearly
+    /// opposite each other cancel, and without a bound a family of ever
+    /// faster, ever more opposite pairs (up to 64 m/s in the test
+    /// `fit2_speeds_stay_within_the_arrays_range`) reads about as the truth
+    /// does. One free flow (fit0, fit1, fit2's one-flow fit) is unbounded:
     /// past the range is what the service's range guard must see.
     max_speed: f64,
     /// The grid columns' dot products, `gram[a * g + b]` (`a < b`), for
@@ -404,10 +417,10 @@ impl Fit {
 
     /// A fit estimator on an existing forward model.
     pub fn with_forward(kind: FitKind, model: ForwardModel, options: FitOptions) -> Self {
-        let max_speed = if kind == FitKind::Two {
-            model.zero_speed()
-        } else {
-            f64::INFINITY
+        let max_speed = match kind {
+            FitKind::Two if options.max_flow_mps > 0.0 => options.max_flow_mps,
+            FitKind::Two => model.zero_speed(),
+            _ => f64::INFINITY,
         };
         Self {
             kind,
@@ -778,6 +791,13 @@ impl Fit {
     /// held at its value in `theta`.
     fn lm_pinned(&mut self, mut theta: Vector4<f64>, free: usize, pinned: Option<usize>) -> Solution {
         let p = 2 * free;
+        // Speeds stay in 0..=cap (steps are clipped to it), the start too.
+        let cap = if free == 2 { self.max_speed } else { f64::INFINITY };
+        if free == 2 {
+            for f in 0..free {
+                theta[2 * f + 1] = theta[2 * f + 1].min(cap);
+            }
+        }
         let mut rss = self.evaluate(&theta, free, true);
         let mut lambda = 1e-3;
         // Whether the prediction and Jacobian buffers are at `theta`: each
@@ -799,7 +819,7 @@ impl Fit {
                 };
                 let mut t = theta + step;
                 for f in 0..free {
-                    t[2 * f + 1] = t[2 * f + 1].clamp(0.0, self.max_speed);
+                    t[2 * f + 1] = t[2 * f + 1].max(0.0).min(cap);
                 }
                 let rn = self.evaluate(&t, free, true);
                 at_theta = false;
@@ -1020,13 +1040,19 @@ impl Fit {
                 }
                 // det > 0: a speed is negative exactly when its numerator
                 // is, so only pairs with both positive pay the divisions.
-                let (na_num, nb_num) = (nb * ca - mab * cb, na * cb - mab * ca);
-                if na_num < 0.0 || nb_num < 0.0 {
+                let (num_a, num_b) = (nb * ca - mab * cb, na * cb - mab * ca);
+                if num_a < 0.0 || num_b < 0.0 {
                     continue;
                 }
-                let va = na_num / det;
-                let vb = nb_num / det;
-                let r = yy - va * ca - vb * cb;
+                let mut va = num_a / det;
+                let mut vb = num_b / det;
+                let mut r = yy - va * ca - vb * cb;
+                if va > self.max_speed || vb > self.max_speed {
+                    // Past the bound: the residual at the bounded speeds.
+                    va = va.min(self.max_speed);
+                    vb = vb.min(self.max_speed);
+                    r = yy - 2.0 * (va * ca + vb * cb) + va * va * na + vb * vb * nb + 2.0 * va * vb * mab;
+                }
                 if r < top[KEEP - 1].0 {
                     // Keep distinct candidates: replace a near neighbour if better.
                     let near = |t: &(f64, usize, usize, f64, f64)| {
@@ -1924,34 +1950,75 @@ mod tests {
 
     /// Two flows about opposite each other can cancel: much faster flows,
     /// nearly opposite, add up to the same small local velocities. fit2
-    /// keeps every flow within the array's range (the response's zero
-    /// speed), so that family cannot run off to 40-50 m/s.
+    /// keeps every flow of a two-flow fit within `max_flow_mps` (default:
+    /// the response's zero speed, the array's range), so that family cannot
+    /// run off; with the bound lifted (1000 m/s) it does, on the same
+    /// frames. One-flow estimates are left out (unbounded by design).
     #[test]
     fn fit2_speeds_stay_within_the_arrays_range() {
         let cells = [(0.0, 135.0, 5.2, 7.3), (0.0, -135.0, 5.2, 8.3)];
-        let (mut sq, mut n, mut top) = (0.0, 0usize, 0f64);
-        let mut fit2: Option<Fit> = None;
+        // (sum of squared errors, count, fastest) for each fit.
+        let mut acc = [(0.0, 0usize, 0f64); 2];
+        let mut fits: Option<[Fit; 2]> = None;
         on_sim_cells(31, &cells, |model, (_, _, v1, v2), rs| {
-            let fit2 = fit2.get_or_insert_with(|| Fit::new(FitKind::Two, model.clone()));
-            let e = fit2.estimate(rs, None).unwrap();
-            let (Some(a), Some(b)) = (e.v1_mps, e.v2_mps) else {
-                return;
-            };
-            if e.uncertainty.is_none_or(|u| u.flows != 2) {
-                return;
+            let fits = fits.get_or_insert_with(|| {
+                let mut lifted = model.clone();
+                lifted.fit.max_flow_mps = 1000.0;
+                [
+                    Fit::new(FitKind::Two, model.clone()),
+                    Fit::new(FitKind::Two, lifted),
+                ]
+            });
+            for (fit, acc) in fits.iter_mut().zip(acc.iter_mut()) {
+                let e = fit.estimate(rs, None).unwrap();
+                let (Some(a), Some(b)) = (e.v1_mps, e.v2_mps) else {
+                    continue;
+                };
+                if e.uncertainty.is_none_or(|u| u.flows != 2) {
+                    continue;
+                }
+                acc.2 = acc.2.max(a).max(b);
+                acc.0 += (a - v1).powi(2) + (b - v2).powi(2);
+                acc.1 += 2;
             }
-            top = top.max(a).max(b);
-            sq += (a - v1).powi(2) + (b - v2).powi(2);
-            n += 2;
         });
         let zero = Fit::new(FitKind::Two, default_model()).forward().zero_speed();
-        let rmse = (sq / n as f64).sqrt();
+        let rmse = acc.map(|(sq, n, _)| (sq / n as f64).sqrt());
         eprintln!(
-            "fit2 at alpha +-135: speed RMSE {rmse:.2} m/s over {n}, fastest {top:.2} (zero {zero:.2})"
+            "fit2 at alpha +-135: speed RMSE {:.2} m/s over {}, fastest {:.2} (zero {zero:.2}); \
+             bound lifted: {:.2} m/s over {}, fastest {:.2}",
+            rmse[0], acc[0].1, acc[0].2, rmse[1], acc[1].1, acc[1].2
         );
-        assert!(n > 300, "{n}");
-        assert!(top <= zero + 1e-9, "{top} > {zero}");
-        assert!(rmse < 2.5, "{rmse}");
+        assert!(acc.iter().all(|a| a.1 > 300), "{acc:?}");
+        assert!(acc[0].2 <= zero + 1e-9, "{} > {zero}", acc[0].2);
+        assert!(rmse[0] < 2.5, "{rmse:?}");
+        // The family is there on these frames: without the bound fit2
+        // finds it.
+        assert!(acc[1].2 > 2.0 * zero && rmse[1] > 2.0 * rmse[0], "{acc:?}");
+    }
+
+    /// `max_flow_mps` is checked, and a positive one is the bound.
+    #[test]
+    fn fit2_speed_bound_is_configurable() {
+        let bad = FitOptions {
+            max_flow_mps: -1.0,
+            ..FitOptions::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("max_flow_mps"));
+        let mut am = default_model();
+        am.fit.max_flow_mps = 6.0;
+        let mut fit2 = Fit::new(FitKind::Two, am);
+        let fm = fit2.forward().clone();
+        // Flows of 5 and 8 m/s: the 8 cannot be fitted past 6.
+        let rs = readings(&fm, &[(0.0, 5.0), (90.0, 8.0)]);
+        let e = fit2.estimate(&rs, None).unwrap();
+        assert_eq!(e.uncertainty.map(|u| u.flows), Some(2), "{e:?}");
+        assert!(e.v1_mps.unwrap() <= 6.0 + 1e-9, "{e:?}");
+        assert!((e.v2_mps.unwrap() - 6.0).abs() < 1e-9, "at the bound: {e:?}");
+        let mut open = default_model();
+        open.fit.max_flow_mps = 0.0;
+        let e = Fit::new(FitKind::Two, open).estimate(&rs, None).unwrap();
+        assert!((e.v2_mps.unwrap() - 8.0).abs() < 0.05, "{e:?}");
     }
 
     /// The model selection on noisy single flows: mostly one flow.

@@ -633,7 +633,9 @@ impl Core {
         match speeds
             .iter()
             .copied()
-            .filter(|s| *s > self.max_airflow)
+            // At the limit counts as past it: fit2's flows stop at the
+            // response's zero speed, the default limit.
+            .filter(|s| *s >= self.max_airflow)
             .reduce(f64::max)
         {
             Some(s) => Range::Past(s),
