@@ -7,12 +7,13 @@
 //!    `w_n = sum_f v_f F_n(phi_f) u(phi_f)`: linear in the speeds at fixed
 //!    headings. Over a grid of headings (`grid_deg`, 5 deg; every pair of
 //!    them for two flows) the speeds are the linear least-squares solution
-//!    and the residual is exact. This avoids the local minima a shadowed
-//!    array has plenty of.
+//!    and the residual is exact (for fit2, at speeds within its bound, the
+//!    best pair of bounded speeds). This avoids the local minima a
+//!    shadowed array has plenty of.
 //! 2. **Levenberg-Marquardt** in reading space (calibrated units, where the
 //!    sensor's compression is modelled exactly) from the best few distinct
 //!    grid points, on headings and speeds together, with the analytic
-//!    Jacobian of the tabulated model; speeds are kept >= 0, and in a
+//!    Jacobian of the tabulated model; speeds are kept >= 0, and in fit2's
 //!    two-flow fit at most [`FitOptions::max_flow_mps`].
 //!
 //! Variants:
@@ -170,6 +171,12 @@ impl FitOptions {
             if !ok(v, lo, hi) {
                 return Err(format!("[fit] {name} must be in {lo}..={hi}, got {v}"));
             }
+        }
+        if self.max_flow_mps > 0.0 && self.max_flow_mps < 1.0 {
+            return Err(format!(
+                "[fit] max_flow_mps must be 0 (the response's zero speed) or at least 1 m/s, got {}",
+                self.max_flow_mps
+            ));
         }
         if !(1..=10_000).contains(&self.average) {
             return Err(format!(
@@ -504,6 +511,25 @@ impl Fit {
         &self.options
     }
 
+    /// The bound of each flow's speed in fit2's two-flow fit, m/s
+    /// ([`FitOptions::max_flow_mps`] resolved; infinite for fit0 and fit1,
+    /// or without compression).
+    pub fn two_flow_bound(&self) -> f64 {
+        self.max_speed
+    }
+
+    /// `theta`'s speeds held to the two-flow bound (a NaN stays NaN).
+    fn capped(&self, mut theta: Vector4<f64>, free: usize) -> Vector4<f64> {
+        if free == 2 {
+            for f in 0..free {
+                if theta[2 * f + 1] > self.max_speed {
+                    theta[2 * f + 1] = self.max_speed;
+                }
+            }
+        }
+        theta
+    }
+
     /// One flow (`fit0`) from a guess: Levenberg-Marquardt from `phi_rad`,
     /// `v_mps` only, without the global search. For tracking a flow that
     /// moves little from one frame to the next; the caller should run the
@@ -756,6 +782,7 @@ impl Fit {
 
     /// Levenberg-Marquardt from `theta`.
     fn refine(&mut self, theta: Vector4<f64>, free: usize) -> Solution {
+        let theta = self.capped(theta, free);
         self.set_weights(&theta, free);
         let mut s = self.lm(theta, free);
         if self.options.speed_error > 0.0 {
@@ -793,11 +820,7 @@ impl Fit {
         let p = 2 * free;
         // Speeds stay in 0..=cap (steps are clipped to it), the start too.
         let cap = if free == 2 { self.max_speed } else { f64::INFINITY };
-        if free == 2 {
-            for f in 0..free {
-                theta[2 * f + 1] = theta[2 * f + 1].min(cap);
-            }
-        }
+        theta = self.capped(theta, free);
         let mut rss = self.evaluate(&theta, free, true);
         let mut lambda = 1e-3;
         // Whether the prediction and Jacobian buffers are at `theta`: each
@@ -1047,11 +1070,22 @@ impl Fit {
                 let mut va = num_a / det;
                 let mut vb = num_b / det;
                 let mut r = yy - va * ca - vb * cb;
-                if va > self.max_speed || vb > self.max_speed {
-                    // Past the bound: the residual at the bounded speeds.
-                    va = va.min(self.max_speed);
-                    vb = vb.min(self.max_speed);
-                    r = yy - 2.0 * (va * ca + vb * cb) + va * va * na + vb * vb * nb + 2.0 * va * vb * mab;
+                let cap = self.max_speed;
+                if va > cap || vb > cap {
+                    // Past the bound: the best pair of speeds in the box,
+                    // one of them at the bound (the residual is convex in
+                    // the speeds, its free minimum outside the box).
+                    let res = |a: f64, b: f64| {
+                        yy - 2.0 * (a * ca + b * cb) + a * a * na + b * b * nb + 2.0 * a * b * mab
+                    };
+                    let b_at = ((cb - cap * mab) / nb).clamp(0.0, cap);
+                    let a_at = ((ca - cap * mab) / na).clamp(0.0, cap);
+                    let (ra, rb) = (res(cap, b_at), res(a_at, cap));
+                    (va, vb, r) = if ra <= rb {
+                        (cap, b_at, ra)
+                    } else {
+                        (a_at, cap, rb)
+                    };
                 }
                 if r < top[KEEP - 1].0 {
                     // Keep distinct candidates: replace a near neighbour if better.
@@ -2014,11 +2048,19 @@ mod tests {
         let e = fit2.estimate(&rs, None).unwrap();
         assert_eq!(e.uncertainty.map(|u| u.flows), Some(2), "{e:?}");
         assert!(e.v1_mps.unwrap() <= 6.0 + 1e-9, "{e:?}");
-        assert!((e.v2_mps.unwrap() - 6.0).abs() < 1e-9, "at the bound: {e:?}");
+        let v2 = e.v2_mps.unwrap();
+        assert!(v2 > 5.9 && v2 <= 6.0 + 1e-9, "near the bound: {e:?}");
+        assert_eq!(fit2.two_flow_bound(), 6.0);
+        // Lifted, the same readings give their 8 m/s back.
         let mut open = default_model();
-        open.fit.max_flow_mps = 0.0;
+        open.fit.max_flow_mps = 1000.0;
         let e = Fit::new(FitKind::Two, open).estimate(&rs, None).unwrap();
         assert!((e.v2_mps.unwrap() - 8.0).abs() < 0.05, "{e:?}");
+        let tiny = FitOptions {
+            max_flow_mps: 0.5,
+            ..FitOptions::default()
+        };
+        assert!(tiny.validate().is_err());
     }
 
     /// The model selection on noisy single flows: mostly one flow.

@@ -633,8 +633,9 @@ impl Core {
         match speeds
             .iter()
             .copied()
-            // At the limit counts as past it: fit2's flows stop at the
-            // response's zero speed, the default limit.
+            // At the limit counts as past it: a fit2 flow held at its
+            // bound (by default the response's zero speed, also the
+            // default limit) reads as that speed ([`held_airflow`]).
             .filter(|s| *s >= self.max_airflow)
             .reduce(f64::max)
         {
@@ -714,7 +715,9 @@ impl Core {
                 phi2_deg: e.phi2_deg,
                 floor_mps: Self::fit_sigma(&e),
                 from_cov: true,
-                airflow_mps: self.airflow(&e),
+                airflow_mps: self
+                    .airflow(&e)
+                    .map(|a| held_airflow(&e, self.fit2.two_flow_bound(), a)),
             },
             e,
         ))
@@ -941,11 +944,62 @@ fn motion_first(e: &mut Estimate, motion: &Flow1) {
     }
 }
 
+/// The airflow the range guard takes from a fit2 estimate whose local
+/// airflow is `airflow`: a flow of its two-flow fit held at the fit's speed
+/// bound `bound` wanted to be faster, which the array cannot tell from a
+/// flow past its range (or from two nearly opposite flows that cancel,
+/// which the bound is there to stop), so the guard sees at least the bound.
+fn held_airflow(e: &Estimate, bound: f64, airflow: f64) -> f64 {
+    let two = e.uncertainty.is_some_and(|u| u.flows == 2);
+    let held = [e.v1_mps, e.v2_mps]
+        .into_iter()
+        .flatten()
+        .any(|v| v >= bound * (1.0 - 1e-9));
+    if two && held && bound.is_finite() {
+        airflow.max(bound)
+    } else {
+        airflow
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::estimator::Single;
     use crate::sim::{ArraySim, Flow, SimParams};
+
+    /// A fit2 flow held at its speed bound reads to the range guard as at
+    /// least the bound; a free one, a one-flow estimate or no bound as the
+    /// local airflow.
+    #[test]
+    fn a_fit2_flow_held_at_its_bound_reaches_the_guard() {
+        let config = Config::default_config();
+        let mut model = Pipeline::model(&config, &Calibration::identity(&config.geometry, 5.5));
+        let fm = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
+        let rs: Vec<Reading> = fm
+            .response(&[(0.0, 5.0), (90f64.to_radians(), 8.0)])
+            .into_iter()
+            .enumerate()
+            .map(|(i, b)| Reading::xy(i, b))
+            .collect();
+        model.fit.max_flow_mps = 6.0;
+        let mut held = Fit::new(FitKind::Two, model.clone());
+        let e = held.estimate(&rs, None).unwrap();
+        assert_eq!(e.uncertainty.map(|u| u.flows), Some(2), "{e:?}");
+        assert!(e.v2_mps.unwrap() > 5.9, "{e:?}");
+        assert_eq!(held_airflow(&e, held.two_flow_bound(), 4.0), 6.0);
+        assert_eq!(held_airflow(&e, f64::INFINITY, 4.0), 4.0);
+        model.fit.max_flow_mps = 0.0;
+        let mut free = Fit::new(FitKind::Two, model);
+        let e = free.estimate(&rs, None).unwrap();
+        assert_eq!(held_airflow(&e, free.two_flow_bound(), 4.0), 4.0, "{e:?}");
+        let mut one = e;
+        one.uncertainty = one
+            .uncertainty
+            .map(|u| crate::estimator::Uncertainty { flows: 1, ..u });
+        one.v2_mps = Some(20.0);
+        assert_eq!(held_airflow(&one, free.two_flow_bound(), 4.0), 4.0);
+    }
 
     /// A core over a simulated array that flies in `wind` with `att`, `v`.
     fn run(
