@@ -518,13 +518,22 @@ impl Fit {
         self.max_speed
     }
 
-    /// `theta`'s speeds held to the two-flow bound (a NaN stays NaN).
-    fn capped(&self, mut theta: Vector4<f64>, free: usize) -> Vector4<f64> {
+    /// The bound of each free flow's speed when fitting `free` flows.
+    fn speed_cap(&self, free: usize) -> f64 {
         if free == 2 {
-            for f in 0..free {
-                if theta[2 * f + 1] > self.max_speed {
-                    theta[2 * f + 1] = self.max_speed;
-                }
+            self.max_speed
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// `theta`'s speeds held to [`speed_cap`](Self::speed_cap) (a NaN
+    /// stays NaN).
+    fn capped(&self, mut theta: Vector4<f64>, free: usize) -> Vector4<f64> {
+        let cap = self.speed_cap(free);
+        for f in 0..free {
+            if theta[2 * f + 1] > cap {
+                theta[2 * f + 1] = cap;
             }
         }
         theta
@@ -819,7 +828,7 @@ impl Fit {
     fn lm_pinned(&mut self, mut theta: Vector4<f64>, free: usize, pinned: Option<usize>) -> Solution {
         let p = 2 * free;
         // Speeds stay in 0..=cap (steps are clipped to it), the start too.
-        let cap = if free == 2 { self.max_speed } else { f64::INFINITY };
+        let cap = self.speed_cap(free);
         theta = self.capped(theta, free);
         let mut rss = self.evaluate(&theta, free, true);
         let mut lambda = 1e-3;
