@@ -221,7 +221,9 @@ fn xy(v: &[f64; 3]) -> Vector2<f64> {
 /// Derive one whisker's calibration from its readings.
 pub fn derive(r: &WhiskerReadings) -> Result<WhiskerCal, CalibrationError> {
     let all = [r.zero, r.plus_x, r.minus_x, r.plus_y, r.minus_y];
-    if all.iter().flatten().any(|v| !v.is_finite()) {
+    // A z that is not finite (none, or at full scale in a step) leaves
+    // the whisker (bx, by) only: `derive_z` refuses it.
+    if all.iter().any(|v| !(v[0].is_finite() && v[1].is_finite())) {
         return Err(CalibrationError::NonFinite(r.id));
     }
     let zero = xy(&r.zero);
@@ -496,6 +498,33 @@ mod tests {
         let mut r = readings(1, [0.0; 3], Matrix2::identity() * 3.0);
         r.zero[1] = f64::NAN;
         assert!(matches!(derive(&r), Err(CalibrationError::NonFinite(1))));
+    }
+
+    /// A Bz at full scale in a step (NaN from the readers) leaves the
+    /// whisker (bx, by) only, and the file still round-trips and loads.
+    #[test]
+    fn a_saturated_bz_leaves_the_whisker_xy_only() {
+        let a = Matrix2::identity() * 3.0;
+        let mut r = readings(2, [0.0, 0.0, 30.0], a);
+        for v in [&mut r.plus_x, &mut r.minus_x, &mut r.plus_y, &mut r.minus_y] {
+            v[2] = 28.5;
+        }
+        assert!(derive(&r).unwrap().z.is_some());
+        r.plus_y[2] = f64::NAN;
+        let cal = derive(&r).unwrap();
+        assert_eq!(cal.z, None);
+        assert!((cal.apply(&r.plus_x) - Vector2::new(1.0, 0.0)).norm() < 1e-12);
+        let g = Geometry::default_2x2();
+        let mut f = CalibrationFile {
+            speed_mps: 5.5,
+            whisker: [1, 3, 4].iter().map(|&id| readings(id, [0.0; 3], a)).collect(),
+        };
+        f.whisker.insert(1, r);
+        let text = f.to_toml();
+        let back: CalibrationFile = toml::from_str(&text).unwrap();
+        assert!(back.whisker[1].plus_y[2].is_nan());
+        let cal = Calibration::from_file(&back, &g).unwrap();
+        assert_eq!(cal.whiskers[1].z, None);
     }
 
     #[test]

@@ -324,11 +324,12 @@ impl<R: BufRead> ArrayReader<R> {
             }
         }
         for (i, sample) in frame.samples.iter_mut().enumerate() {
+            let z_only = empty[i] == 1 && sample.is_some_and(|s| s[2].is_nan());
             if !self.present[i] || empty[i] == 3 {
                 *sample = None;
-            } else if empty[i] != 0 {
+            } else if empty[i] != 0 && !z_only {
                 let r = format!(
-                    "whisker {}: some but not all of its fields are empty",
+                    "whisker {}: bx or by is empty (only bz may be, or all three)",
                     self.ids[i]
                 );
                 return Err(self.lines.malformed(r));
@@ -364,12 +365,22 @@ impl<W: Write> ArrayWriter<W> {
         Ok(())
     }
 
-    /// Write one frame (mT with 4 decimals, 0.1 uT).
+    /// Write one frame (mT with 4 decimals, 0.1 uT). A z that is not
+    /// finite (none, or at full scale) is written empty, and read back as
+    /// NaN; so is an x or y, which the reader then refuses.
     pub fn write(&mut self, frame: &Frame) -> std::io::Result<()> {
         write!(self.out, "{}", frame.time_us)?;
         for s in &frame.samples {
             match s {
-                Some([x, y, z]) => write!(self.out, ",{x:.4},{y:.4},{z:.4}")?,
+                Some(b) => {
+                    for v in b {
+                        if v.is_finite() {
+                            write!(self.out, ",{v:.4}")?;
+                        } else {
+                            write!(self.out, ",")?;
+                        }
+                    }
+                }
                 None => write!(self.out, ",,,")?,
             }
         }
@@ -618,7 +629,7 @@ mod tests {
             ),
             (
                 "0,1,,3,4,5,6,7,8,9,10,11,12\n",
-                "rec.csv:2: whisker 1: some but not all of its fields are empty",
+                "rec.csv:2: whisker 1: bx or by is empty (only bz may be, or all three)",
             ),
         ];
         for (row, msg) in cases {
@@ -717,6 +728,35 @@ mod tests {
         let mut back = Frame::new(4);
         assert!(r.next_frame(&mut back).unwrap());
         assert_eq!(back, f);
+    }
+
+    /// A z left out (NaN: at full scale) is written empty and read back as
+    /// NaN; the whisker's (bx, by) stay.
+    #[test]
+    fn a_missing_z_round_trips_as_empty() {
+        let g = Geometry::default_2x2();
+        let mut w = ArrayWriter::new(Vec::new(), &g).unwrap();
+        let mut f = Frame::new(4);
+        f.samples = vec![
+            Some([1.0, -2.0, f64::NAN]),
+            None,
+            Some([0.0; 3]),
+            Some([0.1, 0.2, 0.3]),
+        ];
+        w.write(&f).unwrap();
+        let bytes = w.into_inner();
+        let text = String::from_utf8(bytes.clone()).unwrap();
+        assert_eq!(
+            text.lines().nth(1),
+            Some("0,1.0000,-2.0000,,,,,0.0000,0.0000,0.0000,0.1000,0.2000,0.3000")
+        );
+        let mut r = ArrayReader::new(&bytes[..], "x", &g, false).unwrap();
+        let mut back = Frame::new(4);
+        assert!(r.next_frame(&mut back).unwrap());
+        let b = back.samples[0].unwrap();
+        assert_eq!((b[0], b[1]), (1.0, -2.0));
+        assert!(b[2].is_nan());
+        assert_eq!(back.samples[1..], f.samples[1..]);
     }
 
     #[test]

@@ -186,6 +186,21 @@ pub enum ArrayEvent {
         /// What was seen.
         reason: String,
     },
+    /// An axis of the whisker's sensor reads at the ADC's full scale (the
+    /// first such sample after one in range): with Bx or By there, the
+    /// whisker sits out every such frame; with Bz alone, its z is left out.
+    WhiskerSaturated {
+        /// Whisker id.
+        id: u32,
+        /// The axes at full scale (`"Bx, Bz"`).
+        axes: String,
+    },
+    /// A saturated whisker reads within range again ([`IN_RANGE_AFTER`]
+    /// good samples in a row).
+    WhiskerInRange {
+        /// Whisker id.
+        id: u32,
+    },
 }
 
 impl ArrayEvent {
@@ -211,6 +226,10 @@ impl fmt::Display for ArrayEvent {
             ArrayEvent::WhiskerReinitialised { id, .. } => {
                 write!(f, "whisker {id}: ADC hang-up, sensor reset")
             }
+            ArrayEvent::WhiskerSaturated { id, axes } => {
+                write!(f, "whisker {id}: {axes} at full scale")
+            }
+            ArrayEvent::WhiskerInRange { id } => write!(f, "whisker {id}: back in range"),
         }
     }
 }
@@ -232,9 +251,17 @@ pub struct WhiskerStatus {
     pub consecutive_errors: u32,
     /// ADC hang-ups cured by configuring again.
     pub hangups: u64,
+    /// Good samples with an axis at the ADC's full scale (counted in
+    /// `samples` too; see [`ArrayEvent::WhiskerSaturated`]).
+    pub saturated: u64,
     /// The last error.
     pub last_error: Option<String>,
 }
+
+/// Good samples in a row within range that end a saturation episode (one
+/// [`ArrayEvent::WhiskerSaturated`] and one [`ArrayEvent::WhiskerInRange`]
+/// an episode, however often it flickers in between): 1 s at 100 Hz.
+pub const IN_RANGE_AFTER: u32 = 100;
 
 struct Slot {
     id: u32,
@@ -245,6 +272,12 @@ struct Slot {
     samples: u64,
     errors: u64,
     consecutive: u32,
+    saturated: u64,
+    /// In a saturation episode: from a sample with an axis at full scale
+    /// until [`IN_RANGE_AFTER`] good samples in a row within range.
+    saturated_now: bool,
+    /// Good samples within range in a row during an episode.
+    in_range_run: u32,
     last_error: Option<String>,
 }
 
@@ -283,6 +316,9 @@ impl<I: I2c, C: Clock> ArrayReader<I, C> {
                 samples: 0,
                 errors: 0,
                 consecutive: 0,
+                saturated: 0,
+                saturated_now: false,
+                in_range_run: 0,
                 last_error: None,
             })
             .collect();
@@ -355,6 +391,7 @@ impl<I: I2c, C: Clock> ArrayReader<I, C> {
                 errors: s.errors,
                 consecutive_errors: s.consecutive,
                 hangups: s.sensor.hangups(),
+                saturated: s.saturated,
                 last_error: s.last_error.clone(),
             })
             .collect()
@@ -396,7 +433,25 @@ impl<I: I2c, C: Clock> ArrayReader<I, C> {
                         slot.dead = false;
                         events.push(ArrayEvent::WhiskerBack { id: slot.id });
                     }
-                    frame.samples[i] = Some(sample.b_mt);
+                    let sat = sample.saturated();
+                    if sat.contains(&true) {
+                        slot.saturated += 1;
+                        slot.in_range_run = 0;
+                        if !slot.saturated_now {
+                            slot.saturated_now = true;
+                            events.push(ArrayEvent::WhiskerSaturated {
+                                id: slot.id,
+                                axes: super::axes_text(sat),
+                            });
+                        }
+                    } else if slot.saturated_now {
+                        slot.in_range_run += 1;
+                        if slot.in_range_run >= IN_RANGE_AFTER {
+                            slot.saturated_now = false;
+                            events.push(ArrayEvent::WhiskerInRange { id: slot.id });
+                        }
+                    }
+                    frame.samples[i] = super::unsaturated(sample.b_mt, sat);
                 }
                 Err(e) => {
                     let text = e.to_string();
@@ -822,6 +877,13 @@ pub fn probe<I: I2c, C: Clock>(
             p.diagnostics
                 .push(first_err.unwrap_or_else(|| format!("channel {ch}: no reading")));
         }
+        if let Some(sat) = p.reading.map(|r| r.saturated()).filter(|s| s.contains(&true)) {
+            p.diagnostics.push(format!(
+                "channel {ch}: {} at the ADC's full scale: the magnet is too close to the sensor \
+                 (or the whisker is held bent); in flight such samples are left out",
+                super::axes_text(sat)
+            ));
+        }
         // The rate, back to back.
         let mut kinds: BTreeMap<String, u64> = BTreeMap::new();
         let t0 = clock.now_us();
@@ -982,6 +1044,89 @@ mod tests {
         assert!(r.bus().sensor(2).unwrap().reads > reads_before);
         let st = &r.status()[2];
         assert!(!st.dead && st.consecutive_errors == 0);
+    }
+
+    /// An axis at the ADC's full scale: Bx or By and the whisker sits out
+    /// the frame, Bz alone and its z is NaN; counted; one event when an
+    /// episode starts and one when `IN_RANGE_AFTER` samples in a row are
+    /// in range again, however often it flickers in between.
+    #[test]
+    fn full_scale_axes_are_left_out_and_reported_once() {
+        let bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
+        let mut r = reader(bus, ReaderConfig::default());
+        let mut ev = Vec::new();
+        r.cycle(&mut ev);
+        r.bus_mut().sensor_mut(1).unwrap().field_raw = [2047, 10, 100]; // whisker 2
+        r.bus_mut().sensor_mut(2).unwrap().field_raw = [10, 20, -2048]; // whisker 3
+                                                                        // The sensor converts on a read: the new field shows from the next.
+        r.cycle(&mut ev);
+        ev.clear();
+        let f = r.cycle(&mut ev);
+        assert_eq!(f.samples[1], None);
+        let b = f.samples[2].expect("in plane in range");
+        assert!((b[0] - 1.3).abs() < 1e-9 && (b[1] - 2.6).abs() < 1e-9 && b[2].is_nan());
+        assert!(f.samples[0].is_some_and(|b| b[2].is_finite()) && f.samples[3].is_some());
+        assert_eq!(
+            ev,
+            vec![
+                ArrayEvent::WhiskerSaturated {
+                    id: 2,
+                    axes: "Bx".into()
+                },
+                ArrayEvent::WhiskerSaturated {
+                    id: 3,
+                    axes: "Bz".into()
+                },
+            ]
+        );
+        assert_eq!(ev[1].status_text(), "whisker 3: Bz at full scale");
+        // Flickering: in range, then at full scale again, no new event.
+        ev.clear();
+        r.bus_mut().sensor_mut(1).unwrap().field_raw = [2046, 10, 100];
+        r.cycle(&mut ev);
+        let f = r.cycle(&mut ev);
+        assert!(f.samples[1].is_some());
+        r.bus_mut().sensor_mut(1).unwrap().field_raw = [-2048, 10, 100];
+        r.cycle(&mut ev);
+        let f = r.cycle(&mut ev);
+        assert_eq!(f.samples[1], None);
+        assert!(ev.is_empty(), "{ev:?}");
+        // In range for good: one event after IN_RANGE_AFTER samples.
+        r.bus_mut().sensor_mut(1).unwrap().field_raw = [100, 10, 100];
+        r.bus_mut().sensor_mut(2).unwrap().field_raw = [10, 20, 100];
+        r.cycle(&mut ev); // still shows the last conversion
+        for _ in 0..IN_RANGE_AFTER - 1 {
+            r.cycle(&mut ev);
+        }
+        assert!(ev.is_empty(), "{ev:?}");
+        r.cycle(&mut ev);
+        assert_eq!(
+            ev,
+            vec![
+                ArrayEvent::WhiskerInRange { id: 2 },
+                ArrayEvent::WhiskerInRange { id: 3 },
+            ]
+        );
+        // Whisker 2 at full scale in 4 samples (2 + 2 around the
+        // flicker), whisker 3 in all 6 until its field changed.
+        let st = r.status();
+        assert_eq!((st[0].saturated, st[1].saturated, st[2].saturated), (0, 4, 6));
+        assert!(st.iter().all(|s| s.errors == 0 && !s.dead));
+        // The probe says so too.
+        let mut bus = FakeBus::with_sensors(&[0]);
+        bus.sensor_mut(0).unwrap().field_raw = [10, 10, 2047];
+        let config = ProbeConfig {
+            channels: vec![0],
+            rate_duration_us: 10_000,
+            ..Default::default()
+        };
+        let rep = probe(&mut bus, &mut SteppingClock::new(0, 1_000), None, &config);
+        let d = &rep.sensors[0].diagnostics;
+        assert!(
+            d.iter()
+                .any(|d| d.starts_with("channel 0: Bz at the ADC's full scale")),
+            "{d:?}"
+        );
     }
 
     #[test]

@@ -36,6 +36,37 @@ pub mod tle493d;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
+/// Whether a raw 12-bit TLE493D value sits at its ADC's full scale (2047
+/// or -2048 LSB): the field there may be stronger than it reads.
+pub fn at_full_scale(raw: i16) -> bool {
+    raw >= 2047 || raw <= -2048
+}
+
+/// What a reading (mT) with axes at full scale (`saturated`, per axis)
+/// still gives: `None` when Bx or By is (the in-plane reading, and with
+/// it the whisker's heading and speed, is unknown: the whisker sits out
+/// the frame, as if it gave no sample); Bz NaN when only Bz is (the fits
+/// and the range guard then do without this whisker's z); else the
+/// reading as it was.
+pub fn unsaturated(b_mt: [f64; 3], saturated: [bool; 3]) -> Option<[f64; 3]> {
+    match saturated {
+        [false, false, false] => Some(b_mt),
+        [false, false, true] => Some([b_mt[0], b_mt[1], f64::NAN]),
+        _ => None,
+    }
+}
+
+/// The axes at full scale, as text (`"Bx, Bz"`).
+pub fn axes_text(saturated: [bool; 3]) -> String {
+    ["Bx", "By", "Bz"]
+        .iter()
+        .zip(saturated)
+        .filter(|(_, s)| *s)
+        .map(|(n, _)| *n)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// A source of acquisition times, microseconds.
 pub trait Clock {
     /// Now, in microseconds since the clock's origin. Never decreases.

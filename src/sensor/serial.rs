@@ -197,6 +197,14 @@ fn whisker_field(index: usize, text: &str) -> Result<(u32, Option<[f64; 3]>), Li
     }
 }
 
+/// Which axes of a reading (mT, as the protocol's `raw_lsb * 130` uT)
+/// sit at the ADC's full scale: raw 2047 (266.110 mT) or -2048 (-266.240
+/// mT), or beyond.
+pub fn saturated(b_mt: &[f64; 3]) -> [bool; 3] {
+    const HALF_UT: f64 = 0.0005;
+    b_mt.map(|v| v >= 2047.0 * 0.130 - HALF_UT || v <= -2048.0 * 0.130 + HALF_UT)
+}
+
 /// Parse one line (with or without its line end).
 pub fn parse_line(line: &str) -> Result<Line, LineError> {
     let line = line.trim_end_matches(['\r', '\n']);
@@ -287,15 +295,25 @@ pub fn parse_line(line: &str) -> Result<Line, LineError> {
 
 impl DeviceFrame {
     /// The frame in geometry order, stamped `time_us`; whiskers the line
-    /// does not mention are `None`.
+    /// does not mention are `None`. An axis at the sensor's full scale
+    /// ([`saturated`]) is treated as the I2C reader treats it
+    /// ([`unsaturated`](super::unsaturated)).
     pub fn to_frame(&self, geometry: &Geometry, time_us: u64) -> Result<Frame, LineError> {
         let mut frame = Frame::new(geometry.len());
         frame.time_us = time_us;
         for (id, b) in &self.whiskers {
             let i = geometry.index_of(*id).ok_or(LineError::UnknownId(*id))?;
-            frame.samples[i] = *b;
+            frame.samples[i] = b.and_then(|b| super::unsaturated(b, saturated(&b)));
         }
         Ok(frame)
+    }
+
+    /// Whiskers of this frame with an axis at full scale.
+    pub fn saturated_whiskers(&self) -> usize {
+        self.whiskers
+            .iter()
+            .filter(|(_, b)| b.is_some_and(|b| saturated(&b).contains(&true)))
+            .count()
     }
 }
 
@@ -330,6 +348,8 @@ pub struct SerialCounters {
     pub status_lines: AtomicU64,
     /// Frames missing by the device's counter (lost or corrupted lines).
     pub missed_frames: AtomicU64,
+    /// Whisker samples with an axis at full scale ([`saturated`]).
+    pub saturated: AtomicU64,
     /// Device time of the newest frame, microseconds.
     pub last_device_time_us: AtomicU64,
 }
@@ -349,6 +369,8 @@ pub struct SerialStats {
     pub status_lines: u64,
     /// Frames missing by the device's counter.
     pub missed_frames: u64,
+    /// Whisker samples with an axis at full scale.
+    pub saturated: u64,
     /// Device time of the newest frame, microseconds.
     pub last_device_time_us: u64,
 }
@@ -364,6 +386,7 @@ impl SerialCounters {
             hellos: g(&self.hellos),
             status_lines: g(&self.status_lines),
             missed_frames: g(&self.missed_frames),
+            saturated: g(&self.saturated),
             last_device_time_us: g(&self.last_device_time_us),
         }
     }
@@ -483,6 +506,10 @@ impl<C: Clock> SerialReader<C> {
                     }
                 }
                 self.last_seq = Some(df.seq);
+                let sat = df.saturated_whiskers() as u64;
+                if sat > 0 {
+                    self.counters.saturated.fetch_add(sat, Ordering::Relaxed);
+                }
                 self.counters
                     .last_device_time_us
                     .store(df.device_time_us, Ordering::Relaxed);
@@ -598,6 +625,24 @@ mod tests {
         // By hand: "FSS,-,x": F 0x46 ^ S 0x53 = 0x15; ^ S 0x53 = 0x46;
         // ^ ',' 0x2C = 0x6A; ^ '-' 0x2D = 0x47; ^ ',' = 0x6B; ^ 'x' 0x78 = 0x13.
         assert_eq!(sentence("FSS,-,x"), "$FSS,-,x*13");
+    }
+
+    /// An axis at the ADC's full scale (raw 2047 or -2048, sent as x 130
+    /// uT): Bx or By there and the whisker sits out the frame, Bz alone
+    /// and its z is NaN; one LSB short of it is a reading. Counted.
+    #[test]
+    fn full_scale_axes_are_left_out_and_counted() {
+        let mut r = SerialReader::new(g(), SteppingClock::new(0, 1));
+        let line =
+            sentence("FSF,1,0,1:266110:0:1000,2:100:-200:-266240,3:265980:-265980:265980,4:0:-266240:0");
+        let f = r.handle_line(line.as_bytes(), false).expect("a frame");
+        assert_eq!(f.samples[0], None);
+        let b = f.samples[1].expect("in plane in range");
+        assert_eq!((b[0], b[1]), (0.1, -0.2));
+        assert!(b[2].is_nan());
+        assert_eq!(f.samples[2], Some([265.98, -265.98, 265.98]));
+        assert_eq!(f.samples[3], None);
+        assert_eq!(r.counters().snapshot().saturated, 3);
     }
 
     #[test]
@@ -742,6 +787,7 @@ mod tests {
                 hellos: 1,
                 status_lines: 1,
                 missed_frames: 2,
+                saturated: 0,
                 last_device_time_us: 30_000,
             }
         );

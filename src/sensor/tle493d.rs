@@ -421,6 +421,14 @@ pub struct Sample {
     pub frame: u8,
 }
 
+impl Sample {
+    /// Which of Bx, By, Bz sit at the ADC's full scale (raw 2047 or
+    /// -2048): a magnet too close, or a whisker bent far past its range.
+    pub fn saturated(&self) -> [bool; 3] {
+        self.raw.map(super::at_full_scale)
+    }
+}
+
 /// What [`Tle493d::init`] found and wrote.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SensorInfo {
