@@ -122,7 +122,11 @@ pub fn step_stats(frames: &[Frame], geometry: &Geometry) -> Result<Vec<([f64; 3]
                 .filter_map(|f| f.samples.get(i).copied().flatten())
                 .collect();
             if v.is_empty() {
-                return Err(format!("whisker {} gave no sample in this step", geometry.id(i)));
+                return Err(format!(
+                    "whisker {} gave no sample in this step (read failures, or Bx/By at the ADC's full scale: \
+                     `flowshadow probe` tells)",
+                    geometry.id(i)
+                ));
             }
             let n = v.len() as f64;
             let mut m = [0.0; 3];
@@ -280,12 +284,53 @@ fn measure(
             .collect(n, &mut |k| progress(step, k, n))
             .map_err(CalibrateError::Source)?;
         let stats = step_stats(&frames, geometry).map_err(CalibrateError::Source)?;
-        match check(&stats) {
+        let (lost, notes) = losses(&frames, geometry);
+        for note in notes {
+            report(&format!("{step:?}: {note}"));
+        }
+        match lost.or_else(|| check(&stats)) {
             None => return Ok((frames, stats)),
             Some(why) if tries < 3 => report(&format!("{step:?}: unstable ({why}); repeating")),
             Some(why) => return Err(CalibrateError::Unstable { step, why }),
         }
     }
+}
+
+/// What a step's frames lost, per whisker: a reason to repeat the step
+/// when a whisker gave no sample in over 5 % of them (read failures, or
+/// Bx or By at the ADC's full scale, whose samples the readers leave out:
+/// the mean of the rest would be biased), and notes for the rest (fewer
+/// samples lost; z missing or at full scale, which leaves the whisker's Bz
+/// uncalibrated).
+pub fn losses(frames: &[Frame], geometry: &Geometry) -> (Option<String>, Vec<String>) {
+    let (mut lost, mut notes) = (None, vec![]);
+    let n = frames.len();
+    for i in 0..geometry.len() {
+        let got: Vec<[f64; 3]> = frames
+            .iter()
+            .filter_map(|f| f.samples.get(i).copied().flatten())
+            .collect();
+        let missing = n - got.len();
+        let no_z = got.iter().filter(|s| !s[2].is_finite()).count();
+        let id = geometry.id(i);
+        if missing * 20 > n {
+            lost.get_or_insert_with(|| {
+                format!(
+                    "whisker {id} gave no sample in {missing} of {n} frames (read failures, or Bx/By at \
+                     the ADC's full scale: `flowshadow probe` tells)"
+                )
+            });
+        } else if missing > 0 {
+            notes.push(format!("whisker {id}: no sample in {missing} of {n} frames"));
+        }
+        if no_z > 0 {
+            notes.push(format!(
+                "whisker {id}: Bz missing or at full scale in {no_z} of {} samples: its Bz is left uncalibrated",
+                got.len()
+            ));
+        }
+    }
+    (lost, notes)
 }
 
 /// The turntable steps (`--turntable N`, see [`crate::turntable`]) after
@@ -372,6 +417,52 @@ pub fn run_turntable(
 mod tests {
     use super::*;
     use crate::sim::SimParams;
+
+    /// A whisker missing from over 5 % of a step's frames makes it repeat;
+    /// fewer, and a z missing (at full scale), are noted.
+    #[test]
+    fn lost_samples_repeat_a_step_or_are_noted() {
+        let g = Geometry::default_2x2();
+        let mut frames = vec![
+            Frame {
+                time_us: 0,
+                samples: vec![Some([1.0, 2.0, 3.0]); 4],
+            };
+            100
+        ];
+        assert_eq!(losses(&frames, &g), (None, vec![]));
+        for f in &mut frames[..2] {
+            f.samples[2] = None;
+        }
+        for f in &mut frames[10..13] {
+            f.samples[3] = Some([1.0, 2.0, f64::NAN]);
+        }
+        let (lost, notes) = losses(&frames, &g);
+        assert_eq!(lost, None);
+        assert_eq!(
+            notes,
+            [
+                "whisker 3: no sample in 2 of 100 frames",
+                "whisker 4: Bz missing or at full scale in 3 of 100 samples: its Bz is left uncalibrated"
+            ]
+        );
+        for f in &mut frames[50..56] {
+            f.samples[1] = None;
+        }
+        let (lost, _) = losses(&frames, &g);
+        assert!(lost
+            .unwrap()
+            .starts_with("whisker 2 gave no sample in 6 of 100 frames"));
+        // Every sample of a whisker lost: the error names both causes.
+        for f in &mut frames {
+            f.samples[0] = None;
+        }
+        let e = step_stats(&frames, &g).unwrap_err();
+        assert!(
+            e.contains("whisker 1 gave no sample") && e.contains("full scale"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn reproduces_the_simulators_own_calibration() {

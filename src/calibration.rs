@@ -33,7 +33,8 @@
 //! barely move Bz.
 //!
 //! ## Checks (each error names the whisker)
-//! - every number finite, `speed_mps` positive;
+//! - every bx and by finite (a z that is not, from a Bz at full scale
+//!   during a step, leaves the whisker (bx, by) only), `speed_mps` positive;
 //! - each direction moved the reading by more than [`MIN_RESPONSE_MT`];
 //! - opposite directions oppose: `|r_p + r_m| <= 0.5 * (|r_p| + |r_m|)`;
 //! - the x and y responses are not near-parallel: `|sin(angle)| >= 0.2`.

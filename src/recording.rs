@@ -367,21 +367,18 @@ impl<W: Write> ArrayWriter<W> {
 
     /// Write one frame (mT with 4 decimals, 0.1 uT). A z that is not
     /// finite (none, or at full scale) is written empty, and read back as
-    /// NaN; so is an x or y, which the reader then refuses.
+    /// NaN; a whisker whose x or y is not finite is written as no sample.
     pub fn write(&mut self, frame: &Frame) -> std::io::Result<()> {
         write!(self.out, "{}", frame.time_us)?;
         for s in &frame.samples {
             match s {
-                Some(b) => {
-                    for v in b {
-                        if v.is_finite() {
-                            write!(self.out, ",{v:.4}")?;
-                        } else {
-                            write!(self.out, ",")?;
-                        }
+                Some([x, y, z]) if x.is_finite() && y.is_finite() => {
+                    write!(self.out, ",{x:.4},{y:.4},")?;
+                    if z.is_finite() {
+                        write!(self.out, "{z:.4}")?;
                     }
                 }
-                None => write!(self.out, ",,,")?,
+                _ => write!(self.out, ",,,")?,
             }
         }
         writeln!(self.out)
@@ -731,7 +728,8 @@ mod tests {
     }
 
     /// A z left out (NaN: at full scale) is written empty and read back as
-    /// NaN; the whisker's (bx, by) stay.
+    /// NaN, the whisker's (bx, by) kept; a whisker whose x or y is not
+    /// finite is written as no sample.
     #[test]
     fn a_missing_z_round_trips_as_empty() {
         let g = Geometry::default_2x2();
@@ -741,14 +739,14 @@ mod tests {
             Some([1.0, -2.0, f64::NAN]),
             None,
             Some([0.0; 3]),
-            Some([0.1, 0.2, 0.3]),
+            Some([0.1, f64::NAN, 0.3]),
         ];
         w.write(&f).unwrap();
         let bytes = w.into_inner();
         let text = String::from_utf8(bytes.clone()).unwrap();
         assert_eq!(
             text.lines().nth(1),
-            Some("0,1.0000,-2.0000,,,,,0.0000,0.0000,0.0000,0.1000,0.2000,0.3000")
+            Some("0,1.0000,-2.0000,,,,,0.0000,0.0000,0.0000,,,")
         );
         let mut r = ArrayReader::new(&bytes[..], "x", &g, false).unwrap();
         let mut back = Frame::new(4);
@@ -756,7 +754,7 @@ mod tests {
         let b = back.samples[0].unwrap();
         assert_eq!((b[0], b[1]), (1.0, -2.0));
         assert!(b[2].is_nan());
-        assert_eq!(back.samples[1..], f.samples[1..]);
+        assert_eq!(back.samples[1..], [None, Some([0.0; 3]), None]);
     }
 
     #[test]

@@ -478,9 +478,13 @@ impl ArraySim {
             }
         }
         frame.time_us = self.time_us();
+        // As the readers treat a real sensor: an axis at the ADC's full
+        // scale is not used (crate::sensor::unsaturated).
+        let (lim, lsb) = (2048.0 * self.params.lsb_mt, self.params.lsb_mt);
         for i in 0..self.geometry.len() {
             let raw = self.hall(i, self.state[i].defl);
-            frame.samples[i] = Some(raw);
+            let sat = raw.map(|v| v >= lim - 1.5 * lsb || v <= -lim + 0.5 * lsb);
+            frame.samples[i] = crate::sensor::unsaturated(raw, sat);
         }
         self.frames += 1;
     }
@@ -689,6 +693,43 @@ mod tests {
                 assert!((q - q.round()).abs() < 1e-3, "{v}");
             }
         }
+    }
+
+    /// A magnet close enough to put Bz past full scale (400 mT at rest):
+    /// the z is NaN, as from a real sensor; one whose in-plane gain puts Bx
+    /// there sits out the frame.
+    #[test]
+    fn full_scale_axes_are_treated_as_the_readers_do() {
+        let p = SimParams {
+            bz_mt: 400.0,
+            ..SimParams::default()
+        };
+        let flows = [Flow::deg(0.0, 14.0)];
+        let mut s = ArraySim::new(Geometry::default_2x2(), p, 1);
+        s.settle(&flows);
+        let f = s.step(&flows);
+        assert!(
+            f.samples
+                .iter()
+                .all(|b| b.is_some_and(|b| b[2].is_nan() && b[0].is_finite())),
+            "{:?}",
+            f.samples
+        );
+        let p = SimParams {
+            gain_mt: 150.0,
+            ..SimParams::default()
+        };
+        let mut s = ArraySim::new(Geometry::default_2x2(), p, 1);
+        s.settle(&flows);
+        let f = s.step(&flows);
+        assert!(f.samples.iter().any(|b| b.is_none()), "{:?}", f.samples);
+        let mut s = ArraySim::new(Geometry::default_2x2(), SimParams::default(), 1);
+        s.settle(&flows);
+        assert!(s
+            .step(&flows)
+            .samples
+            .iter()
+            .all(|b| b.is_some_and(|b| b[2].is_finite())));
     }
 
     #[test]

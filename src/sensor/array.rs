@@ -186,17 +186,18 @@ pub enum ArrayEvent {
         /// What was seen.
         reason: String,
     },
-    /// An axis of the whisker's sensor reads at the ADC's full scale (the
-    /// first such sample after one in range): with Bx or By there, the
+    /// An axis of the whisker's sensor reads at the ADC's full scale: a
+    /// saturation episode started, or another axis joined it (see
+    /// [`Saturation`](super::Saturation)). With Bx or By there, the
     /// whisker sits out every such frame; with Bz alone, its z is left out.
     WhiskerSaturated {
         /// Whisker id.
         id: u32,
-        /// The axes at full scale (`"Bx, Bz"`).
+        /// The axes at full scale in the episode so far (`"Bx, Bz"`).
         axes: String,
     },
-    /// A saturated whisker reads within range again ([`IN_RANGE_AFTER`]
-    /// good samples in a row).
+    /// A saturated whisker has read within range for
+    /// [`IN_RANGE_AFTER_US`](super::IN_RANGE_AFTER_US).
     WhiskerInRange {
         /// Whisker id.
         id: u32,
@@ -258,11 +259,6 @@ pub struct WhiskerStatus {
     pub last_error: Option<String>,
 }
 
-/// Good samples in a row within range that end a saturation episode (one
-/// [`ArrayEvent::WhiskerSaturated`] and one [`ArrayEvent::WhiskerInRange`]
-/// an episode, however often it flickers in between): 1 s at 100 Hz.
-pub const IN_RANGE_AFTER: u32 = 100;
-
 struct Slot {
     id: u32,
     channel: u8,
@@ -272,12 +268,7 @@ struct Slot {
     samples: u64,
     errors: u64,
     consecutive: u32,
-    saturated: u64,
-    /// In a saturation episode: from a sample with an axis at full scale
-    /// until [`IN_RANGE_AFTER`] good samples in a row within range.
-    saturated_now: bool,
-    /// Good samples within range in a row during an episode.
-    in_range_run: u32,
+    saturation: super::Saturation,
     last_error: Option<String>,
 }
 
@@ -316,9 +307,7 @@ impl<I: I2c, C: Clock> ArrayReader<I, C> {
                 samples: 0,
                 errors: 0,
                 consecutive: 0,
-                saturated: 0,
-                saturated_now: false,
-                in_range_run: 0,
+                saturation: super::Saturation::default(),
                 last_error: None,
             })
             .collect();
@@ -391,7 +380,7 @@ impl<I: I2c, C: Clock> ArrayReader<I, C> {
                 errors: s.errors,
                 consecutive_errors: s.consecutive,
                 hangups: s.sensor.hangups(),
-                saturated: s.saturated,
+                saturated: s.saturation.count,
                 last_error: s.last_error.clone(),
             })
             .collect()
@@ -434,22 +423,14 @@ impl<I: I2c, C: Clock> ArrayReader<I, C> {
                         events.push(ArrayEvent::WhiskerBack { id: slot.id });
                     }
                     let sat = sample.saturated();
-                    if sat.contains(&true) {
-                        slot.saturated += 1;
-                        slot.in_range_run = 0;
-                        if !slot.saturated_now {
-                            slot.saturated_now = true;
-                            events.push(ArrayEvent::WhiskerSaturated {
-                                id: slot.id,
-                                axes: super::axes_text(sat),
-                            });
+                    match slot.saturation.observe(sat, t) {
+                        Some(super::SaturationChange::Saturated(axes)) => {
+                            events.push(ArrayEvent::WhiskerSaturated { id: slot.id, axes });
                         }
-                    } else if slot.saturated_now {
-                        slot.in_range_run += 1;
-                        if slot.in_range_run >= IN_RANGE_AFTER {
-                            slot.saturated_now = false;
+                        Some(super::SaturationChange::InRange) => {
                             events.push(ArrayEvent::WhiskerInRange { id: slot.id });
                         }
+                        None => {}
                     }
                     frame.samples[i] = super::unsaturated(sample.b_mt, sat);
                 }
@@ -880,8 +861,13 @@ pub fn probe<I: I2c, C: Clock>(
         if let Some(sat) = p.reading.map(|r| r.saturated()).filter(|s| s.contains(&true)) {
             p.diagnostics.push(format!(
                 "channel {ch}: {} at the ADC's full scale: the magnet is too close to the sensor \
-                 (or the whisker is held bent); in flight such samples are left out",
-                super::axes_text(sat)
+                 (or the whisker is held bent); in flight {}",
+                super::axes_text(sat),
+                if sat[0] || sat[1] {
+                    "such samples are left out"
+                } else {
+                    "such samples' z is left out"
+                }
             ));
         }
         // The rate, back to back.
@@ -1048,12 +1034,14 @@ mod tests {
 
     /// An axis at the ADC's full scale: Bx or By and the whisker sits out
     /// the frame, Bz alone and its z is NaN; counted; one event when an
-    /// episode starts and one when `IN_RANGE_AFTER` samples in a row are
-    /// in range again, however often it flickers in between.
+    /// episode starts, one when an axis joins it, and one when it has read
+    /// in range for `IN_RANGE_AFTER_US`, however often it flickers in
+    /// between.
     #[test]
     fn full_scale_axes_are_left_out_and_reported_once() {
+        use super::super::IN_RANGE_AFTER_US;
         let bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
-        let mut r = reader(bus, ReaderConfig::default());
+        let mut r = reader(bus, ReaderConfig::default()); // 5 ms a cycle
         let mut ev = Vec::new();
         r.cycle(&mut ev);
         r.bus_mut().sensor_mut(1).unwrap().field_raw = [2047, 10, 100]; // whisker 2
@@ -1091,11 +1079,26 @@ mod tests {
         let f = r.cycle(&mut ev);
         assert_eq!(f.samples[1], None);
         assert!(ev.is_empty(), "{ev:?}");
-        // In range for good: one event after IN_RANGE_AFTER samples.
+        // By joins whisker 3's Bz episode: said, now it sits out.
+        r.bus_mut().sensor_mut(2).unwrap().field_raw = [10, 2047, -2048];
+        r.cycle(&mut ev);
+        let f = r.cycle(&mut ev);
+        assert_eq!(f.samples[2], None);
+        assert_eq!(
+            ev,
+            vec![ArrayEvent::WhiskerSaturated {
+                id: 3,
+                axes: "By, Bz".into()
+            }]
+        );
+        // In range for good: one event each, IN_RANGE_AFTER_US after the
+        // first sample in range.
+        ev.clear();
         r.bus_mut().sensor_mut(1).unwrap().field_raw = [100, 10, 100];
         r.bus_mut().sensor_mut(2).unwrap().field_raw = [10, 20, 100];
         r.cycle(&mut ev); // still shows the last conversion
-        for _ in 0..IN_RANGE_AFTER - 1 {
+        let cycles = IN_RANGE_AFTER_US / 5_000;
+        for _ in 0..cycles {
             r.cycle(&mut ev);
         }
         assert!(ev.is_empty(), "{ev:?}");
@@ -1107,10 +1110,10 @@ mod tests {
                 ArrayEvent::WhiskerInRange { id: 3 },
             ]
         );
-        // Whisker 2 at full scale in 4 samples (2 + 2 around the
-        // flicker), whisker 3 in all 6 until its field changed.
+        // Whisker 2 at full scale in 6 samples (2, the flicker, then 4
+        // until its field changed), whisker 3 in all 8.
         let st = r.status();
-        assert_eq!((st[0].saturated, st[1].saturated, st[2].saturated), (0, 4, 6));
+        assert_eq!((st[0].saturated, st[1].saturated, st[2].saturated), (0, 6, 8));
         assert!(st.iter().all(|s| s.errors == 0 && !s.dead));
         // The probe says so too.
         let mut bus = FakeBus::with_sensors(&[0]);
@@ -1124,7 +1127,8 @@ mod tests {
         let d = &rep.sensors[0].diagnostics;
         assert!(
             d.iter()
-                .any(|d| d.starts_with("channel 0: Bz at the ADC's full scale")),
+                .any(|d| d.starts_with("channel 0: Bz at the ADC's full scale")
+                    && d.ends_with("such samples' z is left out")),
             "{d:?}"
         );
     }

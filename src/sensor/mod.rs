@@ -56,6 +56,68 @@ pub fn unsaturated(b_mt: [f64; 3], saturated: [bool; 3]) -> Option<[f64; 3]> {
     }
 }
 
+/// How long a whisker must read within range, microseconds, before a
+/// saturation episode ends ([`Saturation`]): 10 s.
+pub const IN_RANGE_AFTER_US: u64 = 10_000_000;
+
+/// What a sample changed in a whisker's saturation episode.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SaturationChange {
+    /// An episode started, or an axis joined it: the axes at full scale in
+    /// the episode so far (`"Bx, Bz"`).
+    Saturated(String),
+    /// The whisker read within range for [`IN_RANGE_AFTER_US`]: the
+    /// episode is over.
+    InRange,
+}
+
+/// One whisker's saturation episodes, for reporting without a flood: an
+/// episode starts at a sample with an axis at full scale, is reported
+/// again only when another axis joins it (so a Bz-only episode that turns
+/// into one where the whisker sits out every frame is said), and ends
+/// after [`IN_RANGE_AFTER_US`] of samples all within range, however often
+/// it flickers in between.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Saturation {
+    /// Samples with an axis at full scale, all episodes.
+    pub count: u64,
+    /// The axes at full scale in the current episode (none: no episode).
+    axes: [bool; 3],
+    /// Since when the samples of the episode have been within range.
+    in_range_since_us: Option<u64>,
+}
+
+impl Saturation {
+    /// Note one good sample (`saturated` per axis) at `t_us`.
+    pub fn observe(&mut self, saturated: [bool; 3], t_us: u64) -> Option<SaturationChange> {
+        if saturated.contains(&true) {
+            self.count += 1;
+            self.in_range_since_us = None;
+            let axes = [0, 1, 2].map(|a| self.axes[a] || saturated[a]);
+            if axes != self.axes {
+                self.axes = axes;
+                return Some(SaturationChange::Saturated(axes_text(axes)));
+            }
+            return None;
+        }
+        if !self.axes.contains(&true) {
+            return None;
+        }
+        let since = *self.in_range_since_us.get_or_insert(t_us);
+        if t_us.saturating_sub(since) >= IN_RANGE_AFTER_US {
+            self.axes = [false; 3];
+            self.in_range_since_us = None;
+            return Some(SaturationChange::InRange);
+        }
+        None
+    }
+
+    /// Whether an episode is on.
+    pub fn active(&self) -> bool {
+        self.axes.contains(&true)
+    }
+}
+
 /// The axes at full scale, as text (`"Bx, Bz"`).
 pub fn axes_text(saturated: [bool; 3]) -> String {
     ["Bx", "By", "Bz"]

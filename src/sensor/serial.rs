@@ -307,14 +307,6 @@ impl DeviceFrame {
         }
         Ok(frame)
     }
-
-    /// Whiskers of this frame with an axis at full scale.
-    pub fn saturated_whiskers(&self) -> usize {
-        self.whiskers
-            .iter()
-            .filter(|(_, b)| b.is_some_and(|b| saturated(&b).contains(&true)))
-            .count()
-    }
 }
 
 /// The frame line for `frame` (the firmware's side; for tests and
@@ -407,6 +399,39 @@ pub enum SerialEvent {
         /// Why.
         error: LineError,
     },
+    /// A whisker's saturation episode started or grew (see
+    /// [`Saturation`](super::Saturation)).
+    Saturated {
+        /// Whisker id.
+        id: u32,
+        /// The axes at full scale in the episode so far.
+        axes: String,
+    },
+    /// A whisker's saturation episode ended.
+    InRange {
+        /// Whisker id.
+        id: u32,
+    },
+}
+
+impl SerialEvent {
+    /// The text for the log and a STATUSTEXT, for the events the vehicle
+    /// should hear of (a device status line, saturation); `None` for the
+    /// rest.
+    pub fn status_text(&self) -> Option<String> {
+        match self {
+            SerialEvent::Status(st) => {
+                let who = st
+                    .id
+                    .map(|i| format!("whisker {i}"))
+                    .unwrap_or_else(|| "array".into());
+                Some(format!("flowshadow: {who}: {}", st.text))
+            }
+            SerialEvent::Saturated { id, axes } => Some(format!("whisker {id}: {axes} at full scale")),
+            SerialEvent::InRange { id } => Some(format!("whisker {id}: back in range")),
+            SerialEvent::Hello(_) | SerialEvent::BadLine { .. } => None,
+        }
+    }
 }
 
 /// Why [`SerialReader::run`] ended.
@@ -428,6 +453,8 @@ pub struct SerialReader<C> {
     events: Option<mpsc::Sender<SerialEvent>>,
     line_no: u64,
     last_seq: Option<u32>,
+    /// Per whisker (geometry order).
+    saturation: Vec<super::Saturation>,
 }
 
 /// Frame counter jumps larger than this are a device restart, not losses.
@@ -437,6 +464,7 @@ impl<C: Clock> SerialReader<C> {
     /// A reader for `geometry`, stamping frames with `clock`.
     pub fn new(geometry: Geometry, clock: C) -> Self {
         Self {
+            saturation: vec![super::Saturation::default(); geometry.len()],
             geometry,
             clock,
             counters: Arc::default(),
@@ -506,9 +534,23 @@ impl<C: Clock> SerialReader<C> {
                     }
                 }
                 self.last_seq = Some(df.seq);
-                let sat = df.saturated_whiskers() as u64;
-                if sat > 0 {
-                    self.counters.saturated.fetch_add(sat, Ordering::Relaxed);
+                for (id, b) in &df.whiskers {
+                    let (Some(b), Some(i)) = (b, self.geometry.index_of(*id)) else {
+                        continue;
+                    };
+                    let sat = saturated(b);
+                    if sat.contains(&true) {
+                        self.counters.saturated.fetch_add(1, Ordering::Relaxed);
+                    }
+                    match self.saturation[i].observe(sat, time_us) {
+                        Some(super::SaturationChange::Saturated(axes)) => {
+                            self.event(SerialEvent::Saturated { id: *id, axes })
+                        }
+                        Some(super::SaturationChange::InRange) => {
+                            self.event(SerialEvent::InRange { id: *id })
+                        }
+                        None => {}
+                    }
                 }
                 self.counters
                     .last_device_time_us
@@ -632,7 +674,9 @@ mod tests {
     /// and its z is NaN; one LSB short of it is a reading. Counted.
     #[test]
     fn full_scale_axes_are_left_out_and_counted() {
-        let mut r = SerialReader::new(g(), SteppingClock::new(0, 1));
+        let (tx, mut rx) = mpsc::channel(16);
+        // One line a second.
+        let mut r = SerialReader::new(g(), SteppingClock::new(0, 1_000_000)).with_events(tx);
         let line =
             sentence("FSF,1,0,1:266110:0:1000,2:100:-200:-266240,3:265980:-265980:265980,4:0:-266240:0");
         let f = r.handle_line(line.as_bytes(), false).expect("a frame");
@@ -642,6 +686,31 @@ mod tests {
         assert!(b[2].is_nan());
         assert_eq!(f.samples[2], Some([265.98, -265.98, 265.98]));
         assert_eq!(f.samples[3], None);
+        assert_eq!(r.counters().snapshot().saturated, 3);
+        let mut texts = vec![];
+        while let Ok(e) = rx.try_recv() {
+            texts.push(e.status_text().unwrap());
+        }
+        assert_eq!(
+            texts,
+            [
+                "whisker 1: Bx at full scale",
+                "whisker 2: Bz at full scale",
+                "whisker 4: By at full scale"
+            ]
+        );
+        // In range from now on: the episodes end IN_RANGE_AFTER_US (10 s)
+        // after the first line in range, one event each.
+        let ok = sentence("FSF,2,0,1:0:0:0,2:0:0:0,3:0:0:0,4:0:0:0");
+        for k in 0..=super::super::IN_RANGE_AFTER_US / 1_000_000 {
+            assert!(r.handle_line(ok.as_bytes(), false).is_some());
+            let mut n = 0;
+            while let Ok(e) = rx.try_recv() {
+                assert!(matches!(e, SerialEvent::InRange { .. }), "{e:?}");
+                n += 1;
+            }
+            assert_eq!(n, if k == 10 { 3 } else { 0 }, "line {k}");
+        }
         assert_eq!(r.counters().snapshot().saturated, 3);
     }
 

@@ -209,14 +209,11 @@ fn spawn_serial(
     }));
     tasks.push(tokio::spawn(async move {
         while let Some(e) = rx.recv().await {
-            if let crate::sensor::serial::SerialEvent::Status(st) = &e {
-                let who = st
-                    .id
-                    .map(|i| format!("whisker {i}"))
-                    .unwrap_or_else(|| "array".into());
-                let _ = events.send(format!("flowshadow: {who}: {}", st.text)).await;
-            } else {
-                tracing::debug!("serial: {e:?}");
+            match e.status_text() {
+                Some(text) => {
+                    let _ = events.send(text).await;
+                }
+                None => tracing::debug!("serial: {e:?}"),
             }
         }
     }));
