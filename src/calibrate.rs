@@ -283,16 +283,26 @@ fn measure(
         let frames = source
             .collect(n, &mut |k| progress(step, k, n))
             .map_err(CalibrateError::Source)?;
-        let stats = step_stats(&frames, geometry).map_err(CalibrateError::Source)?;
-        let (lost, notes) = losses(&frames, geometry);
+        // Losses first: a whisker that gave no sample at all repeats the
+        // step too.
+        let (lost, notes) = losses(&frames, geometry, !matches!(step, Step::Turntable(_)));
         for note in notes {
             report(&format!("{step:?}: {note}"));
         }
-        match lost.or_else(|| check(&stats)) {
-            None => return Ok((frames, stats)),
-            Some(why) if tries < 3 => report(&format!("{step:?}: unstable ({why}); repeating")),
-            Some(why) => return Err(CalibrateError::Unstable { step, why }),
+        let why = match lost {
+            Some(why) => why,
+            None => {
+                let stats = step_stats(&frames, geometry).map_err(CalibrateError::Source)?;
+                match check(&stats) {
+                    None => return Ok((frames, stats)),
+                    Some(why) => why,
+                }
+            }
+        };
+        if tries >= 3 {
+            return Err(CalibrateError::Unstable { step, why });
         }
+        report(&format!("{step:?}: unstable ({why}); repeating"));
     }
 }
 
@@ -301,8 +311,9 @@ fn measure(
 /// Bx or By at the ADC's full scale, whose samples the readers leave out:
 /// the mean of the rest would be biased), and notes for the rest (fewer
 /// samples lost; z missing or at full scale, which leaves the whisker's Bz
-/// uncalibrated).
-pub fn losses(frames: &[Frame], geometry: &Geometry) -> (Option<String>, Vec<String>) {
+/// uncalibrated; noted only when `z_matters`: the turntable's steps do not
+/// calibrate Bz).
+pub fn losses(frames: &[Frame], geometry: &Geometry, z_matters: bool) -> (Option<String>, Vec<String>) {
     let (mut lost, mut notes) = (None, vec![]);
     let n = frames.len();
     for i in 0..geometry.len() {
@@ -323,7 +334,7 @@ pub fn losses(frames: &[Frame], geometry: &Geometry) -> (Option<String>, Vec<Str
         } else if missing > 0 {
             notes.push(format!("whisker {id}: no sample in {missing} of {n} frames"));
         }
-        if no_z > 0 {
+        if no_z > 0 && z_matters {
             notes.push(format!(
                 "whisker {id}: Bz missing or at full scale in {no_z} of {} samples: its Bz is left uncalibrated",
                 got.len()
@@ -430,14 +441,14 @@ mod tests {
             };
             100
         ];
-        assert_eq!(losses(&frames, &g), (None, vec![]));
+        assert_eq!(losses(&frames, &g, true), (None, vec![]));
         for f in &mut frames[..2] {
             f.samples[2] = None;
         }
         for f in &mut frames[10..13] {
             f.samples[3] = Some([1.0, 2.0, f64::NAN]);
         }
-        let (lost, notes) = losses(&frames, &g);
+        let (lost, notes) = losses(&frames, &g, true);
         assert_eq!(lost, None);
         assert_eq!(
             notes,
@@ -449,7 +460,11 @@ mod tests {
         for f in &mut frames[50..56] {
             f.samples[1] = None;
         }
-        let (lost, _) = losses(&frames, &g);
+        assert_eq!(
+            losses(&frames, &g, false).1,
+            ["whisker 3: no sample in 2 of 100 frames"]
+        );
+        let (lost, _) = losses(&frames, &g, true);
         assert!(lost
             .unwrap()
             .starts_with("whisker 2 gave no sample in 6 of 100 frames"));
@@ -462,6 +477,53 @@ mod tests {
             e.contains("whisker 1 gave no sample") && e.contains("full scale"),
             "{e}"
         );
+        // In a run: the step is repeated, and after 3 tries refused.
+        struct Lossy {
+            sim: SimSteps,
+            lose_tries: usize,
+            tries: usize,
+        }
+        impl StepSource for Lossy {
+            fn prepare(&mut self, step: Step, speed: f64) -> Result<(), String> {
+                self.sim.prepare(step, speed)
+            }
+            fn collect(&mut self, n: usize, progress: &mut dyn FnMut(usize)) -> Result<Vec<Frame>, String> {
+                self.tries += 1;
+                let mut f = self.sim.collect(n, progress)?;
+                if self.tries <= self.lose_tries {
+                    f.iter_mut().for_each(|f| f.samples[0] = None);
+                }
+                Ok(f)
+            }
+        }
+        for (lose, ok) in [(2, true), (3, false)] {
+            let mut src = Lossy {
+                sim: SimSteps::new(ArraySim::new(g.clone(), SimParams::default(), 3)),
+                lose_tries: lose,
+                tries: 0,
+            };
+            let mut log = vec![];
+            let got = run(
+                &mut src,
+                &g,
+                5.5,
+                0.2,
+                100.0,
+                |t| log.push(t.to_string()),
+                |_, _, _| {},
+            );
+            assert_eq!(got.is_ok(), ok, "{log:?}");
+            assert!(
+                log[0].starts_with("Zero: unstable (whisker 1 gave no sample in 20 of 20"),
+                "{log:?}"
+            );
+            if !ok {
+                assert!(got
+                    .unwrap_err()
+                    .to_string()
+                    .starts_with("step Zero stayed unstable after 3 tries"));
+            }
+        }
     }
 
     #[test]

@@ -426,7 +426,12 @@ fn trial(
         sim.step_into(flows, &mut frame);
         let mut full = true;
         for (i, s) in frame.samples.iter().enumerate() {
-            match ma.push(i, cal.whiskers[i].apply(&s.expect("sim samples every whisker"))) {
+            // A sample left out (an axis at full scale) is a gap.
+            let Some(s) = s else {
+                full = false;
+                continue;
+            };
+            match ma.push(i, cal.whiskers[i].apply(s)) {
                 Some(a) => avg[i] = a,
                 None => full = false,
             }

@@ -236,6 +236,21 @@ impl SimParams {
                 "wake_deficit must be <= 1 and gain_spread < 1".into(),
             ));
         }
+        // The calibration steps must read within the 12-bit full scale
+        // (at rest and at the calibration speed, deflection 1): beyond it
+        // the readers leave samples out, and there would be nothing to
+        // calibrate from.
+        let full = 2047.0 * self.lsb_mt;
+        let xy = self.offset_mt + self.gain_mt * (1.0 + self.gain_spread) + 6.0 * self.noise_mt;
+        let z = self.bz_mt.abs() + self.offset_mt + self.bz_coupling_mt.abs() + 6.0 * self.noise_mt;
+        if xy >= full || z >= full {
+            return Err(SimParamsError(format!(
+                "the calibration would read past the sensor's full scale ({full:.1} mT): \
+                 offset_mt + gain_mt (1 + gain_spread) is {:.1} mT, |bz_mt| + offset_mt + |bz_coupling_mt| {:.1} mT",
+                xy - 6.0 * self.noise_mt,
+                z - 6.0 * self.noise_mt
+            )));
+        }
         Ok(())
     }
 
@@ -598,14 +613,26 @@ impl ArraySim {
         for (k, dir) in dirs.iter().enumerate() {
             let flows: Vec<Flow> = dir.iter().map(|&deg| Flow::deg(deg, v)).collect();
             self.settle(&flows);
+            // Means of the samples given (an axis at full scale leaves
+            // them out; `validate` keeps the calibration's within it): no
+            // sample, NaN, and the calibration is refused, not a panic.
+            let mut got = vec![0usize; n];
             for _ in 0..samples.max(1) {
                 let f = self.step(&flows);
                 for (i, s) in f.samples.iter().enumerate() {
-                    let r = s.expect("sim samples every whisker");
+                    let Some(r) = s else { continue };
+                    got[i] += 1;
                     for a in 0..3 {
-                        means[i][k][a] += r[a] / samples.max(1) as f64;
+                        means[i][k][a] += r[a];
                     }
                 }
+            }
+            for (m, &c) in means.iter_mut().zip(&got) {
+                m[k] = if c == 0 {
+                    [f64::NAN; 3]
+                } else {
+                    m[k].map(|v| v / c as f64)
+                };
             }
         }
         self.wakes = was;
@@ -687,6 +714,7 @@ mod tests {
     fn readings_are_quantised_to_the_lsb() {
         let mut s = ArraySim::new(Geometry::default_2x2(), SimParams::default(), 1);
         let f = s.step(&[Flow::deg(30.0, 6.0)]);
+        assert_eq!(f.samples.iter().flatten().count(), 4);
         for r in f.samples.iter().flatten() {
             for v in r {
                 let q = v / 0.13;
@@ -715,14 +743,42 @@ mod tests {
             "{:?}",
             f.samples
         );
+        // 150 mT per unit at 11 m/s, near the response's peak (2.7 units):
+        // the free upstream whiskers 1 and 3 read past full scale; the
+        // shadowed 2 and 4 do not.
         let p = SimParams {
             gain_mt: 150.0,
             ..SimParams::default()
         };
+        let flows = [Flow::deg(0.0, 11.0)];
         let mut s = ArraySim::new(Geometry::default_2x2(), p, 1);
         s.settle(&flows);
         let f = s.step(&flows);
-        assert!(f.samples.iter().any(|b| b.is_none()), "{:?}", f.samples);
+        assert!(
+            f.samples[0].is_none() && f.samples[2].is_none(),
+            "{:?}",
+            f.samples
+        );
+        assert!(
+            f.samples[1].is_some() && f.samples[3].is_some(),
+            "{:?}",
+            f.samples
+        );
+        // Such a gain is refused for a config, since even the calibration
+        // would read past full scale; so is such a Bz.
+        assert!(p.validate().is_ok());
+        for bad in [
+            SimParams {
+                gain_mt: 240.0,
+                ..SimParams::default()
+            },
+            SimParams {
+                bz_mt: -264.0,
+                ..SimParams::default()
+            },
+        ] {
+            assert!(bad.validate().unwrap_err().to_string().contains("full scale"));
+        }
         let mut s = ArraySim::new(Geometry::default_2x2(), SimParams::default(), 1);
         s.settle(&flows);
         assert!(s

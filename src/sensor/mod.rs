@@ -76,7 +76,8 @@ pub enum SaturationChange {
 /// again only when another axis joins it (so a Bz-only episode that turns
 /// into one where the whisker sits out every frame is said), and ends
 /// after [`IN_RANGE_AFTER_US`] of samples all within range, however often
-/// it flickers in between.
+/// it flickers in between (time without samples counts: the wait is from
+/// the first sample in range to the latest).
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Saturation {
     /// Samples with an axis at full scale, all episodes.
@@ -103,18 +104,17 @@ impl Saturation {
         if !self.axes.contains(&true) {
             return None;
         }
-        let since = *self.in_range_since_us.get_or_insert(t_us);
-        if t_us.saturating_sub(since) >= IN_RANGE_AFTER_US {
+        // A clock that went back restarts the wait.
+        let since = match self.in_range_since_us {
+            Some(s) if s <= t_us => s,
+            _ => *self.in_range_since_us.insert(t_us),
+        };
+        if t_us - since >= IN_RANGE_AFTER_US {
             self.axes = [false; 3];
             self.in_range_since_us = None;
             return Some(SaturationChange::InRange);
         }
         None
-    }
-
-    /// Whether an episode is on.
-    pub fn active(&self) -> bool {
-        self.axes.contains(&true)
     }
 }
 
@@ -319,6 +319,37 @@ impl SensorConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn saturation_episodes() {
+        let mut s = Saturation::default();
+        let (none, z, x) = ([false; 3], [false, false, true], [true, false, false]);
+        assert_eq!(s.observe(none, 0), None);
+        assert_eq!(s.observe(z, 10), Some(SaturationChange::Saturated("Bz".into())));
+        assert_eq!(s.observe(z, 20), None);
+        assert_eq!(s.observe(none, 30), None);
+        assert_eq!(
+            s.observe(x, 40),
+            Some(SaturationChange::Saturated("Bx, Bz".into()))
+        );
+        // In range from 50: over at 50 + IN_RANGE_AFTER_US, not before.
+        assert_eq!(s.observe(none, 50), None);
+        assert_eq!(s.observe(none, 49 + IN_RANGE_AFTER_US), None);
+        // The clock went back: the wait restarts from there.
+        assert_eq!(s.observe(none, 45), None);
+        assert_eq!(s.observe(none, 44 + IN_RANGE_AFTER_US), None);
+        assert_eq!(
+            s.observe(none, 45 + IN_RANGE_AFTER_US),
+            Some(SaturationChange::InRange)
+        );
+        assert_eq!(s.observe(none, 50 + IN_RANGE_AFTER_US), None);
+        // A new episode starts afresh.
+        assert_eq!(
+            s.observe(z, 60 + IN_RANGE_AFTER_US),
+            Some(SaturationChange::Saturated("Bz".into()))
+        );
+        assert_eq!(s.count, 4);
+    }
 
     #[test]
     fn sensor_config_parses_with_defaults() {

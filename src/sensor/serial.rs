@@ -344,6 +344,8 @@ pub struct SerialCounters {
     pub saturated: AtomicU64,
     /// Device time of the newest frame, microseconds.
     pub last_device_time_us: AtomicU64,
+    /// Events not delivered (the receiver lagged or was gone).
+    pub events_dropped: AtomicU64,
 }
 
 /// A snapshot of [`SerialCounters`].
@@ -365,6 +367,8 @@ pub struct SerialStats {
     pub saturated: u64,
     /// Device time of the newest frame, microseconds.
     pub last_device_time_us: u64,
+    /// Events not delivered.
+    pub events_dropped: u64,
 }
 
 impl SerialCounters {
@@ -380,6 +384,7 @@ impl SerialCounters {
             missed_frames: g(&self.missed_frames),
             saturated: g(&self.saturated),
             last_device_time_us: g(&self.last_device_time_us),
+            events_dropped: g(&self.events_dropped),
         }
     }
 }
@@ -487,7 +492,9 @@ impl<C: Clock> SerialReader<C> {
 
     fn event(&self, e: SerialEvent) {
         if let Some(tx) = &self.events {
-            let _ = tx.try_send(e);
+            if tx.try_send(e).is_err() {
+                self.counters.events_dropped.fetch_add(1, Ordering::Relaxed);
+            }
         }
     }
 
@@ -858,6 +865,7 @@ mod tests {
                 missed_frames: 2,
                 saturated: 0,
                 last_device_time_us: 30_000,
+                events_dropped: 0,
             }
         );
         let mut events = Vec::new();
