@@ -990,10 +990,6 @@ impl Fit {
     /// tried at every grid heading beside the multiples of the
     /// velocity-space speed.
     fn solve_one_with(&mut self, extra: &[f64]) -> Solution {
-        // The ladder is for readings past the response's peak; when every
-        // used whisker's z says it is well below it, it is not needed.
-        let below_peak = !self.z_coarse && !self.zobs.is_empty() && self.zobs.iter().all(|z| !z.is_nan());
-        let extra = if below_peak { &[] } else { extra };
         self.grid_columns();
         let g = self.grid_len();
         // Every (heading, speed) candidate, `per` speeds a heading.
