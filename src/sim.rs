@@ -495,10 +495,8 @@ impl ArraySim {
         frame.time_us = self.time_us();
         // As the readers treat a real sensor: an axis at the ADC's full
         // scale is not used (crate::sensor::unsaturated).
-        let (lim, lsb) = (2048.0 * self.params.lsb_mt, self.params.lsb_mt);
         for i in 0..self.geometry.len() {
-            let raw = self.hall(i, self.state[i].defl);
-            let sat = raw.map(|v| v >= lim - 1.5 * lsb || v <= -lim + 0.5 * lsb);
+            let (raw, sat) = self.hall(i, self.state[i].defl);
             frame.samples[i] = crate::sensor::unsaturated(raw, sat);
         }
         self.frames += 1;
@@ -517,8 +515,9 @@ impl ArraySim {
         unit(theta + err) * (s * s / (vc * vc))
     }
 
-    /// Raw Hall reading (mT) of whisker `i` at deflection `defl`.
-    fn hall(&mut self, i: usize, defl: Vector2<f64>) -> [f64; 3] {
+    /// Raw Hall reading (mT) of whisker `i` at deflection `defl`, and
+    /// which axes sit at the 12-bit full scale.
+    fn hall(&mut self, i: usize, defl: Vector2<f64>) -> ([f64; 3], [bool; 3]) {
         let p = self.params;
         let b = &self.builds[i];
         let m2 = defl.norm_squared();
@@ -528,15 +527,17 @@ impl ArraySim {
             b.offset[1] + xy.y,
             b.offset[2] + p.bz_coupling_mt * m2,
         ];
-        let lim = 2048.0 * p.lsb_mt;
         let mut out = [0.0; 3];
-        for (o, r) in out.iter_mut().zip(raw) {
+        let mut sat = [false; 3];
+        for ((o, s), r) in out.iter_mut().zip(&mut sat).zip(raw) {
             let noisy = r + p.noise_mt * self.rng.normal();
-            let q = (noisy / p.lsb_mt).round() * p.lsb_mt;
+            // 12 bits: -2048..=2047 LSB.
+            let lsb = (noisy / p.lsb_mt).round().clamp(-2048.0, 2047.0);
+            *s = crate::sensor::at_full_scale(lsb as i16);
             // Round to 0.1 uT so the CSV's 4 decimals are exact.
-            *o = (q.clamp(-lim, lim - p.lsb_mt) * 1e4).round() / 1e4;
+            *o = (lsb * p.lsb_mt * 1e4).round() / 1e4;
         }
-        out
+        (out, sat)
     }
 
     /// Mean (non-turbulent) local velocity at whisker `i`, m/s, array frame.
