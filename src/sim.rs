@@ -729,20 +729,24 @@ mod tests {
     /// there sits out the frame.
     #[test]
     fn full_scale_axes_are_treated_as_the_readers_do() {
-        let p = SimParams {
-            bz_mt: 400.0,
-            ..SimParams::default()
+        // One settled frame in one flow.
+        let frame = |p: SimParams, speed: f64| {
+            let flows = [Flow::deg(0.0, speed)];
+            let mut s = ArraySim::new(Geometry::default_2x2(), p, 1);
+            s.settle(&flows);
+            s.step(&flows).samples
         };
-        let flows = [Flow::deg(0.0, 14.0)];
-        let mut s = ArraySim::new(Geometry::default_2x2(), p, 1);
-        s.settle(&flows);
-        let f = s.step(&flows);
+        let f = frame(
+            SimParams {
+                bz_mt: 400.0,
+                ..SimParams::default()
+            },
+            14.0,
+        );
         assert!(
-            f.samples
-                .iter()
+            f.iter()
                 .all(|b| b.is_some_and(|b| b[2].is_nan() && b[0].is_finite())),
-            "{:?}",
-            f.samples
+            "{f:?}"
         );
         // 150 mT per unit at 11 m/s, near the response's peak (2.7 units):
         // the free upstream whiskers 1 and 3 read past full scale; the
@@ -751,22 +755,12 @@ mod tests {
             gain_mt: 150.0,
             ..SimParams::default()
         };
-        let flows = [Flow::deg(0.0, 11.0)];
-        let mut s = ArraySim::new(Geometry::default_2x2(), p, 1);
-        s.settle(&flows);
-        let f = s.step(&flows);
-        assert!(
-            f.samples[0].is_none() && f.samples[2].is_none(),
-            "{:?}",
-            f.samples
-        );
-        assert!(
-            f.samples[1].is_some() && f.samples[3].is_some(),
-            "{:?}",
-            f.samples
-        );
-        // Such a gain is refused for a config, since even the calibration
-        // would read past full scale; so is such a Bz.
+        let f = frame(p, 11.0);
+        assert!(f[0].is_none() && f[2].is_none(), "{f:?}");
+        assert!(f[1].is_some() && f[3].is_some(), "{f:?}");
+        // That gain still calibrates within full scale and is accepted;
+        // 240 mT per unit, or a Bz of -264 mT at rest, is refused: even the
+        // calibration would read past full scale.
         assert!(p.validate().is_ok());
         for bad in [
             SimParams {
@@ -780,13 +774,19 @@ mod tests {
         ] {
             assert!(bad.validate().unwrap_err().to_string().contains("full scale"));
         }
-        let mut s = ArraySim::new(Geometry::default_2x2(), SimParams::default(), 1);
-        s.settle(&flows);
-        assert!(s
-            .step(&flows)
-            .samples
-            .iter()
-            .all(|b| b.is_some_and(|b| b[2].is_finite())));
+        let f = frame(SimParams::default(), 11.0);
+        assert!(f.iter().all(|b| b.is_some_and(|b| b[2].is_finite())), "{f:?}");
+        // The defaults at equilibrium: Bz (30 mT at rest, -1.5 mT per unit
+        // of deflection squared) reaches full scale near 20.6 m/s, Bx/By
+        // (past the response's zero, growing again) near 22. In range at
+        // 19 m/s; at 30 the free whiskers 1 and 3 give no z, or no sample.
+        let f = frame(SimParams::default(), 19.0);
+        assert!(f.iter().all(|b| b.is_some_and(|b| b[2].is_finite())), "{f:?}");
+        let f = frame(SimParams::default(), 30.0);
+        assert!(
+            !f[0].is_some_and(|b| b[2].is_finite()) && !f[2].is_some_and(|b| b[2].is_finite()),
+            "{f:?}"
+        );
     }
 
     #[test]

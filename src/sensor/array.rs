@@ -228,9 +228,9 @@ impl fmt::Display for ArrayEvent {
                 write!(f, "whisker {id}: ADC hang-up, sensor reset")
             }
             ArrayEvent::WhiskerSaturated { id, axes } => {
-                write!(f, "whisker {id}: {axes} at full scale")
+                f.write_str(&super::SaturationChange::Saturated(axes.clone()).text(*id))
             }
-            ArrayEvent::WhiskerInRange { id } => write!(f, "whisker {id}: back in range"),
+            ArrayEvent::WhiskerInRange { id } => f.write_str(&super::SaturationChange::InRange.text(*id)),
         }
     }
 }

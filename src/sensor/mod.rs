@@ -71,6 +71,16 @@ pub enum SaturationChange {
     InRange,
 }
 
+impl SaturationChange {
+    /// The log / STATUSTEXT text for whisker `id`.
+    pub fn text(&self, id: u32) -> String {
+        match self {
+            SaturationChange::Saturated(axes) => format!("whisker {id}: {axes} at full scale"),
+            SaturationChange::InRange => format!("whisker {id}: back in range"),
+        }
+    }
+}
+
 /// One whisker's saturation episodes, for reporting without a flood: an
 /// episode starts at a sample with an axis at full scale, is reported
 /// again only when another axis joins it (so a Bz-only episode that turns

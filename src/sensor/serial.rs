@@ -198,11 +198,10 @@ fn whisker_field(index: usize, text: &str) -> Result<(u32, Option<[f64; 3]>), Li
 }
 
 /// Which axes of a reading (mT, as the protocol's `raw_lsb * 130` uT)
-/// sit at the ADC's full scale: raw 2047 (266.110 mT) or -2048 (-266.240
-/// mT), or beyond.
+/// sit at the ADC's full scale ([`at_full_scale`](super::at_full_scale)
+/// of the raw LSB: 2047 is 266.110 mT, -2048 is -266.240 mT), or beyond.
 pub fn saturated(b_mt: &[f64; 3]) -> [bool; 3] {
-    const HALF_UT: f64 = 0.0005;
-    b_mt.map(|v| v >= 2047.0 * 0.130 - HALF_UT || v <= -2048.0 * 0.130 + HALF_UT)
+    b_mt.map(|v| super::at_full_scale((v / 0.130).round().clamp(-2048.0, 2047.0) as i16))
 }
 
 /// Parse one line (with or without its line end).
@@ -432,8 +431,10 @@ impl SerialEvent {
                     .unwrap_or_else(|| "array".into());
                 Some(format!("flowshadow: {who}: {}", st.text))
             }
-            SerialEvent::Saturated { id, axes } => Some(format!("whisker {id}: {axes} at full scale")),
-            SerialEvent::InRange { id } => Some(format!("whisker {id}: back in range")),
+            SerialEvent::Saturated { id, axes } => {
+                Some(super::SaturationChange::Saturated(axes.clone()).text(*id))
+            }
+            SerialEvent::InRange { id } => Some(super::SaturationChange::InRange.text(*id)),
             SerialEvent::Hello(_) | SerialEvent::BadLine { .. } => None,
         }
     }
