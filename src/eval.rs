@@ -156,6 +156,9 @@ pub struct Table1Row {
     /// The same trials scored against the flows as they blew (see
     /// [`AsBlown`]).
     pub as_blown: AsBlown,
+    /// The same trials with Method 1 and fit1 told flow 1 as it blew,
+    /// scored against the set point (see [`Told`]).
+    pub told: Told,
     /// The fits, same trials.
     pub fit: FitRow,
 }
@@ -204,6 +207,28 @@ pub struct AsBlown {
     /// fit1 phi2.
     pub fit1_phi2: f64,
     /// fit1 v2.
+    pub fit1_v2: f64,
+}
+
+/// What the set-point scoring leaves to the estimators. `floor_*`: the
+/// flows as they blew (window means, as in [`AsBlown`]) scored against the
+/// set point, RMSE: an estimate of the flow at that moment carries this
+/// error as well as its own, so no such estimate scores better on average.
+/// `m1_phi2`, `fit1_*`: Method 1 and fit1 given flow 1 as it blew instead of
+/// its set point (as a flying drone's telemetry gives its own motion as it
+/// moved), scored against the set point like Table I. NaN where not run.
+/// Deg and m/s.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Told {
+    /// phi2 as it blew against its set point.
+    pub floor_phi2: f64,
+    /// v2 as it blew against its set point.
+    pub floor_v2: f64,
+    /// Method 1 phi2, told flow 1 as it blew.
+    pub m1_phi2: f64,
+    /// fit1 phi2, told flow 1 as it blew.
+    pub fit1_phi2: f64,
+    /// fit1 v2, told flow 1 as it blew.
     pub fit1_v2: f64,
 }
 
@@ -623,6 +648,9 @@ struct Acc {
     /// Errors against the flows as they blew: M1 phi2, M2 phi1, M2 phi2,
     /// fit1 phi2, fit1 v2.
     blown: [Vec<f64>; 5],
+    /// [`Told`]'s errors: phi2 and v2 as they blew, Method 1 phi2, fit1
+    /// phi2 and v2 told flow 1 as it blew (all against the set point).
+    told: [Vec<f64>; 5],
     /// Per cell: CRB variances of fit1 phi2 (deg^2), fit1 v2, fit2 phi1, fit2 phi2.
     crb: Vec<[f64; 4]>,
     /// Coverage hits and counts: fit1 phi2, v2, fit2 phi1, phi2, v1, v2.
@@ -778,8 +806,27 @@ fn run_cell(
                     p.push(("method2 phi2", cell.phi2, p2));
                 }
             }
+            let told = Some(Flow1 {
+                phi1_rad: was.phi1.to_radians(),
+                v1_mps: Some(was.v1),
+            });
+            if crb {
+                acc.told[0].push(diff_deg(was.phi2, cell.phi2));
+                acc.told[1].push(was.v2 - cell.v2);
+                if let Some(p2) = eng.m1.estimate(&rs, told).ok().and_then(|e| e.phi2_deg) {
+                    acc.told[2].push(diff_deg(p2, cell.phi2));
+                }
+            }
             if !eng.fits {
                 continue;
+            }
+            if crb {
+                if let Ok(e) = eng.fit1.estimate(&rs, told) {
+                    if let (Some(p2), Some(v2)) = (e.phi2_deg, e.v2_mps) {
+                        acc.told[3].push(diff_deg(p2, cell.phi2));
+                        acc.told[4].push(v2 - cell.v2);
+                    }
+                }
             }
             if let Ok(e) = cost.time(2, || eng.fit1.estimate(&rs, hint)) {
                 score_fit1(acc, &e, cell);
@@ -1048,6 +1095,13 @@ fn table1(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams) -> Table1Out {
                     m2_phi2: rms(&e.blown[2]),
                     fit1_phi2: rms(&e.blown[3]),
                     fit1_v2: rms(&e.blown[4]),
+                },
+                told: Told {
+                    floor_phi2: rms(&e.told[0]),
+                    floor_v2: rms(&e.told[1]),
+                    m1_phi2: rms(&e.told[2]),
+                    fit1_phi2: rms(&e.told[3]),
+                    fit1_v2: rms(&e.told[4]),
                 },
                 fit: FitRow {
                     fit1_phi2: rms(&e.f1_phi2),
@@ -1436,6 +1490,22 @@ fn fit_text(r: &EvalReport) -> String {
             b.m2_phi1,
             b.m2_phi2,
             b.fit1_v2
+        );
+    }
+    s += "\n7b. What the set point leaves: the flows as they blew scored against the set point (the floor: an estimate of the flow\n    at that moment carries it as well as its own error), and Method 1 and fit1 told flow 1 as it blew instead of its set\n    point (as a flying drone's telemetry gives its own motion), scored against the set point like Table I\n";
+    s += "   alpha  v1/v2 | floor phi2 floor v2 |  M1 phi2  fit1 phi2 ratio | fit1 v2\n";
+    for row in &r.table1 {
+        let t = &row.told;
+        s += &format!(
+            "   {:5.0}  {:5.1} | {:10.1} {:8.2} | {:8.1} {:10.1} {} | {:7.2}\n",
+            row.alpha_deg,
+            row.ratio,
+            t.floor_phi2,
+            t.floor_v2,
+            t.m1_phi2,
+            t.fit1_phi2,
+            ratio(t.fit1_phi2, t.m1_phi2),
+            t.fit1_v2
         );
     }
     let c = &r.coverage;

@@ -190,6 +190,24 @@ fn eval_fits_beat_the_papers_methods_where_the_readme_says() {
         assert!(f.crb1_phi2.is_finite() && f.crb1_phi2 > 0.5, "{row:?}");
         assert!(f.fit1_v2 < 0.9, "{row:?}");
     }
+    // Section 7b: the set-point floor and the fits told flow 1 as it blew.
+    // The floor is the flows' own wobble (3 deg, window means) and gusts;
+    // an estimate of the flow at that moment cannot beat it by much, and
+    // fit1 told flow 1 as it blew does better overall than told its set
+    // point.
+    let (mut told, mut set) = (0.0, 0.0);
+    for row in &r.table1 {
+        let t = &row.told;
+        assert!((1.0..6.0).contains(&t.floor_phi2), "{row:?}");
+        assert!((0.1..0.8).contains(&t.floor_v2), "{row:?}");
+        assert!(t.m1_phi2.is_finite() && t.fit1_v2.is_finite(), "{row:?}");
+        assert!(t.fit1_phi2 > 0.8 * t.floor_phi2, "{row:?}");
+        if row.alpha_deg >= 90.0 {
+            told += t.fit1_phi2.powi(2);
+            set += row.fit.fit1_phi2.powi(2);
+        }
+    }
+    assert!(told < set, "told {told} set point {set}");
     // fit1's 95 % interval covers the truth about 95 % of the time.
     let c = &r.coverage;
     assert!((0.88..=1.0).contains(&c.fit1_phi2), "{c:?}");
@@ -198,6 +216,7 @@ fn eval_fits_beat_the_papers_methods_where_the_readme_says() {
     for s in [
         "6. Table I, the fits",
         "fit/CRB",
+        "7b. What the set point leaves",
         "8. Coverage",
         "cost per estimate",
     ] {
