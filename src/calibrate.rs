@@ -438,6 +438,7 @@ mod tests {
             Frame {
                 time_us: 0,
                 samples: vec![Some([1.0, 2.0, 3.0]); 4],
+                full_scale: vec![],
             };
             100
         ];
@@ -621,6 +622,7 @@ mod tests {
                     .map(|k| Frame {
                         time_us: k as u64,
                         samples: vec![Some([if k % 2 == 0 { 3.0 } else { -3.0 }, 0.0, 0.0]); 4],
+                        full_scale: vec![],
                     })
                     .collect())
             }

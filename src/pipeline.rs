@@ -18,6 +18,21 @@ pub struct Frame {
     /// Raw (bx, by, bz) in mT per whisker, in geometry order; `None` when the
     /// whisker gave no sample.
     pub samples: Vec<Option<[f64; 3]>>,
+    /// Per whisker, the sample as read when an axis of it was at the
+    /// sensor's full scale (`samples` then holds what is left of it:
+    /// [`crate::sensor::unsaturated`]). `None`, or a whisker past the end
+    /// (an empty vector: the source does not know), when none was. The
+    /// service's range guard reads it; recordings do not keep it.
+    pub full_scale: Vec<Option<FullScale>>,
+}
+
+/// A sample with axes at the sensor's full scale, as read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FullScale {
+    /// Raw (bx, by, bz), mT, the axes at full scale on their rail.
+    pub raw_mt: [f64; 3],
+    /// Which axes (x, y, z) were at full scale.
+    pub axes: [bool; 3],
 }
 
 impl Frame {
@@ -26,7 +41,20 @@ impl Frame {
         Self {
             time_us: 0,
             samples: vec![None; n],
+            full_scale: vec![None; n],
         }
+    }
+
+    /// Set whisker `i`'s sample from a raw reading `raw_mt` with `axes` at
+    /// full scale, as every reader does: what is usable of it
+    /// ([`crate::sensor::unsaturated`]) in `samples`, and the reading as
+    /// read in `full_scale` when an axis was at full scale.
+    pub fn set_sample(&mut self, i: usize, raw_mt: [f64; 3], axes: [bool; 3]) {
+        self.samples[i] = crate::sensor::unsaturated(raw_mt, axes);
+        if self.full_scale.len() <= i {
+            self.full_scale.resize(self.samples.len().max(i + 1), None);
+        }
+        self.full_scale[i] = axes.contains(&true).then_some(FullScale { raw_mt, axes });
     }
 }
 
@@ -182,6 +210,7 @@ mod tests {
             let frame = Frame {
                 time_us: k * 10_000,
                 samples,
+                full_scale: vec![],
             };
             if let Some(rs) = front.push(&frame) {
                 assert_eq!(rs.len(), 4);

@@ -497,7 +497,7 @@ impl ArraySim {
         // scale is not used (crate::sensor::unsaturated).
         for i in 0..self.geometry.len() {
             let (raw, sat) = self.hall(i, self.state[i].defl);
-            frame.samples[i] = crate::sensor::unsaturated(raw, sat);
+            frame.set_sample(i, raw, sat);
         }
         self.frames += 1;
     }

@@ -432,7 +432,7 @@ impl<I: I2c, C: Clock> ArrayReader<I, C> {
                         }
                         None => {}
                     }
-                    frame.samples[i] = super::unsaturated(sample.b_mt, sat);
+                    frame.set_sample(i, sample.b_mt, sat);
                 }
                 Err(e) => {
                     let text = e.to_string();

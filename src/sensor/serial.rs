@@ -302,7 +302,10 @@ impl DeviceFrame {
         frame.time_us = time_us;
         for (id, b) in &self.whiskers {
             let i = geometry.index_of(*id).ok_or(LineError::UnknownId(*id))?;
-            frame.samples[i] = b.and_then(|b| super::unsaturated(b, saturated(&b)));
+            match b {
+                Some(b) => frame.set_sample(i, *b, saturated(b)),
+                None => frame.samples[i] = None,
+            }
         }
         Ok(frame)
     }

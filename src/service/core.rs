@@ -234,6 +234,9 @@ pub struct Core {
     range_seen: VecDeque<(u64, bool)>,
     /// The z readings' airflow of every frame of the output window.
     bz_seen: VecDeque<(u64, f64)>,
+    /// Per whisker, the last time it read what no airflow in range gives,
+    /// and the airflow that says at least, m/s ([`Core::rail_airflow`]).
+    rail_seen: Vec<Option<(u64, f64)>>,
 }
 
 impl Core {
@@ -261,6 +264,7 @@ impl Core {
             last_wind: None,
             range_seen: VecDeque::new(),
             bz_seen: VecDeque::new(),
+            rail_seen: vec![None; model.geometry.len()],
             rule_stat: 0.0,
             track0: None,
             last_full0: None,
@@ -337,6 +341,9 @@ impl Core {
     pub fn on_frame(&mut self, frame: &Frame) -> Option<WindEstimate> {
         self.stats.frames += 1;
         let t = frame.time_us;
+        // Before the filter: a sample left out for full scale never
+        // reaches the readings.
+        self.note_full_scale(t, frame);
         let readings: Vec<Reading> = self.front.push(frame)?.to_vec();
         if readings.len() < 2 {
             self.stats.too_few_whiskers += 1;
@@ -411,6 +418,11 @@ impl Core {
             }
         };
         let bz = self.bz_airflow(t, &readings);
+        let rail = self.rail_airflow(t, &readings);
+        let bz = match (bz, rail) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        };
         if let Some(e) = est {
             if self.refuse_past_range(t, &e, state.as_ref().map(|s| &s.v_ned), bz) {
                 self.stats.past_range += 1;
@@ -524,6 +536,71 @@ impl Core {
         let now = if s[1] >= 0.9 * s[0] { s[0] } else { s[1] };
         self.bz_seen.push_back((t, now));
         Some(self.bz_seen.iter().map(|(_, s)| s).sum::<f64>() / self.bz_seen.len() as f64)
+    }
+
+    /// The airflow that readings no airflow in range can give say it is at
+    /// least, m/s, when two whiskers or more have read so within the output
+    /// window (one alone may be a fault: the second strongest's):
+    /// - a whisker with Bx or By at the sensor's full scale
+    ///   ([`Frame::full_scale`]; the readers leave such a sample out): at
+    ///   least the limit;
+    /// - Bz alone on its rail, on a whisker whose Bz is calibrated and
+    ///   with z on: z is at least the rail's, so the airflow at least
+    ///   [`ForwardModel::speed_of_z`] of it, when that is past the limit (a
+    ///   Bz on its rail at a slower speed, or on the rail z moves away
+    ///   from, says nothing);
+    /// - a calibrated in-plane reading over twice the response's peak (no
+    ///   speed gives more than the peak until past the response's zero,
+    ///   and only a reversed, ever stronger reading past it): at least
+    ///   the limit. Off without compression, where the response has no
+    ///   peak.
+    fn rail_airflow(&mut self, t: u64, readings: &[Reading]) -> Option<f64> {
+        let peak = self.forward.curve(self.forward.peak_speed()).0;
+        if peak.is_finite() {
+            for r in readings {
+                if r.b.norm() > 2.0 * peak && r.index < self.rail_seen.len() {
+                    self.rail_seen[r.index] = Some((t, self.max_airflow));
+                }
+            }
+        }
+        let from = t.saturating_sub(self.window_us);
+        let mut b: Vec<f64> = self
+            .rail_seen
+            .iter()
+            .flatten()
+            .filter(|(at, _)| *at >= from && *at <= t)
+            .map(|(_, s)| *s)
+            .collect();
+        if b.len() < 2 {
+            return None;
+        }
+        b.sort_by(|a, b| b.total_cmp(a));
+        Some(b[1])
+    }
+
+    /// Note the whiskers of `frame` with axes at full scale for
+    /// [`Core::rail_airflow`].
+    fn note_full_scale(&mut self, t: u64, frame: &Frame) {
+        let z_on = self.fit0.options().z_sigma != 0.0;
+        let cal = self.front.calibration();
+        for (i, fs) in frame.full_scale.iter().enumerate() {
+            let (Some(fs), Some(w)) = (fs, cal.whiskers.get(i)) else {
+                continue;
+            };
+            let bound = if fs.axes[0] || fs.axes[1] {
+                Some(self.max_airflow)
+            } else {
+                w.apply_z(&fs.raw_mt)
+                    .filter(|z| z_on && *z > 0.0)
+                    .map(|z| self.forward.speed_of_z(z))
+                    .filter(|s| *s >= self.max_airflow)
+            };
+            if let Some(b) = bound {
+                if let Some(slot) = self.rail_seen.get_mut(i) {
+                    *slot = Some((t, b));
+                }
+            }
+        }
     }
 
     /// Whether to refuse the estimate `e` at `t` for the range. An estimate
@@ -1296,10 +1373,11 @@ mod tests {
         // The whole fast leg refused, its window empty; back in range, an
         // output window held before the wind goes out again (and before it,
         // the time the z readings' window mean takes to fall under the
-        // limit: at most another output window).
+        // limit, and the readings over twice the response's peak at 17 m/s
+        // to leave the output window: at most another output window).
         assert!(outs[1].0.is_none(), "{outs:?}");
         assert!(outs[1].1 >= 290, "{outs:?}");
-        assert!((110..=170).contains(&(outs[2].1 - outs[1].1)), "{outs:?}");
+        assert!((110..=210).contains(&(outs[2].1 - outs[1].1)), "{outs:?}");
         let w = outs[2].0.expect("wind again");
         assert!(Vector2::new(w.north, w.east).norm() < 1.0, "{w:?}");
         let past: Vec<_> = ev
@@ -1367,6 +1445,173 @@ mod tests {
                 assert!(refused >= 270, "{refused}");
             }
         }
+    }
+
+    /// Far past the range the free whiskers' axes reach the sensor's full
+    /// scale and the readers leave those samples out, while the shadowed
+    /// whiskers read a slower flow: their z and the estimate alone can pass
+    /// as in range. The full-scale samples and the readings no airflow in
+    /// range gives keep every wind out ([`Core::rail_airflow`]). Hovering
+    /// in 19-40 m/s of wind and flying at 25 m/s in calm air, two seeds
+    /// each, 600 frames at 100 Hz: no wind at any frame. Before them,
+    /// hovering in 23, 25 and 40 m/s sent winds 11-51 m/s off.
+    #[test]
+    fn no_wind_far_past_the_range() {
+        let config = Config::default_config();
+        let att = Attitude::deg(0.0, 0.0, 0.0);
+        let r = att.r_na(0.0);
+        for (v, w) in [(0.0, 19.0), (0.0, 23.0), (0.0, 25.0), (0.0, 40.0), (25.0, 0.0)] {
+            for seed in [41u64, 42] {
+                let vel = Vector3::new(v, 0.0, 0.0);
+                let flows = [flow_of(crate::frames::relative_array(
+                    &r,
+                    &Vector3::new(-w, 0.0, 0.0),
+                    &vel,
+                ))];
+                let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), seed);
+                let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+                let mut core = Core::new(&config, cal);
+                sim.settle(&flows);
+                let (mut sent, mut left_out) = (0, 0);
+                for k in 0..600u64 {
+                    let t = k * 10_000;
+                    core.on_incoming(t, &Incoming::Attitude(att));
+                    core.on_incoming(t, &Incoming::LocalVelocity(vel));
+                    let mut f = sim.step(&flows);
+                    f.time_us = t;
+                    left_out += f
+                        .full_scale
+                        .iter()
+                        .flatten()
+                        .filter(|s| s.axes[0] || s.axes[1])
+                        .count();
+                    core.on_frame(&f);
+                    sent += usize::from(core.wind_out(t).is_some());
+                }
+                let said = core
+                    .take_events()
+                    .iter()
+                    .filter(|e| matches!(e, CoreEvent::PastRange { .. }))
+                    .count();
+                eprintln!(
+                    "v {v} m/s, wind {w} m/s, seed {seed}: {} refused, {left_out} samples left out (Bx or By at full scale), winds out {sent}",
+                    core.stats().past_range
+                );
+                assert_eq!(sent, 0, "v {v} wind {w} seed {seed}");
+                assert_eq!(said, 1, "v {v} wind {w} seed {seed}");
+                if w >= 23.0 {
+                    assert!(left_out > 100, "{left_out}");
+                }
+            }
+        }
+    }
+
+    /// What says the airflow is past the range whatever the estimate: Bx or
+    /// By at full scale, Bz on the rail z grows toward when that is past
+    /// the limit, an in-plane reading over twice the response's peak; from
+    /// two whiskers within the output window, never one alone.
+    #[test]
+    fn full_scale_and_impossible_readings_are_past_the_range() {
+        let config = Config::default_config();
+        let mut cal = Calibration::identity(&config.geometry, 5.5);
+        for w in &mut cal.whiskers {
+            // Bz falls with the tilt: z = (bz - 30) / -1.5.
+            w.z = Some(crate::calibration::ZCal {
+                offset_mt: 30.0,
+                gain_mt: -1.5,
+            });
+        }
+        let mut core = Core::new(&config, cal.clone());
+        let limit = core.max_airflow;
+        let fm = core.forward.clone();
+        let frame = |rails: &[(usize, [f64; 3], [bool; 3])]| {
+            let mut f = Frame::new(4);
+            for i in 0..4 {
+                f.set_sample(i, [0.5, 0.0, 29.0], [false; 3]);
+            }
+            for &(i, raw, axes) in rails {
+                f.set_sample(i, raw, axes);
+            }
+            f
+        };
+        let calm =
+            |_: usize| -> Vec<Reading> { (0..4).map(|i| Reading::xy(i, Vector2::new(1.0, 0.0))).collect() };
+        let x_rail = [266.1, 0.0, 29.0];
+        // One whisker with Bx at full scale: a fault, not the airflow.
+        core.note_full_scale(0, &frame(&[(1, x_rail, [true, false, false])]));
+        assert_eq!(core.rail_airflow(0, &calm(0)), None);
+        // A second one within the output window: at least the limit.
+        core.note_full_scale(10_000, &frame(&[(3, x_rail, [true, false, false])]));
+        assert_eq!(core.rail_airflow(10_000, &calm(0)), Some(limit));
+        // Past the output window it is forgotten.
+        assert_eq!(core.rail_airflow(2_000_000, &calm(0)), None);
+        // Bz on its lower rail, where z grows (z = 197): at least that
+        // speed, past the limit.
+        let z_low = [0.5, 0.0, -266.1];
+        let s_low = fm.speed_of_z((-266.1 - 30.0) / -1.5);
+        assert!(s_low > limit, "{s_low}");
+        let t = 3_000_000;
+        core.note_full_scale(
+            t,
+            &frame(&[(0, z_low, [false, false, true]), (2, z_low, [false, false, true])]),
+        );
+        let s = core.rail_airflow(t, &calm(0)).unwrap();
+        assert!((s - s_low).abs() < 1e-9, "{s} {s_low}");
+        // Bz on its upper rail, which z moves away from (z < 0): nothing.
+        let t = 6_000_000;
+        let z_high = [0.5, 0.0, 266.1];
+        core.note_full_scale(
+            t,
+            &frame(&[
+                (0, z_high, [false, false, true]),
+                (2, z_high, [false, false, true]),
+            ]),
+        );
+        assert_eq!(core.rail_airflow(t, &calm(0)), None);
+        // A Bz rail at a speed in range says nothing: with a gain of -30 mT
+        // the lower rail is z = 9.9, under the limit's z.
+        let mut slow = cal.clone();
+        for w in &mut slow.whiskers {
+            w.z = Some(crate::calibration::ZCal {
+                offset_mt: 30.0,
+                gain_mt: -30.0,
+            });
+        }
+        assert!(fm.speed_of_z((-266.1 - 30.0) / -30.0) < limit);
+        let mut c2 = Core::new(&config, slow);
+        c2.note_full_scale(
+            0,
+            &frame(&[(0, z_low, [false, false, true]), (2, z_low, [false, false, true])]),
+        );
+        assert_eq!(c2.rail_airflow(0, &calm(0)), None);
+        // With z off the Bz rail says nothing either (Bx still does).
+        let mut off = config.clone();
+        off.file.fit.z_sigma = 0.0;
+        let mut c3 = Core::new(&off, cal.clone());
+        c3.note_full_scale(
+            0,
+            &frame(&[(0, z_low, [false, false, true]), (2, z_low, [false, false, true])]),
+        );
+        assert_eq!(c3.rail_airflow(0, &calm(0)), None);
+        c3.note_full_scale(
+            0,
+            &frame(&[
+                (0, x_rail, [true, false, false]),
+                (2, x_rail, [false, true, false]),
+            ]),
+        );
+        assert_eq!(c3.rail_airflow(0, &calm(0)), Some(limit));
+        // In-plane readings: twice the peak response from two whiskers.
+        let peak = fm.curve(fm.peak_speed()).0;
+        let mut c4 = Core::new(&config, cal);
+        let big = |k: f64, n: usize| -> Vec<Reading> {
+            (0..4)
+                .map(|i| Reading::xy(i, Vector2::new(if i < n { k * peak } else { 1.0 }, 0.0)))
+                .collect()
+        };
+        assert_eq!(c4.rail_airflow(0, &big(1.9, 4)), None);
+        assert_eq!(c4.rail_airflow(10_000, &big(2.1, 1)), None);
+        assert_eq!(c4.rail_airflow(20_000, &big(2.1, 2)), Some(limit));
     }
 
     /// The z readings' airflow: the fastest whisker's when the second
