@@ -213,7 +213,8 @@ pub struct AsBlown {
 /// What the set-point scoring leaves to the estimators. `floor_*`: the
 /// flows as they blew (window means, as in [`AsBlown`]) scored against the
 /// set point, RMSE: an estimate of the flow at that moment carries this
-/// error as well as its own, so no such estimate scores better on average.
+/// error as well as its own, so one whose own error is independent of the
+/// flow's deviation scores no better on average.
 /// `m1_phi2`, `fit1_*`: Method 1 and fit1 given flow 1 as it blew instead of
 /// its set point (as a flying drone's telemetry gives its own motion as it
 /// moved), scored against the set point like Table I. NaN where not run.

@@ -11,7 +11,7 @@ use crate::estimator::{self, ArrayModel, Estimate, EstimateError, Estimator, Flo
 use crate::signal::{MovingAverage, SpeedLaw};
 
 /// One reading of every whisker.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Frame {
     /// Acquisition time, microseconds (monotonic clock of the source).
     pub time_us: u64,
@@ -46,7 +46,8 @@ impl Frame {
     }
 
     /// Set whisker `i`'s sample from a raw reading `raw_mt` with `axes` at
-    /// full scale, as every reader does: what is usable of it
+    /// full scale, as the I2C and serial readers and the simulator do
+    /// (recordings and `synth` set `samples` alone): what is usable of it
     /// ([`crate::sensor::unsaturated`]) in `samples`, and the reading as
     /// read in `full_scale` when an axis was at full scale.
     pub fn set_sample(&mut self, i: usize, raw_mt: [f64; 3], axes: [bool; 3]) {
@@ -55,6 +56,19 @@ impl Frame {
             self.full_scale.resize(self.samples.len().max(i + 1), None);
         }
         self.full_scale[i] = axes.contains(&true).then_some(FullScale { raw_mt, axes });
+    }
+}
+
+/// Equal times and samples, and the same samples at full scale (a whisker
+/// past the end of `full_scale` is as one without).
+impl PartialEq for Frame {
+    fn eq(&self, other: &Self) -> bool {
+        let n = self.full_scale.len().max(other.full_scale.len());
+        self.time_us == other.time_us
+            && self.samples == other.samples
+            && (0..n).all(|i| {
+                self.full_scale.get(i).copied().flatten() == other.full_scale.get(i).copied().flatten()
+            })
     }
 }
 
@@ -186,6 +200,29 @@ mod tests {
     use super::*;
     use crate::calibration::ZCal;
     use crate::geometry::Geometry;
+
+    /// `set_sample` keeps what is usable and marks the rest; a frame that
+    /// does not know of full scale equals one without any.
+    #[test]
+    fn full_scale_samples_are_marked() {
+        let mut f = Frame::new(2);
+        f.set_sample(0, [1.0, 2.0, 3.0], [false; 3]);
+        f.set_sample(1, [266.1, 2.0, 3.0], [true, false, false]);
+        assert_eq!(f.samples, vec![Some([1.0, 2.0, 3.0]), None]);
+        assert_eq!(f.full_scale[0], None);
+        assert_eq!(
+            f.full_scale[1].map(|s| (s.raw_mt[0], s.axes)),
+            Some((266.1, [true, false, false]))
+        );
+        let mut g = f.clone();
+        g.full_scale.clear();
+        assert_ne!(f, g);
+        f.set_sample(1, [1.0, 2.0, 266.1], [false, false, true]);
+        assert!(f.samples[1].is_some_and(|s| s[2].is_nan()));
+        f.set_sample(1, [1.0, 2.0, 3.0], [false; 3]);
+        g.samples = f.samples.clone();
+        assert_eq!(f, g);
+    }
 
     /// A z that is not finite leaves the z out of every window that holds
     /// its frame, and (bx, by) go on: the two filters stay in step.

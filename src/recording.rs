@@ -311,6 +311,8 @@ impl<R: BufRead> ArrayReader<R> {
         for s in frame.samples.iter_mut() {
             *s = Some([f64::NAN; 3]);
         }
+        // Recordings do not keep which samples were at full scale.
+        frame.full_scale.fill(None);
         // Fill, counting empty axes per whisker.
         let mut empty = [0u8; crate::geometry::MAX_WHISKERS];
         for (k, &(i, axis)) in self.columns.iter().enumerate() {

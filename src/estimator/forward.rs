@@ -505,6 +505,35 @@ impl ForwardModel {
         self.speed_law.speed_mps * (1.0 / c.sqrt()).powf(1.0 / self.speed_law.exponent)
     }
 
+    /// The speed past the response's zero at which the in-plane reading,
+    /// reversed there, has magnitude `m` (calibrated units): the slowest
+    /// airflow that reads `m` once `m` is over the response's peak. Infinite
+    /// without compression; the zero speed for `m` not positive.
+    pub fn reversed_speed(&self, m: f64) -> f64 {
+        let zero = self.zero_speed();
+        if !zero.is_finite() || !(m > 0.0) {
+            return zero;
+        }
+        // |g| grows without bound past the zero: bracket, then bisect.
+        let (mut lo, mut hi) = (zero, 2.0 * zero);
+        for _ in 0..60 {
+            if self.curve(hi).0.abs() >= m {
+                break;
+            }
+            lo = hi;
+            hi *= 2.0;
+        }
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if self.curve(mid).0.abs() >= m {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        hi
+    }
+
     /// The fastest local flow at any whisker under `flows` (`(heading_rad,
     /// speed_mps)` each), m/s.
     pub fn max_local_speed(&self, flows: &[(f64, f64)]) -> f64 {
@@ -582,6 +611,27 @@ mod tests {
             ModelParams::default(),
             SpeedLaw::default(),
         )
+    }
+
+    #[test]
+    fn reversed_speed_inverts_the_response_past_its_zero() {
+        let mut wake = ModelParams {
+            compression: 0.0201,
+            ..Default::default()
+        };
+        let m = ForwardModel::new(Geometry::default_2x2(), wake, SpeedLaw::default());
+        for s in [15.0, 16.4, 20.0, 40.0] {
+            let g = m.curve(s).0;
+            assert!(g < 0.0, "{s} {g}");
+            assert!((m.reversed_speed(-g) - s).abs() < 1e-6, "{s}");
+        }
+        let twice = 2.0 * m.curve(m.peak_speed()).0;
+        let s = m.reversed_speed(twice);
+        assert!(s > m.zero_speed() && (16.0..17.0).contains(&s), "{s}");
+        assert_eq!(m.reversed_speed(0.0), m.zero_speed());
+        wake.compression = 0.0;
+        let none = ForwardModel::new(Geometry::default_2x2(), wake, SpeedLaw::default());
+        assert!(none.reversed_speed(3.0).is_infinite());
     }
 
     #[test]

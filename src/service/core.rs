@@ -234,9 +234,16 @@ pub struct Core {
     range_seen: VecDeque<(u64, bool)>,
     /// The z readings' airflow of every frame of the output window.
     bz_seen: VecDeque<(u64, f64)>,
-    /// Per whisker, the last time it read what no airflow in range gives,
-    /// and the airflow that says at least, m/s ([`Core::rail_airflow`]).
-    rail_seen: Vec<Option<(u64, f64)>>,
+    /// Over the output window: when a whisker (its index) read what no
+    /// airflow in range gives, and the airflow that says at least, m/s
+    /// ([`Core::rail_airflow`]).
+    rail_seen: VecDeque<(u64, usize, f64)>,
+    /// Whiskers in the geometry (the indices `rail_seen` may hold).
+    rail_cap: usize,
+    /// Twice the in-plane response's peak, calibrated units: a larger
+    /// reading comes only from past the response's zero (infinite without
+    /// compression).
+    big_reading: f64,
 }
 
 impl Core {
@@ -247,6 +254,10 @@ impl Core {
         let opts = config.file.estimator.options();
         let s = &config.file.service;
         let turntable = model.turntable.clone();
+        let big_reading = match forward.peak_speed() {
+            p if p.is_finite() => 2.0 * forward.curve(p).0,
+            _ => f64::INFINITY,
+        };
         let mut core = Self {
             m1: Method1::new(model.clone(), opts),
             m2: Method2::new(model.clone(), opts),
@@ -264,7 +275,9 @@ impl Core {
             last_wind: None,
             range_seen: VecDeque::new(),
             bz_seen: VecDeque::new(),
-            rail_seen: vec![None; model.geometry.len()],
+            rail_seen: VecDeque::new(),
+            rail_cap: model.geometry.len(),
+            big_reading,
             rule_stat: 0.0,
             track0: None,
             last_full0: None,
@@ -539,37 +552,52 @@ impl Core {
     }
 
     /// The airflow that readings no airflow in range can give say it is at
-    /// least, m/s, when two whiskers or more have read so within the output
-    /// window (one alone may be a fault: the second strongest's):
-    /// - a whisker with Bx or By at the sensor's full scale
-    ///   ([`Frame::full_scale`]; the readers leave such a sample out): at
-    ///   least the limit;
-    /// - Bz alone on its rail, on a whisker whose Bz is calibrated and
-    ///   with z on: z is at least the rail's, so the airflow at least
-    ///   [`ForwardModel::speed_of_z`] of it, when that is past the limit (a
-    ///   Bz on its rail at a slower speed, or on the rail z moves away
-    ///   from, says nothing);
-    /// - a calibrated in-plane reading over twice the response's peak (no
-    ///   speed gives more than the peak until past the response's zero,
-    ///   and only a reversed, ever stronger reading past it): at least
-    ///   the limit. Off without compression, where the response has no
-    ///   peak.
+    /// least, m/s. Each such reading is evidence of a lower bound for its
+    /// whisker; a whisker counts when it gave evidence in at least
+    /// [`RAIL_FRAMES`] frames of the output window (its largest bound), and
+    /// two whiskers must count (one alone may be a fault): then the second
+    /// largest bound. The evidence:
+    /// - a calibrated in-plane reading over twice the response's peak
+    ///   ([`Core::big_reading`]): below the response's zero no speed gives
+    ///   more than the peak, and past it the reading is reversed and grows
+    ///   again, so the airflow is at least
+    ///   [`ForwardModel::reversed_speed`] of it. Off without compression,
+    ///   where the response has no peak;
+    /// - a sample with Bx or By at the sensor's full scale
+    ///   ([`Frame::full_scale`]; the readers leave it out): the same, with
+    ///   the sample as read (the field is at least that), when that is
+    ///   over twice the peak (a magnet close enough to reach full scale in
+    ///   range says nothing);
+    /// - Bz at full scale, on a whisker whose Bz is calibrated and with z
+    ///   on: z is at least the rail's, so the airflow at least
+    ///   [`ForwardModel::speed_of_z`] of it (on the rail z moves away from,
+    ///   z < 0, nothing).
+    ///
+    /// The bounds go to [`Core::range`], which compares them with the limit.
     fn rail_airflow(&mut self, t: u64, readings: &[Reading]) -> Option<f64> {
-        let peak = self.forward.curve(self.forward.peak_speed()).0;
-        if peak.is_finite() {
-            for r in readings {
-                if r.b.norm() > 2.0 * peak && r.index < self.rail_seen.len() {
-                    self.rail_seen[r.index] = Some((t, self.max_airflow));
-                }
+        for r in readings {
+            let m = r.b.norm();
+            if m > self.big_reading {
+                self.rail_seen
+                    .push_back((t, r.index, self.forward.reversed_speed(m)));
             }
         }
         let from = t.saturating_sub(self.window_us);
-        let mut b: Vec<f64> = self
-            .rail_seen
+        self.rail_seen.retain(|(at, _, _)| *at >= from && *at <= t);
+        // Per whisker: frames with evidence, and the largest bound.
+        let mut per: Vec<(usize, Option<u64>, f64)> = vec![(0, None, f64::NEG_INFINITY); self.rail_cap];
+        for &(at, i, s) in &self.rail_seen {
+            let Some(p) = per.get_mut(i) else { continue };
+            if p.1 != Some(at) {
+                p.0 += 1;
+                p.1 = Some(at);
+            }
+            p.2 = p.2.max(s);
+        }
+        let mut b: Vec<f64> = per
             .iter()
-            .flatten()
-            .filter(|(at, _)| *at >= from && *at <= t)
-            .map(|(_, s)| *s)
+            .filter(|p| p.0 >= RAIL_FRAMES && p.2.is_finite())
+            .map(|p| p.2)
             .collect();
         if b.len() < 2 {
             return None;
@@ -587,18 +615,20 @@ impl Core {
             let (Some(fs), Some(w)) = (fs, cal.whiskers.get(i)) else {
                 continue;
             };
-            let bound = if fs.axes[0] || fs.axes[1] {
-                Some(self.max_airflow)
-            } else {
-                w.apply_z(&fs.raw_mt)
-                    .filter(|z| z_on && *z > 0.0)
-                    .map(|z| self.forward.speed_of_z(z))
-                    .filter(|s| *s >= self.max_airflow)
+            let plane = (fs.axes[0] || fs.axes[1])
+                .then(|| w.apply(&fs.raw_mt).norm())
+                .filter(|m| *m > self.big_reading)
+                .map(|m| self.forward.reversed_speed(m));
+            let z = w
+                .apply_z(&fs.raw_mt)
+                .filter(|z| fs.axes[2] && z_on && *z > 0.0)
+                .map(|z| self.forward.speed_of_z(z));
+            let bound = match (plane, z) {
+                (Some(a), Some(b)) => Some(a.max(b)),
+                (a, b) => a.or(b),
             };
-            if let Some(b) = bound {
-                if let Some(slot) = self.rail_seen.get_mut(i) {
-                    *slot = Some((t, b));
-                }
+            if let Some(b) = bound.filter(|b| b.is_finite()) {
+                self.rail_seen.push_back((t, i, b));
             }
         }
     }
@@ -685,10 +715,12 @@ impl Core {
     /// noisy near the response's zero. While past the range, or without a
     /// wind known, the faster of the estimate's own airflow and the ground
     /// speed (a wind known from before says nothing of the wind now);
-    /// without telemetry, the estimate's own. In every case also `bz`, the
-    /// airflow the whiskers' z readings say ([`Core::bz_airflow`]), when
-    /// calibrated: it needs no estimate and does not fold back. Speeds
-    /// that are not finite say nothing.
+    /// without telemetry, the estimate's own. In every case also `bz`: the
+    /// faster of the airflow the whiskers' z readings say
+    /// ([`Core::bz_airflow`]), when calibrated, and the airflow that
+    /// readings no airflow in range gives say it is at least
+    /// ([`Core::rail_airflow`]); neither needs an estimate nor folds back.
+    /// Speeds that are not finite say nothing.
     fn range(&self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>, bz: Option<f64>) -> Range {
         let known = if self.past_range {
             None
@@ -991,6 +1023,11 @@ impl Core {
 /// half of it) before the airflow is taken as past it; and the estimates an
 /// output window must hold, none past, to be back.
 const MIN_PAST: usize = 3;
+
+/// Frames of the output window in which a whisker must have read what no
+/// airflow in range gives before it counts ([`Core::rail_airflow`]): a
+/// single frame may be a glitch.
+const RAIL_FRAMES: usize = 2;
 
 /// An estimate against `[service] max_airflow_mps`.
 #[derive(Clone, Copy, Debug)]
@@ -1506,12 +1543,14 @@ mod tests {
         }
     }
 
-    /// What says the airflow is past the range whatever the estimate: Bx or
-    /// By at full scale, Bz on the rail z grows toward when that is past
-    /// the limit, an in-plane reading over twice the response's peak; from
-    /// two whiskers within the output window, never one alone.
+    /// What says the airflow is at least some speed whatever the estimate
+    /// (the guard then compares it with the limit): Bx or By at full scale
+    /// when the sample as read is over twice the response's peak, Bz on the
+    /// rail z grows toward, an in-plane reading over twice the peak; from
+    /// two whiskers, each in two frames of the output window, never one
+    /// alone nor one frame.
     #[test]
-    fn full_scale_and_impossible_readings_are_past_the_range() {
+    fn full_scale_and_impossible_readings_bound_the_airflow() {
         let config = Config::default_config();
         let mut cal = Calibration::identity(&config.geometry, 5.5);
         for w in &mut cal.whiskers {
@@ -1534,42 +1573,50 @@ mod tests {
             }
             f
         };
-        let calm =
-            |_: usize| -> Vec<Reading> { (0..4).map(|i| Reading::xy(i, Vector2::new(1.0, 0.0))).collect() };
+        let calm: Vec<Reading> = (0..4).map(|i| Reading::xy(i, Vector2::new(1.0, 0.0))).collect();
+        let x = [true, false, false];
         let x_rail = [266.1, 0.0, 29.0];
-        // One whisker with Bx at full scale: a fault, not the airflow.
-        core.note_full_scale(0, &frame(&[(1, x_rail, [true, false, false])]));
-        assert_eq!(core.rail_airflow(0, &calm(0)), None);
-        // A second one within the output window: at least the limit.
-        core.note_full_scale(10_000, &frame(&[(3, x_rail, [true, false, false])]));
-        assert_eq!(core.rail_airflow(10_000, &calm(0)), Some(limit));
+        let s_rail = fm.reversed_speed(266.1);
+        assert!(s_rail > limit, "{s_rail}");
+        let feed = |core: &mut Core, t: u64, rails: &[(usize, [f64; 3], [bool; 3])]| {
+            core.note_full_scale(t, &frame(rails));
+            core.rail_airflow(t, &calm)
+        };
+        // One whisker with Bx at full scale, in two frames: a fault, not
+        // the airflow.
+        assert_eq!(feed(&mut core, 0, &[(1, x_rail, x)]), None);
+        assert_eq!(feed(&mut core, 10_000, &[(1, x_rail, x)]), None);
+        // A second one, in one frame: not yet; in two: the bound.
+        assert_eq!(feed(&mut core, 20_000, &[(3, x_rail, x)]), None);
+        let s = feed(&mut core, 30_000, &[(3, x_rail, x)]).unwrap();
+        assert!((s - s_rail).abs() < 1e-9, "{s} {s_rail}");
         // Past the output window it is forgotten.
-        assert_eq!(core.rail_airflow(2_000_000, &calm(0)), None);
+        assert_eq!(core.rail_airflow(2_000_000, &calm), None);
+        // Bx at full scale with a reading under twice the peak (a magnet
+        // close enough to reach full scale in range): nothing.
+        let near = [4.0, 0.0, 29.0];
+        for t in [3_000_000, 3_010_000] {
+            assert_eq!(feed(&mut core, t, &[(0, near, x), (2, near, x)]), None);
+        }
         // Bz on its lower rail, where z grows (z = 197): at least that
-        // speed, past the limit.
+        // speed.
+        let zb = [false, false, true];
         let z_low = [0.5, 0.0, -266.1];
         let s_low = fm.speed_of_z((-266.1 - 30.0) / -1.5);
         assert!(s_low > limit, "{s_low}");
-        let t = 3_000_000;
-        core.note_full_scale(
-            t,
-            &frame(&[(0, z_low, [false, false, true]), (2, z_low, [false, false, true])]),
+        assert_eq!(
+            feed(&mut core, 5_000_000, &[(0, z_low, zb), (2, z_low, zb)]),
+            None
         );
-        let s = core.rail_airflow(t, &calm(0)).unwrap();
+        let s = feed(&mut core, 5_010_000, &[(0, z_low, zb), (2, z_low, zb)]).unwrap();
         assert!((s - s_low).abs() < 1e-9, "{s} {s_low}");
         // Bz on its upper rail, which z moves away from (z < 0): nothing.
-        let t = 6_000_000;
         let z_high = [0.5, 0.0, 266.1];
-        core.note_full_scale(
-            t,
-            &frame(&[
-                (0, z_high, [false, false, true]),
-                (2, z_high, [false, false, true]),
-            ]),
-        );
-        assert_eq!(core.rail_airflow(t, &calm(0)), None);
-        // A Bz rail at a speed in range says nothing: with a gain of -30 mT
-        // the lower rail is z = 9.9, under the limit's z.
+        for t in [8_000_000, 8_010_000] {
+            assert_eq!(feed(&mut core, t, &[(0, z_high, zb), (2, z_high, zb)]), None);
+        }
+        // A Bz rail reached in range (a gain of -30 mT: the rail is z =
+        // 9.9) bounds the airflow under the limit, which keeps the wind.
         let mut slow = cal.clone();
         for w in &mut slow.whiskers {
             w.z = Some(crate::calibration::ZCal {
@@ -1577,31 +1624,24 @@ mod tests {
                 gain_mt: -30.0,
             });
         }
-        assert!(fm.speed_of_z((-266.1 - 30.0) / -30.0) < limit);
         let mut c2 = Core::new(&config, slow);
-        c2.note_full_scale(
-            0,
-            &frame(&[(0, z_low, [false, false, true]), (2, z_low, [false, false, true])]),
-        );
-        assert_eq!(c2.rail_airflow(0, &calm(0)), None);
-        // With z off the Bz rail says nothing either (Bx still does).
+        feed(&mut c2, 0, &[(0, z_low, zb), (2, z_low, zb)]);
+        let s = feed(&mut c2, 10_000, &[(0, z_low, zb), (2, z_low, zb)]).unwrap();
+        assert!(s < limit, "{s}");
+        // With z off the Bz rail says nothing (Bx still does).
         let mut off = config.clone();
         off.file.fit.z_sigma = 0.0;
         let mut c3 = Core::new(&off, cal.clone());
-        c3.note_full_scale(
-            0,
-            &frame(&[(0, z_low, [false, false, true]), (2, z_low, [false, false, true])]),
-        );
-        assert_eq!(c3.rail_airflow(0, &calm(0)), None);
-        c3.note_full_scale(
-            0,
-            &frame(&[
-                (0, x_rail, [true, false, false]),
-                (2, x_rail, [false, true, false]),
-            ]),
-        );
-        assert_eq!(c3.rail_airflow(0, &calm(0)), Some(limit));
-        // In-plane readings: twice the peak response from two whiskers.
+        for t in [0, 10_000] {
+            assert_eq!(feed(&mut c3, t, &[(0, z_low, zb), (2, z_low, zb)]), None);
+        }
+        let y = [false, true, false];
+        feed(&mut c3, 20_000, &[(0, x_rail, x), (2, [0.0, -266.1, 29.0], y)]);
+        let s = feed(&mut c3, 30_000, &[(0, x_rail, x), (2, [0.0, -266.1, 29.0], y)]);
+        assert!(s.is_some_and(|s| (s - s_rail).abs() < 1e-9), "{s:?}");
+        // In-plane readings: over twice the peak response, from two
+        // whiskers in two frames, bound the airflow past the response's
+        // zero.
         let peak = fm.curve(fm.peak_speed()).0;
         let mut c4 = Core::new(&config, cal);
         let big = |k: f64, n: usize| -> Vec<Reading> {
@@ -1610,8 +1650,13 @@ mod tests {
                 .collect()
         };
         assert_eq!(c4.rail_airflow(0, &big(1.9, 4)), None);
-        assert_eq!(c4.rail_airflow(10_000, &big(2.1, 1)), None);
-        assert_eq!(c4.rail_airflow(20_000, &big(2.1, 2)), Some(limit));
+        assert_eq!(c4.rail_airflow(10_000, &big(1.9, 4)), None);
+        assert_eq!(c4.rail_airflow(20_000, &big(2.1, 1)), None);
+        assert_eq!(c4.rail_airflow(30_000, &big(2.1, 1)), None);
+        assert_eq!(c4.rail_airflow(40_000, &big(2.1, 2)), None);
+        let s = c4.rail_airflow(50_000, &big(2.1, 2)).unwrap();
+        let want = fm.reversed_speed(2.1 * peak);
+        assert!((s - want).abs() < 1e-9 && s > limit, "{s} {want}");
     }
 
     /// The z readings' airflow: the fastest whisker's when the second
