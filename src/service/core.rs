@@ -431,7 +431,7 @@ impl Core {
             }
         };
         let bz = self.bz_airflow(t, &readings);
-        let rail = self.rail_airflow(t, &readings);
+        let rail = self.rail_past();
         let bz = match (bz, rail) {
             (Some(a), Some(b)) => Some(a.max(b)),
             (a, b) => a.or(b),
@@ -551,20 +551,58 @@ impl Core {
         Some(self.bz_seen.iter().map(|(_, s)| s).sum::<f64>() / self.bz_seen.len() as f64)
     }
 
-    /// The airflow that readings no airflow in range can give say it is at
-    /// least, m/s. Each such reading is evidence of a lower bound for its
-    /// whisker; a whisker counts when it gave evidence in at least
-    /// [`RAIL_FRAMES`] frames of the output window (its largest bound), and
-    /// two whiskers must count (one alone may be a fault): then the second
-    /// largest bound. The evidence:
-    /// - a calibrated in-plane reading over twice the response's peak
+    /// The airflow that samples no airflow in range gives say it is at
+    /// least, m/s. Each such sample is evidence of a lower bound for its
+    /// whisker ([`Core::note_full_scale`]). A whisker counts once it gave
+    /// evidence in at least [`RAIL_FRAMES`] frames of the output window (one
+    /// frame may be a glitch), its bound then the median of its frames'
+    /// (the lower of the middle two; a single sample scatters with the
+    /// whisker's oscillation); two whiskers must count (one alone may be a fault),
+    /// and the second largest of their bounds is the airflow's. The range
+    /// guard takes it only when past the limit ([`Core::rail_past`]).
+    fn rail_airflow(&self) -> Option<f64> {
+        // Per whisker, each frame's largest bound (entries in time order).
+        let mut per: Vec<Vec<(u64, f64)>> = vec![vec![]; self.rail_cap];
+        for &(at, i, s) in &self.rail_seen {
+            let Some(p) = per.get_mut(i) else { continue };
+            match p.last_mut() {
+                Some(last) if last.0 == at => last.1 = last.1.max(s),
+                _ => p.push((at, s)),
+            }
+        }
+        let mut b: Vec<f64> = per
+            .iter_mut()
+            .filter(|p| p.len() >= RAIL_FRAMES)
+            .map(|p| {
+                p.sort_by(|a, b| b.1.total_cmp(&a.1));
+                p[p.len() / 2].1
+            })
+            .collect();
+        if b.len() < 2 {
+            return None;
+        }
+        b.sort_by(|a, b| b.total_cmp(a));
+        // An infinite bound is past any limit; the guard reads finite speeds.
+        Some(b[1].min(f64::MAX))
+    }
+
+    /// [`Core::rail_airflow`] when it is past the limit: a lower bound
+    /// under it says nothing of whether the airflow is in range.
+    fn rail_past(&self) -> Option<f64> {
+        self.rail_airflow().filter(|s| *s >= self.max_airflow)
+    }
+
+    /// Note the samples of `frame` that no airflow in range gives, for
+    /// [`Core::rail_airflow`], and forget what has left the output window
+    /// (every frame, so that frames which give no readings cannot grow
+    /// it). The evidence, each a lower bound of the whisker's airflow:
+    /// - a calibrated in-plane sample over twice the response's peak
     ///   ([`Core::big_reading`]): below the response's zero no speed gives
     ///   more than the peak, and past it the reading is reversed and grows
-    ///   again, so the airflow is at least
-    ///   [`ForwardModel::reversed_speed`] of it. Off without compression,
-    ///   where the response has no peak;
+    ///   again, so the airflow is at least [`ForwardModel::reversed_speed`]
+    ///   of it. Off without compression, where the response has no peak;
     /// - a sample with Bx or By at the sensor's full scale
-    ///   ([`Frame::full_scale`]; the readers leave it out): the same, with
+    ///   ([`Frame::full_scale`]; the readers leave it out): the same, from
     ///   the sample as read (the field is at least that), when that is
     ///   over twice the peak (a magnet close enough to reach full scale in
     ///   range says nothing);
@@ -573,61 +611,37 @@ impl Core {
     ///   [`ForwardModel::speed_of_z`] of it (on the rail z moves away from,
     ///   z < 0, nothing).
     ///
-    /// The bounds go to [`Core::range`], which compares them with the limit.
-    fn rail_airflow(&mut self, t: u64, readings: &[Reading]) -> Option<f64> {
-        for r in readings {
-            let m = r.b.norm();
-            if m > self.big_reading {
-                self.rail_seen
-                    .push_back((t, r.index, self.forward.reversed_speed(m)));
-            }
-        }
+    /// Single samples, not the moving average, so that one odd sample is
+    /// one frame of evidence.
+    fn note_full_scale(&mut self, t: u64, frame: &Frame) {
         let from = t.saturating_sub(self.window_us);
         self.rail_seen.retain(|(at, _, _)| *at >= from && *at <= t);
-        // Per whisker: frames with evidence, and the largest bound.
-        let mut per: Vec<(usize, Option<u64>, f64)> = vec![(0, None, f64::NEG_INFINITY); self.rail_cap];
-        for &(at, i, s) in &self.rail_seen {
-            let Some(p) = per.get_mut(i) else { continue };
-            if p.1 != Some(at) {
-                p.0 += 1;
-                p.1 = Some(at);
-            }
-            p.2 = p.2.max(s);
-        }
-        let mut b: Vec<f64> = per
-            .iter()
-            .filter(|p| p.0 >= RAIL_FRAMES && p.2.is_finite())
-            .map(|p| p.2)
-            .collect();
-        if b.len() < 2 {
-            return None;
-        }
-        b.sort_by(|a, b| b.total_cmp(a));
-        Some(b[1])
-    }
-
-    /// Note the whiskers of `frame` with axes at full scale for
-    /// [`Core::rail_airflow`].
-    fn note_full_scale(&mut self, t: u64, frame: &Frame) {
         let z_on = self.fit0.options().z_sigma != 0.0;
         let cal = self.front.calibration();
-        for (i, fs) in frame.full_scale.iter().enumerate() {
-            let (Some(fs), Some(w)) = (fs, cal.whiskers.get(i)) else {
-                continue;
-            };
-            let plane = (fs.axes[0] || fs.axes[1])
-                .then(|| w.apply(&fs.raw_mt).norm())
+        let plane = |raw: &[f64; 3], w: &crate::calibration::WhiskerCal| {
+            Some(w.apply(raw).norm())
                 .filter(|m| *m > self.big_reading)
-                .map(|m| self.forward.reversed_speed(m));
-            let z = w
-                .apply_z(&fs.raw_mt)
-                .filter(|z| fs.axes[2] && z_on && *z > 0.0)
+                .map(|m| self.forward.reversed_speed(m))
+        };
+        for (i, w) in cal.whiskers.iter().enumerate() {
+            let fs = frame.full_scale.get(i).copied().flatten();
+            let sample = frame.samples.get(i).copied().flatten();
+            // In plane: the sample as read when Bx or By was at full scale,
+            // else the sample (with Bz alone at full scale, too).
+            let p = match fs {
+                Some(fs) if fs.axes[0] || fs.axes[1] => plane(&fs.raw_mt, w),
+                _ => sample.and_then(|raw| plane(&raw, w)),
+            };
+            let z = fs
+                .filter(|fs| fs.axes[2] && z_on)
+                .and_then(|fs| w.apply_z(&fs.raw_mt))
+                .filter(|z| *z > 0.0)
                 .map(|z| self.forward.speed_of_z(z));
-            let bound = match (plane, z) {
+            let bound = match (p, z) {
                 (Some(a), Some(b)) => Some(a.max(b)),
                 (a, b) => a.or(b),
             };
-            if let Some(b) = bound.filter(|b| b.is_finite()) {
+            if let Some(b) = bound.filter(|b| !b.is_nan()) {
                 self.rail_seen.push_back((t, i, b));
             }
         }
@@ -1535,6 +1549,7 @@ mod tests {
                     core.stats().past_range
                 );
                 assert_eq!(sent, 0, "v {v} wind {w} seed {seed}");
+                assert!(core.stats().past_range > 0, "v {v} wind {w} seed {seed}");
                 assert_eq!(said, 1, "v {v} wind {w} seed {seed}");
                 if w >= 23.0 {
                     assert!(left_out > 100, "{left_out}");
@@ -1544,13 +1559,13 @@ mod tests {
     }
 
     /// What says the airflow is at least some speed whatever the estimate
-    /// (the guard then compares it with the limit): Bx or By at full scale
-    /// when the sample as read is over twice the response's peak, Bz on the
-    /// rail z grows toward, an in-plane reading over twice the peak; from
-    /// two whiskers, each in two frames of the output window, never one
-    /// alone nor one frame.
+    /// (the guard takes it past the limit): Bx or By at full scale when the
+    /// sample as read is over twice the response's peak, Bz on the rail z
+    /// grows toward, an in-plane sample over twice the peak; from two
+    /// whiskers, each in two frames of the output window, never one alone
+    /// nor one frame.
     #[test]
-    fn full_scale_and_impossible_readings_bound_the_airflow() {
+    fn full_scale_and_impossible_samples_bound_the_airflow() {
         let config = Config::default_config();
         let mut cal = Calibration::identity(&config.geometry, 5.5);
         for w in &mut cal.whiskers {
@@ -1563,8 +1578,9 @@ mod tests {
         let mut core = Core::new(&config, cal.clone());
         let limit = core.max_airflow;
         let fm = core.forward.clone();
-        let frame = |rails: &[(usize, [f64; 3], [bool; 3])]| {
+        let frame = |t: u64, rails: &[(usize, [f64; 3], [bool; 3])]| {
             let mut f = Frame::new(4);
+            f.time_us = t;
             for i in 0..4 {
                 f.set_sample(i, [0.5, 0.0, 29.0], [false; 3]);
             }
@@ -1573,15 +1589,14 @@ mod tests {
             }
             f
         };
-        let calm: Vec<Reading> = (0..4).map(|i| Reading::xy(i, Vector2::new(1.0, 0.0))).collect();
+        let feed = |core: &mut Core, t: u64, rails: &[(usize, [f64; 3], [bool; 3])]| {
+            core.note_full_scale(t, &frame(t, rails));
+            core.rail_airflow()
+        };
         let x = [true, false, false];
         let x_rail = [266.1, 0.0, 29.0];
         let s_rail = fm.reversed_speed(266.1);
         assert!(s_rail > limit, "{s_rail}");
-        let feed = |core: &mut Core, t: u64, rails: &[(usize, [f64; 3], [bool; 3])]| {
-            core.note_full_scale(t, &frame(rails));
-            core.rail_airflow(t, &calm)
-        };
         // One whisker with Bx at full scale, in two frames: a fault, not
         // the airflow.
         assert_eq!(feed(&mut core, 0, &[(1, x_rail, x)]), None);
@@ -1590,9 +1605,10 @@ mod tests {
         assert_eq!(feed(&mut core, 20_000, &[(3, x_rail, x)]), None);
         let s = feed(&mut core, 30_000, &[(3, x_rail, x)]).unwrap();
         assert!((s - s_rail).abs() < 1e-9, "{s} {s_rail}");
+        assert_eq!(core.rail_past(), Some(s));
         // Past the output window it is forgotten.
-        assert_eq!(core.rail_airflow(2_000_000, &calm), None);
-        // Bx at full scale with a reading under twice the peak (a magnet
+        assert_eq!(feed(&mut core, 2_000_000, &[]), None);
+        // Bx at full scale with a sample under twice the peak (a magnet
         // close enough to reach full scale in range): nothing.
         let near = [4.0, 0.0, 29.0];
         for t in [3_000_000, 3_010_000] {
@@ -1610,13 +1626,17 @@ mod tests {
         );
         let s = feed(&mut core, 5_010_000, &[(0, z_low, zb), (2, z_low, zb)]).unwrap();
         assert!((s - s_low).abs() < 1e-9, "{s} {s_low}");
+        // A bound is the median of its whisker's frames: one odd frame (Bx
+        // at full scale, far faster) does not raise it.
+        let s = feed(&mut core, 5_020_000, &[(0, x_rail, x), (2, z_low, zb)]).unwrap();
+        assert!((s - s_low).abs() < 1e-9, "{s} {s_low}");
         // Bz on its upper rail, which z moves away from (z < 0): nothing.
         let z_high = [0.5, 0.0, 266.1];
         for t in [8_000_000, 8_010_000] {
             assert_eq!(feed(&mut core, t, &[(0, z_high, zb), (2, z_high, zb)]), None);
         }
         // A Bz rail reached in range (a gain of -30 mT: the rail is z =
-        // 9.9) bounds the airflow under the limit, which keeps the wind.
+        // 9.9) bounds the airflow under the limit: the guard takes nothing.
         let mut slow = cal.clone();
         for w in &mut slow.whiskers {
             w.z = Some(crate::calibration::ZCal {
@@ -1628,6 +1648,7 @@ mod tests {
         feed(&mut c2, 0, &[(0, z_low, zb), (2, z_low, zb)]);
         let s = feed(&mut c2, 10_000, &[(0, z_low, zb), (2, z_low, zb)]).unwrap();
         assert!(s < limit, "{s}");
+        assert_eq!(c2.rail_past(), None);
         // With z off the Bz rail says nothing (Bx still does).
         let mut off = config.clone();
         off.file.fit.z_sigma = 0.0;
@@ -1636,27 +1657,60 @@ mod tests {
             assert_eq!(feed(&mut c3, t, &[(0, z_low, zb), (2, z_low, zb)]), None);
         }
         let y = [false, true, false];
-        feed(&mut c3, 20_000, &[(0, x_rail, x), (2, [0.0, -266.1, 29.0], y)]);
-        let s = feed(&mut c3, 30_000, &[(0, x_rail, x), (2, [0.0, -266.1, 29.0], y)]);
+        let y_rail = [0.0, -266.1, 29.0];
+        feed(&mut c3, 20_000, &[(0, x_rail, x), (2, y_rail, y)]);
+        let s = feed(&mut c3, 30_000, &[(0, x_rail, x), (2, y_rail, y)]);
         assert!(s.is_some_and(|s| (s - s_rail).abs() < 1e-9), "{s:?}");
-        // In-plane readings: over twice the peak response, from two
-        // whiskers in two frames, bound the airflow past the response's
-        // zero.
+        // In-plane samples over twice the peak response, from two whiskers
+        // in two frames, bound the airflow past the response's zero; with
+        // the limit raised past that bound the guard takes nothing.
         let peak = fm.curve(fm.peak_speed()).0;
-        let mut c4 = Core::new(&config, cal);
-        let big = |k: f64, n: usize| -> Vec<Reading> {
-            (0..4)
-                .map(|i| Reading::xy(i, Vector2::new(if i < n { k * peak } else { 1.0 }, 0.0)))
-                .collect()
-        };
-        assert_eq!(c4.rail_airflow(0, &big(1.9, 4)), None);
-        assert_eq!(c4.rail_airflow(10_000, &big(1.9, 4)), None);
-        assert_eq!(c4.rail_airflow(20_000, &big(2.1, 1)), None);
-        assert_eq!(c4.rail_airflow(30_000, &big(2.1, 1)), None);
-        assert_eq!(c4.rail_airflow(40_000, &big(2.1, 2)), None);
-        let s = c4.rail_airflow(50_000, &big(2.1, 2)).unwrap();
+        let at = |k: f64| [k * peak, 0.0, 29.0];
+        let none = [false; 3];
+        let mut c4 = Core::new(&config, cal.clone());
+        assert_eq!(feed(&mut c4, 0, &[(0, at(1.9), none), (1, at(1.9), none)]), None);
+        assert_eq!(
+            feed(&mut c4, 10_000, &[(0, at(1.9), none), (1, at(1.9), none)]),
+            None
+        );
+        assert_eq!(feed(&mut c4, 20_000, &[(0, at(2.1), none)]), None);
+        assert_eq!(
+            feed(&mut c4, 30_000, &[(0, at(2.1), none), (1, at(2.1), none)]),
+            None
+        );
+        let s = feed(&mut c4, 40_000, &[(0, at(2.1), none), (1, at(2.1), none)]).unwrap();
         let want = fm.reversed_speed(2.1 * peak);
         assert!((s - want).abs() < 1e-9 && s > limit, "{s} {want}");
+        assert_eq!(c4.rail_past(), Some(s));
+        let mut raised = config.clone();
+        raised.file.service.max_airflow_mps = 30.0;
+        let mut c5 = Core::new(&raised, cal);
+        feed(&mut c5, 0, &[(0, at(2.1), none), (1, at(2.1), none)]);
+        let s = feed(&mut c5, 10_000, &[(0, at(2.1), none), (1, at(2.1), none)]).unwrap();
+        assert!((s - want).abs() < 1e-9, "{s}");
+        assert_eq!(c5.rail_past(), None);
+    }
+
+    /// Frames that give no readings (every whisker left out at full scale)
+    /// still forget what has left the output window.
+    #[test]
+    fn full_scale_evidence_stays_within_the_output_window() {
+        let config = Config::default_config();
+        let mut core = Core::new(&config, Calibration::identity(&config.geometry, 5.5));
+        for k in 0..1000u64 {
+            let mut f = Frame::new(4);
+            f.time_us = k * 10_000;
+            for i in 0..4 {
+                f.set_sample(i, [266.1, 0.0, 0.0], [true, false, false]);
+            }
+            assert_eq!(core.on_frame(&f), None);
+        }
+        // 1 s of output window at 100 Hz, 4 whiskers.
+        assert!(
+            (1..=4 * 101).contains(&core.rail_seen.len()),
+            "{}",
+            core.rail_seen.len()
+        );
     }
 
     /// The z readings' airflow: the fastest whisker's when the second
