@@ -238,8 +238,6 @@ pub struct Core {
     /// airflow in range gives, and the airflow that says at least, m/s
     /// ([`Core::rail_airflow`]).
     rail_seen: VecDeque<(u64, usize, f64)>,
-    /// Whiskers in the geometry (the indices `rail_seen` may hold).
-    rail_cap: usize,
     /// Twice the in-plane response's peak, calibrated units: a larger
     /// reading comes only from past the response's zero (infinite without
     /// compression).
@@ -276,7 +274,6 @@ impl Core {
             range_seen: VecDeque::new(),
             bz_seen: VecDeque::new(),
             rail_seen: VecDeque::new(),
-            rail_cap: model.geometry.len(),
             big_reading,
             rule_stat: 0.0,
             track0: None,
@@ -431,11 +428,7 @@ impl Core {
             }
         };
         let bz = self.bz_airflow(t, &readings);
-        let rail = self.rail_past();
-        let bz = match (bz, rail) {
-            (Some(a), Some(b)) => Some(a.max(b)),
-            (a, b) => a.or(b),
-        };
+        let bz = faster(bz, self.rail_past());
         if let Some(e) = est {
             if self.refuse_past_range(t, &e, state.as_ref().map(|s| &s.v_ned), bz) {
                 self.stats.past_range += 1;
@@ -562,7 +555,7 @@ impl Core {
     /// guard takes it only when past the limit ([`Core::rail_past`]).
     fn rail_airflow(&self) -> Option<f64> {
         // Per whisker, each frame's largest bound (entries in time order).
-        let mut per: Vec<Vec<(u64, f64)>> = vec![vec![]; self.rail_cap];
+        let mut per: Vec<Vec<(u64, f64)>> = vec![vec![]; self.front.calibration().whiskers.len()];
         for &(at, i, s) in &self.rail_seen {
             let Some(p) = per.get_mut(i) else { continue };
             match p.last_mut() {
@@ -637,11 +630,7 @@ impl Core {
                 .and_then(|fs| w.apply_z(&fs.raw_mt))
                 .filter(|z| *z > 0.0)
                 .map(|z| self.forward.speed_of_z(z));
-            let bound = match (p, z) {
-                (Some(a), Some(b)) => Some(a.max(b)),
-                (a, b) => a.or(b),
-            };
-            if let Some(b) = bound.filter(|b| !b.is_nan()) {
+            if let Some(b) = faster(p, z).filter(|b| !b.is_nan()) {
                 self.rail_seen.push_back((t, i, b));
             }
         }
@@ -732,8 +721,9 @@ impl Core {
     /// without telemetry, the estimate's own. In every case also `bz`: the
     /// faster of the airflow the whiskers' z readings say
     /// ([`Core::bz_airflow`]), when calibrated, and the airflow that
-    /// readings no airflow in range gives say it is at least
-    /// ([`Core::rail_airflow`]); neither needs an estimate nor folds back.
+    /// samples no airflow in range gives say it is at least, when past the
+    /// limit ([`Core::rail_past`]); neither needs an estimate nor folds
+    /// back.
     /// Speeds that are not finite say nothing.
     fn range(&self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>, bz: Option<f64>) -> Range {
         let known = if self.past_range {
@@ -1042,6 +1032,14 @@ const MIN_PAST: usize = 3;
 /// airflow in range gives before it counts ([`Core::rail_airflow`]): a
 /// single frame may be a glitch.
 const RAIL_FRAMES: usize = 2;
+
+/// The faster of two speeds, either of which may be unknown.
+fn faster(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) => Some(a.max(b)),
+        (a, b) => a.or(b),
+    }
+}
 
 /// An estimate against `[service] max_airflow_mps`.
 #[derive(Clone, Copy, Debug)]
