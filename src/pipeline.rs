@@ -52,8 +52,8 @@ impl Frame {
     /// read in `full_scale` when an axis was at full scale.
     pub fn set_sample(&mut self, i: usize, raw_mt: [f64; 3], axes: [bool; 3]) {
         self.samples[i] = crate::sensor::unsaturated(raw_mt, axes);
-        if self.full_scale.len() <= i {
-            self.full_scale.resize(self.samples.len().max(i + 1), None);
+        if self.full_scale.len() < self.samples.len() {
+            self.full_scale.resize(self.samples.len(), None);
         }
         self.full_scale[i] = axes.contains(&true).then_some(FullScale { raw_mt, axes });
     }

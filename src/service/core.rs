@@ -427,10 +427,10 @@ impl Core {
                 self.method2(t, &readings)
             }
         };
-        let bz = self.bz_airflow(t, &readings);
-        let bz = faster(bz, self.rail_past());
+        // What the whiskers say of the airflow whatever the estimate.
+        let sensed = faster(self.bz_airflow(t, &readings), self.rail_past());
         if let Some(e) = est {
-            if self.refuse_past_range(t, &e, state.as_ref().map(|s| &s.v_ned), bz) {
+            if self.refuse_past_range(t, &e, state.as_ref().map(|s| &s.v_ned), sensed) {
                 self.stats.past_range += 1;
                 return None;
             }
@@ -554,6 +554,9 @@ impl Core {
     /// and the second largest of their bounds is the airflow's. The range
     /// guard takes it only when past the limit ([`Core::rail_past`]).
     fn rail_airflow(&self) -> Option<f64> {
+        if self.rail_seen.is_empty() {
+            return None;
+        }
         // Per whisker, each frame's largest bound (entries in time order).
         let mut per: Vec<Vec<(u64, f64)>> = vec![vec![]; self.front.calibration().whiskers.len()];
         for &(at, i, s) in &self.rail_seen {
@@ -647,9 +650,9 @@ impl Core {
         t: u64,
         e: &WindEstimate,
         v: Option<&Vector3<f64>>,
-        bz: Option<f64>,
+        sensed: Option<f64>,
     ) -> bool {
-        let verdict = self.range(t, e, v, bz);
+        let verdict = self.range(t, e, v, sensed);
         let from = t.saturating_sub(self.window_us);
         while self.range_seen.front().is_some_and(|(at, _)| *at < from) {
             self.range_seen.pop_front();
@@ -718,14 +721,14 @@ impl Core {
     /// noisy near the response's zero. While past the range, or without a
     /// wind known, the faster of the estimate's own airflow and the ground
     /// speed (a wind known from before says nothing of the wind now);
-    /// without telemetry, the estimate's own. In every case also `bz`: the
-    /// faster of the airflow the whiskers' z readings say
+    /// without telemetry, the estimate's own. In every case also `sensed`:
+    /// the faster of the airflow the whiskers' z readings say
     /// ([`Core::bz_airflow`]), when calibrated, and the airflow that
     /// samples no airflow in range gives say it is at least, when past the
     /// limit ([`Core::rail_past`]); neither needs an estimate nor folds
     /// back.
     /// Speeds that are not finite say nothing.
-    fn range(&self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>, bz: Option<f64>) -> Range {
+    fn range(&self, t: u64, e: &WindEstimate, v: Option<&Vector3<f64>>, sensed: Option<f64>) -> Range {
         let known = if self.past_range {
             None
         } else {
@@ -739,7 +742,7 @@ impl Core {
             (None, _) => [e.airflow_mps, None],
         }
         .into_iter()
-        .chain([bz])
+        .chain([sensed])
         .flatten()
         .filter(|s| s.is_finite())
         .collect();
@@ -1687,6 +1690,40 @@ mod tests {
         let s = feed(&mut c5, 10_000, &[(0, at(2.1), none), (1, at(2.1), none)]).unwrap();
         assert!((s - want).abs() < 1e-9, "{s}");
         assert_eq!(c5.rail_past(), None);
+    }
+
+    /// Single in-plane samples over twice the response's peak, the range
+    /// guard's evidence, in the simulator: none at 11 m/s, rare at 13 m/s
+    /// (within the range), the rule past it. One flow at five headings,
+    /// 2,000 frames each, a count of whisker samples; prints the counts.
+    #[test]
+    fn samples_over_twice_the_peak_come_from_past_the_range() {
+        let config = Config::default_config();
+        let mut counts = vec![];
+        for speed in [11.0, 13.0, 14.0, 16.0] {
+            let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 7);
+            let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+            let big = Core::new(&config, cal.clone()).big_reading;
+            let (mut over, mut all) = (0usize, 0usize);
+            for phi in [0.0, 30.0, 45.0, 90.0, 180.0] {
+                let flows = [Flow::deg(phi, speed)];
+                sim.settle(&flows);
+                for _ in 0..2000 {
+                    let f = sim.step(&flows);
+                    for (w, raw) in cal.whiskers.iter().zip(&f.samples) {
+                        if let Some(raw) = raw {
+                            all += 1;
+                            over += usize::from(w.apply(raw).norm() > big);
+                        }
+                    }
+                }
+            }
+            eprintln!("{speed} m/s: {over} of {all} single samples over twice the peak ({big:.2})");
+            counts.push(over as f64 / all as f64);
+        }
+        assert_eq!(counts[0], 0.0, "{counts:?}");
+        assert!(counts[1] < 1e-3, "{counts:?}");
+        assert!(counts[3] > 0.1, "{counts:?}");
     }
 
     /// Frames that give no readings (every whisker left out at full scale)
