@@ -580,11 +580,12 @@ pub fn run_service(a: RunArgs) -> Result<(), CliError> {
         };
         let running = crate::service::spawn(&config, clock, shutdown.clone(), tap.clone())?;
         tracing::info!(
-            "flowshadow run: link {}, method {}, source {:?}, WIND_COV at {} Hz",
+            "flowshadow run: link {}, method {}, source {:?}, wind at {} Hz ([output] wind_messages = {})",
             config.file.link.connect,
             config.file.service.method.name(),
             config.file.source.kind,
-            config.file.service.wind_cov_hz
+            config.file.service.wind_cov_hz,
+            config.file.output.wind_messages.name()
         );
         shutdown.cancelled().await;
         if tokio::time::timeout(std::time::Duration::from_secs(1), running.join())

@@ -265,7 +265,7 @@ pub struct ServiceConfig {
     pub method: ServiceMethod,
     /// WIND_COV rate, Hz.
     pub wind_cov_hz: f64,
-    /// Also send NAMED_VALUE_FLOAT FS_PHI1, FS_PHI2, FS_METHOD.
+    /// Also send NAMED_VALUE_FLOAT FS_PHI1, FS_PHI2, FS_METHOD, FS_WDIR, FS_WSPD.
     pub named_values: bool,
     /// Send MAV_CMD_EXTERNAL_WIND_ESTIMATE (opt-in).
     pub external_wind: bool,
@@ -307,6 +307,55 @@ impl Default for ServiceConfig {
             calibration: None,
         }
     }
+}
+
+/// Which wind messages the service sends (`[output] wind_messages`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum WindMessages {
+    /// By the autopilot's kind: `both` on ArduPilot (WIND_COV, the standard
+    /// message, and WIND, the one Mission Planner, MAVProxy and most
+    /// ArduPilot tools read), `wind_cov` on PX4 and others.
+    #[default]
+    Auto,
+    /// WIND_COV (#231): the wind toward north and east.
+    WindCov,
+    /// ArduPilot's WIND (#168): `direction` the wind comes FROM, deg;
+    /// `speed_z` NaN.
+    Wind,
+    /// Both, at the same rate.
+    Both,
+}
+
+impl WindMessages {
+    /// The config name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            WindMessages::Auto => "auto",
+            WindMessages::WindCov => "wind_cov",
+            WindMessages::Wind => "wind",
+            WindMessages::Both => "both",
+        }
+    }
+
+    /// (WIND_COV, WIND) to send to an autopilot of `kind` (None: not heard yet).
+    pub fn resolve(&self, kind: Option<crate::link::codec::AutopilotKind>) -> (bool, bool) {
+        use crate::link::codec::AutopilotKind;
+        match self {
+            WindMessages::WindCov => (true, false),
+            WindMessages::Wind => (false, true),
+            WindMessages::Both => (true, true),
+            WindMessages::Auto => (true, kind == Some(AutopilotKind::ArduPilot)),
+        }
+    }
+}
+
+/// `[output]`: what goes out to the autopilot and the ground station.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    /// auto | wind_cov | wind | both.
+    pub wind_messages: WindMessages,
 }
 
 /// Kinds of array source.
@@ -410,6 +459,9 @@ pub struct ConfigFile {
     /// `[service]`.
     #[serde(default)]
     pub service: ServiceConfig,
+    /// `[output]`.
+    #[serde(default)]
+    pub output: OutputConfig,
     /// `[source]`.
     #[serde(default)]
     pub source: SourceConfig,
@@ -570,6 +622,21 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wind_messages_by_autopilot() {
+        use crate::link::codec::AutopilotKind as K;
+        let auto = WindMessages::Auto;
+        assert_eq!(auto.resolve(Some(K::ArduPilot)), (true, true));
+        assert_eq!(auto.resolve(Some(K::Px4)), (true, false));
+        assert_eq!(auto.resolve(None), (true, false));
+        assert_eq!(WindMessages::Wind.resolve(Some(K::Px4)), (false, true));
+        assert_eq!(WindMessages::WindCov.resolve(Some(K::ArduPilot)), (true, false));
+        let c = Config::parse("[output]\nwind_messages = \"both\"\n", "x.toml").unwrap();
+        assert_eq!(c.file.output.wind_messages, WindMessages::Both);
+        let e = Config::parse("[output]\nwind_messages = \"sometimes\"\n", "x.toml").unwrap_err();
+        assert!(e.to_string().contains("wind_messages"), "{e}");
+    }
 
     #[test]
     fn empty_file_is_the_default() {

@@ -20,8 +20,11 @@ fn run() -> anyhow::Result<()> {
         flowshadow::cli::Command::Demo(_) | flowshadow::cli::Command::Bench(_) => "warn",
         _ => "info",
     };
+    // Colour only on a terminal: plain text in files and journald.
+    let colour = std::io::IsTerminal::is_terminal(&std::io::stderr());
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
+        .with_ansi(colour)
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default)),

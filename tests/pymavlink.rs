@@ -1,5 +1,8 @@
 //! Cross-implementation check: pymavlink decodes what `flowshadow run` sends.
-//! Needs `python3` with `pymavlink` (`pip install pymavlink`; `.ci/run` does it).
+//! Uses the system python3 when it has pymavlink, else a venv the tests
+//! make under `target/` (`tests/common`).
+
+mod common;
 
 use std::path::Path;
 use std::process::Command;
@@ -7,12 +10,7 @@ use std::process::Command;
 #[test]
 fn pymavlink_decodes_heartbeat_wind_cov_and_named_values() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let have = Command::new("python3").args(["-c", "import pymavlink"]).output();
-    match have {
-        Ok(o) if o.status.success() => {}
-        _ => panic!("this test needs python3 with pymavlink: pip install pymavlink"),
-    }
-    let o = Command::new("python3")
+    let o = Command::new(common::python())
         .arg(root.join("tests/python/check_service.py"))
         .arg(env!("CARGO_BIN_EXE_flowshadow"))
         .arg(root.join("config/sim.toml"))

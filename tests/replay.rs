@@ -1,5 +1,7 @@
 //! `flowshadow replay` on the recorded SITL flights, the stand-in autopilot,
-//! `run --record-tlog`, and `sitl/check`.
+//! `run --record-tlog`, and the `sitl/` scripts without a SITL.
+
+mod common;
 
 use flowshadow::tlog::TlogReader;
 use std::io::{BufRead, BufReader};
@@ -111,9 +113,9 @@ fn ardupilot_fixture_within_10_deg_and_1_mps_of_sim_wind() {
             .unwrap()
             .contains("</svg>"));
     }
-    // pymavlink reads the copy back (skipped, with a clear reason, without it).
+    // pymavlink reads the copy back.
     let py = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/read_tlog.py");
-    let o = Command::new("python3")
+    let o = Command::new(common::python())
         .arg(py)
         .arg(&out)
         .arg(ours.to_string())
@@ -294,22 +296,31 @@ fn unsafe_sigterm(pid: u32) {
 }
 
 #[test]
-fn sitl_check_skips_clearly_without_a_sitl() {
+fn sitl_scripts_say_how_to_point_at_a_build() {
+    // Without a SITL the scripts' `find` exits 3 and names the variables;
+    // the SITL tests then pass as skipped (tests/sitl.rs).
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let o = Command::new("bash")
-        .arg(root.join("sitl/check"))
-        .env_remove("PX4_DIR")
-        .env_remove("ARDUPILOT_DIR")
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    // On a machine with a SITL running this runs the real check instead.
-    if out.contains("SITL found") {
-        return;
+    for (script, args) in [("ardupilot.sh", vec!["find", "copter"]), ("px4.sh", vec!["find"])] {
+        let o = Command::new("bash")
+            .arg(root.join("sitl").join(script))
+            .args(&args)
+            .env_remove("FLOWSHADOW_SITL_DIR")
+            .env_remove("PX4_DIR")
+            .env_remove("ARDUPILOT_DIR")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(3), "{script}: {err}");
+        assert!(err.contains("FLOWSHADOW_SITL_DIR"), "{script}: {err}");
+        // A folder without the binaries is named.
+        let o = Command::new("bash")
+            .arg(root.join("sitl").join(script))
+            .args(&args)
+            .env("FLOWSHADOW_SITL_DIR", "/nonexistent-sitl")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(3), "{script}: {err}");
+        assert!(err.contains("missing /nonexistent-sitl/"), "{script}: {err}");
     }
-    assert!(o.status.success(), "{out}");
-    assert!(
-        out.contains("no PX4 or ArduPilot SITL found") && out.contains("skipping"),
-        "{out}"
-    );
 }

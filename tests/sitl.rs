@@ -10,12 +10,14 @@
 //! `FLOWSHADOW_SITL_REQUIRED=1` (CI). Run alone with
 //! `cargo test --release --test sitl -- --nocapture`.
 
+mod common;
 mod sitl_support;
 
 use sitl_support::ardupilot::{self, Leg};
 use sitl_support::gcs::Gcs;
+use sitl_support::px4;
 use sitl_support::score::{self, Score};
-use sitl_support::{flowshadow, repo, scratch, Proc, SitlDir};
+use sitl_support::{flowshadow, have, repo, scratch, Proc};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -36,7 +38,10 @@ impl Scratch {
 
 impl Drop for Scratch {
     fn drop(&mut self) {
-        if std::thread::panicking() {
+        // Kept when the test fails, or always with FLOWSHADOW_SITL_KEEP=1
+        // (the sitl/ walkthroughs).
+        let keep = std::env::var("FLOWSHADOW_SITL_KEEP").as_deref() == Ok("1");
+        if std::thread::panicking() || keep {
             if let Some(d) = self.0.take() {
                 eprintln!("sitl: logs kept in {}", d.keep().display());
             }
@@ -59,6 +64,108 @@ fn start_flowshadow(dir: &Scratch, config: &str, connect: &str, wind: [f64; 2], 
     Proc::spawn("flowshadow", cmd, &dir.join("flowshadow.log")).expect("start flowshadow")
 }
 
+/// From our own tlog (everything the service received and sent, on one
+/// clock): seconds from the first ATTITUDE it received to the first WIND_COV
+/// it sent that claims a wind.
+fn first_valid_in_tlog(dir: &Scratch) -> f64 {
+    use mavlink::dialects::ardupilotmega::MavMessage as M;
+    let mut r = flowshadow::tlog::TlogReader::open(&dir.join("flowshadow.tlog")).expect("our tlog");
+    let (mut tel, mut valid) = (None, None);
+    while let Ok(Some(rec)) = r.next_record() {
+        match &rec.message {
+            Some(M::ATTITUDE(_)) if tel.is_none() && rec.header.component_id != 191 => {
+                tel = Some(rec.time_us)
+            }
+            Some(M::WIND_COV(w)) if rec.header.component_id == 191 && w.wind_x.is_finite() => {
+                valid = Some(rec.time_us);
+                break;
+            }
+            _ => {}
+        }
+    }
+    match (tel, valid) {
+        (Some(a), Some(b)) => (b as f64 - a as f64) / 1e6,
+        _ => f64::NAN,
+    }
+}
+
+/// `config` with `external_wind = true`, in the scratch folder.
+fn with_external_wind(dir: &Scratch, config: &str) -> String {
+    let text = std::fs::read_to_string(repo(config)).unwrap();
+    assert!(
+        text.contains("external_wind = false"),
+        "{config} changed: update this test"
+    );
+    let out = dir.join("external-wind.toml");
+    std::fs::write(
+        &out,
+        text.replace("external_wind = false", "external_wind = true"),
+    )
+    .unwrap();
+    out.to_str().unwrap().to_string()
+}
+
+/// pymavlink reads the ground-station link's tlog: our WIND says FROM
+/// `from_deg` (median within 5 deg) and agrees with our WIND_COV.
+fn pymavlink_checks_wind(dir: &Scratch, g: &Gcs, from: f64, to: f64, from_deg: f64) {
+    let o = std::process::Command::new(common::python())
+        .arg(repo("tests/python/check_sitl_wind.py"))
+        .arg(dir.join("gcs.tlog"))
+        .arg(g.target.0.to_string())
+        .arg(from_deg.to_string())
+        .arg((g.t0_unix + from).to_string())
+        .arg((g.t0_unix + to).to_string())
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    eprintln!("pymavlink on the ground-station link: {}", out.trim());
+    assert!(
+        o.status.success() && out.starts_with("OK"),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// `flowshadow replay` of our own recording of the flight: its estimates
+/// over the same span, scored the same way.
+fn replay_own_tlog(dir: &Scratch, g: &Gcs, config: &str, from: f64, to: f64, truth: [f64; 2]) -> Score {
+    let est = dir.join("replay-estimates.csv");
+    let o = flowshadow()
+        .args(["replay", "--tlog"])
+        .arg(dir.join("flowshadow.tlog"))
+        .arg(format!("--wind-ned={},{}", truth[0], truth[1]))
+        .arg("--config")
+        .arg(repo(config))
+        .arg("--estimates")
+        .arg(&est)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "replay failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let text = std::fs::read_to_string(&est).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| {
+        head.iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no {name} in {head:?}"))
+    };
+    let (ct, cn, ce) = (col("time_us"), col("wind_n_mps"), col("wind_e_mps"));
+    let (a, b) = ((g.t0_unix + from) * 1e6, (g.t0_unix + to) * 1e6);
+    let winds: Vec<score::Wind> = lines
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let t: f64 = f[ct].parse().ok()?;
+            let (n, e): (f64, f64) = (f[cn].parse().ok()?, f[ce].parse().ok()?);
+            (t >= a && t <= b && n.is_finite() && e.is_finite()).then_some(score::Wind { t: t / 1e6, n, e })
+        })
+        .collect();
+    score::score(&winds, truth)
+}
+
 fn wind_cov_hz(config: &str) -> f64 {
     flowshadow::config::Config::load(&repo(config))
         .unwrap()
@@ -73,7 +180,10 @@ struct Measured {
     theirs: Score,
     rate_hz: f64,
     first_valid_after_telemetry: f64,
+    first_valid_in_tlog: f64,
     non_finite: Vec<String>,
+    /// The autopilot's own WIND_COV (PX4's EKF2).
+    ekf2: Vec<score::Wind>,
 }
 
 /// Score our WIND_COV (sys, 191) and ArduPilot's WIND over `[from, to]`;
@@ -85,24 +195,11 @@ fn measure(dir: &Scratch, g: &Gcs, from: f64, to: f64, truth: [f64; 2]) -> Measu
     score::write_csv(&dir.join("winds.csv"), &log, sys, truth);
     let in_window = covs.iter().filter(|(t, _)| *t >= from && *t <= to).count();
     let ours = score::claimed(&covs, from, to);
-    // The first telemetry our service could use: the autopilot's first
-    // ATTITUDE after our first HEARTBEAT reached the ground station.
-    let ours_up = log
-        .iter()
-        .find(|r| {
-            r.sys == sys
-                && r.comp == 191
-                && matches!(r.msg, mavlink::dialects::ardupilotmega::MavMessage::HEARTBEAT(_))
-        })
-        .map(|r| r.t)
-        .unwrap_or(f64::NAN);
+    // At the ground station: from our first message there (the service is
+    // on the link, the autopilot's telemetry flowing to it).
     let first_tel = log
         .iter()
-        .find(|r| {
-            r.t >= ours_up
-                && r.sys == sys
-                && matches!(r.msg, mavlink::dialects::ardupilotmega::MavMessage::ATTITUDE(_))
-        })
+        .find(|r| r.sys == sys && r.comp == 191)
         .map(|r| r.t)
         .unwrap_or(f64::NAN);
     let first_valid = score::claimed(&covs, 0.0, f64::INFINITY)
@@ -111,19 +208,24 @@ fn measure(dir: &Scratch, g: &Gcs, from: f64, to: f64, truth: [f64; 2]) -> Measu
         .unwrap_or(f64::NAN);
     Measured {
         ours: score::score(&ours, truth),
-        theirs: score::score(&score::ardupilot_winds(&log, sys, from, to), truth),
+        theirs: score::score(&score::ardupilot_winds(&log, sys, g.target.1, from, to), truth),
+        ekf2: score::claimed(&score::wind_covs(&log, sys, g.target.1), from, to),
         rate_hz: in_window as f64 / (to - from),
         first_valid_after_telemetry: first_valid - first_tel,
+        first_valid_in_tlog: first_valid_in_tlog(dir),
         non_finite: score::non_finite_claims(&covs),
     }
 }
 
 fn assert_closed_loop(name: &str, m: &Measured, rate: f64, fs: &Proc) {
     eprintln!("{name}: ours (WIND_COV, comp 191): {}", m.ours);
-    eprintln!("{name}: the autopilot's own WIND:    {}", m.theirs);
+    if m.theirs.n > 0 {
+        eprintln!("{name}: the autopilot's own WIND:    {}", m.theirs);
+    }
     eprintln!(
-        "{name}: WIND_COV rate {:.2} Hz (configured {rate}); first valid {:.2} s after the first telemetry",
-        m.rate_hz, m.first_valid_after_telemetry
+        "{name}: WIND_COV rate {:.2} Hz (configured {rate}); first valid WIND_COV {:.2} s after our first \
+         message at the ground station, {:.2} s after the first ATTITUDE in our own tlog",
+        m.rate_hz, m.first_valid_after_telemetry, m.first_valid_in_tlog
     );
     let ctx = || format!("flowshadow's last lines:\n{}", fs.tail(25));
     assert!(
@@ -157,12 +259,19 @@ fn assert_closed_loop(name: &str, m: &Measured, rate: f64, fs: &Proc) {
         m.ours.speed_median,
         ctx()
     );
-    assert!(
-        m.first_valid_after_telemetry <= 2.0,
-        "first valid WIND_COV {:.2} s after the first telemetry\n{}",
-        m.first_valid_after_telemetry,
-        ctx()
-    );
+    for (what, t) in [
+        (
+            "at the ground station (after our first message)",
+            m.first_valid_after_telemetry,
+        ),
+        ("in our tlog (after the first ATTITUDE)", m.first_valid_in_tlog),
+    ] {
+        assert!(
+            t <= 2.0,
+            "first valid WIND_COV {t:.2} s after the first telemetry {what}\n{}",
+            ctx()
+        );
+    }
 }
 
 /// Four legs at different tracks and speeds (3-10 m/s), one with the nose
@@ -196,22 +305,31 @@ const COPTER_LEGS: [Leg; 4] = [
 
 #[test]
 fn arducopter_closed_loop() {
-    let dirs = SitlDir::from_env();
-    let Some(p) = dirs.need("ArduCopter", &[&dirs.arducopter, &dirs.copter_parm]) else {
+    if !have("ArduCopter", "ardupilot.sh", &["copter"]) {
         return;
-    };
+    }
     let t_start = Instant::now();
     let dir = Scratch::new("arducopter");
     let config = "config/ardupilot-sitl.toml";
     let (from_deg, speed) = (250.0, 5.0);
     let truth = score::toward_ned(from_deg, speed);
-    let sitl = ardupilot::start(&p[0], "+", &p[1], dir.path()).unwrap_or_else(|e| panic!("{e}"));
+    let sitl = ardupilot::start("copter", dir.path()).unwrap_or_else(|e| panic!("{e}"));
     let g = &sitl.gcs;
     ardupilot::request_streams(g);
-    ardupilot::set_wind(g, from_deg as f32, speed as f32, 0.0, true).unwrap_or_else(|e| panic!("{e}"));
+    // FLOWSHADOW_SITL_TURB=N: SITL's turbulence (SIM_WIND_TURB, m/s); the
+    // simulated array is still told the mean wind only.
+    let turb: f32 = std::env::var("FLOWSHADOW_SITL_TURB")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
+    if turb > 0.0 {
+        eprintln!("arducopter: SIM_WIND_TURB = {turb} m/s; the simulated array is told the mean wind only");
+    }
+    ardupilot::set_wind(g, from_deg as f32, speed as f32, turb, true).unwrap_or_else(|e| panic!("{e}"));
     g.set_param("LAND_SPEED", 150.0).unwrap_or_else(|e| panic!("{e}"));
     let connect = format!("tcpout:127.0.0.1:{}", sitl.serial1());
-    let fs = start_flowshadow(&dir, config, &connect, truth, &[]);
+    // config/ardupilot-sitl.toml, with MAV_CMD_EXTERNAL_WIND_ESTIMATE on.
+    let fs = start_flowshadow(&dir, &with_external_wind(&dir, config), &connect, truth, &[]);
     let flight = ardupilot::fly_copter(g, 20.0, &COPTER_LEGS)
         .unwrap_or_else(|e| panic!("{e}\nflowshadow:\n{}", fs.tail(20)));
     let m = measure(&dir, g, flight.airborne, flight.legs_done, truth);
@@ -224,19 +342,35 @@ fn arducopter_closed_loop() {
         t_start.elapsed().as_secs_f64()
     );
     assert_closed_loop("arducopter", &m, wind_cov_hz(config), &fs);
+    let wall = t_start.elapsed();
+    // ArduPilot's answer to the external wind estimate.
+    let log = std::fs::read_to_string(&fs.log).unwrap();
+    let acks: Vec<&str> = log.lines().filter(|l| l.contains("COMMAND_ACK")).collect();
+    eprintln!("arducopter: MAV_CMD_EXTERNAL_WIND_ESTIMATE answered: {acks:?}");
     assert!(
-        t_start.elapsed() < Duration::from_secs(180),
-        "took {:?}",
-        t_start.elapsed()
+        !acks.is_empty(),
+        "no COMMAND_ACK for MAV_CMD_EXTERNAL_WIND_ESTIMATE\n{}",
+        fs.tail(25)
     );
+    // WIND (FROM) as a ground station decodes it, with pymavlink.
+    pymavlink_checks_wind(&dir, g, flight.airborne, flight.legs_done, from_deg);
+    // The same flight offline from our own recording.
+    let off = replay_own_tlog(&dir, g, config, flight.airborne, flight.legs_done, truth);
+    eprintln!("arducopter: replayed from our tlog:   {off}");
+    assert!(
+        (off.dir_median - m.ours.dir_median).abs() <= 1.0,
+        "replay median {:.1} deg, live {:.1} deg",
+        off.dir_median,
+        m.ours.dir_median
+    );
+    assert!(wall < Duration::from_secs(180), "took {wall:?}");
 }
 
 #[test]
 fn arduplane_closed_loop() {
-    let dirs = SitlDir::from_env();
-    let Some(p) = dirs.need("ArduPlane", &[&dirs.arduplane, &dirs.plane_parm]) else {
+    if !have("ArduPlane", "ardupilot.sh", &["plane"]) {
         return;
-    };
+    }
     let t_start = Instant::now();
     let dir = Scratch::new("arduplane");
     let config = "config/ardupilot-sitl.toml";
@@ -245,7 +379,7 @@ fn arduplane_closed_loop() {
     // error), so the wind's heading error goes as 0.5 m/s over the wind.
     let (from_deg, speed) = (200.0, 6.0);
     let truth = score::toward_ned(from_deg, speed);
-    let sitl = ardupilot::start(&p[0], "plane", &p[1], dir.path()).unwrap_or_else(|e| panic!("{e}"));
+    let sitl = ardupilot::start("plane", dir.path()).unwrap_or_else(|e| panic!("{e}"));
     let g = &sitl.gcs;
     ardupilot::request_streams(g);
     ardupilot::set_wind(g, from_deg as f32, speed as f32, 0.0, false).unwrap_or_else(|e| panic!("{e}"));
@@ -271,6 +405,60 @@ fn arduplane_closed_loop() {
         t_start.elapsed().as_secs_f64()
     );
     assert_closed_loop("arduplane", &m, wind_cov_hz(config), &fs);
+    assert!(
+        t_start.elapsed() < Duration::from_secs(180),
+        "took {:?}",
+        t_start.elapsed()
+    );
+}
+
+#[test]
+fn px4_sih_closed_loop() {
+    if !have("PX4", "px4.sh", &[]) {
+        return;
+    }
+    let t_start = Instant::now();
+    let dir = Scratch::new("px4");
+    // SIH has no wind: the simulated array alone is told one.
+    let (from_deg, speed) = (120.0, 5.0);
+    let truth = score::toward_ned(from_deg, speed);
+    let sitl = px4::start(dir.path()).unwrap_or_else(|e| panic!("{e}"));
+    let g = &sitl.gcs;
+    ardupilot::request_streams(g);
+    // config/px4-sitl.toml, with EKF2's wind seeded from ours while landed.
+    let config = "config/px4-sitl.toml";
+    let connect = format!("udpin:127.0.0.1:{}", sitl.onboard());
+    let fs = start_flowshadow(&dir, &with_external_wind(&dir, config), &connect, truth, &[]);
+    // Landed, a few seconds for MAV_CMD_EXTERNAL_WIND_ESTIMATE and its ACKs.
+    std::thread::sleep(Duration::from_secs(6));
+    let flight =
+        px4::fly(g, 15.0, 45.0, 120.0, 5.0).unwrap_or_else(|e| panic!("{e}\nflowshadow:\n{}", fs.tail(20)));
+    let m = measure(&dir, g, flight.airborne, flight.legs_done, truth);
+    let ekf2 = score::score(&m.ekf2, [0.0, 0.0]);
+    eprintln!(
+        "px4: armed {:.0} s, airborne {:.0} s, leg done {:.0} s, landed {:.0} s; wall {:.0} s; \
+         EKF2's own WIND_COV (component {}) on the same link: {} winds, speed median {:.2} m/s \
+         (SIH's own air is calm)",
+        flight.armed,
+        flight.airborne,
+        flight.legs_done,
+        flight.landed,
+        t_start.elapsed().as_secs_f64(),
+        g.target.1,
+        ekf2.n,
+        ekf2.speed_median
+    );
+    assert_closed_loop("px4", &m, wind_cov_hz(config), &fs);
+    // Both answers to the external wind: EKF2's ACCEPTED, Commander's UNSUPPORTED.
+    let log = std::fs::read_to_string(&fs.log).unwrap();
+    for want in ["COMMAND_ACK ACCEPTED", "COMMAND_ACK UNSUPPORTED"] {
+        assert!(
+            log.contains(want),
+            "no '{want}' for MAV_CMD_EXTERNAL_WIND_ESTIMATE\n{}",
+            fs.tail(25)
+        );
+    }
+    assert!(!log.contains("not accepted"), "{}", fs.tail(25));
     assert!(
         t_start.elapsed() < Duration::from_secs(180),
         "took {:?}",

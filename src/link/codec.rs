@@ -97,6 +97,17 @@ pub fn wind_cov(w: &WindOut) -> Msg {
     })
 }
 
+/// ArduPilot's WIND from an estimate: `direction` where the wind comes
+/// FROM (deg, 0-360), `speed` m/s, `speed_z` NaN (not measured).
+pub fn ardupilot_wind(w: &WindOut) -> Msg {
+    let ne = nalgebra::Vector2::new(w.north, w.east);
+    Msg::WIND(dialect::WIND_DATA {
+        direction: crate::frames::from_deg(&ne) as f32,
+        speed: ne.norm() as f32,
+        speed_z: f32::NAN,
+    })
+}
+
 fn chars<const N: usize>(s: &str) -> mavlink::types::CharArray<N> {
     let mut b = [0u8; N];
     for (d, c) in b.iter_mut().zip(s.bytes()) {
@@ -172,6 +183,23 @@ impl MessageData for RawCommandLong {
         _payload: &[u8],
     ) -> Result<Self, mavlink::error::ParserError> {
         Err(mavlink::error::ParserError::UnknownMessage { id: Self::ID })
+    }
+}
+
+/// A MAV_RESULT's name (its number when unknown).
+pub fn result_name(result: u8) -> String {
+    match result {
+        0 => "ACCEPTED".into(),
+        1 => "TEMPORARILY_REJECTED".into(),
+        2 => "DENIED".into(),
+        3 => "UNSUPPORTED".into(),
+        4 => "FAILED".into(),
+        5 => "IN_PROGRESS".into(),
+        6 => "CANCELLED".into(),
+        7 => "COMMAND_LONG_ONLY".into(),
+        8 => "COMMAND_INT_ONLY".into(),
+        9 => "COMMAND_UNSUPPORTED_MAV_FRAME".into(),
+        n => format!("MAV_RESULT {n}"),
     }
 }
 
@@ -378,6 +406,35 @@ mod tests {
     fn roundtrip(msg: &Msg) -> Msg {
         let raw = encode(hdr(), msg);
         <Msg as mavlink::Message>::parse(raw.version(), raw.message_id(), raw.payload()).unwrap()
+    }
+
+    #[test]
+    fn ardupilot_wind_says_where_the_wind_comes_from() {
+        // Toward the east at 5 m/s comes from the west (270); toward the
+        // south-west from the north-east (45).
+        for ((n, e), from) in [((0.0, 5.0), 270.0), ((-3.0, -3.0), 45.0), ((4.0, 0.0), 180.0)] {
+            let w = WindOut {
+                time_usec: 1,
+                north: n,
+                east: e,
+                var_horiz: 0.1,
+                horiz_accuracy: 0.2,
+                alt_amsl_m: Some(600.0),
+            };
+            let Msg::WIND(d) = roundtrip(&ardupilot_wind(&w)) else {
+                panic!()
+            };
+            assert!((d.direction - from).abs() < 1e-3, "{n},{e}: {}", d.direction);
+            assert!((d.speed as f64 - (n * n + e * e).sqrt()).abs() < 1e-5);
+            assert!(d.speed_z.is_nan());
+        }
+    }
+
+    #[test]
+    fn result_names() {
+        assert_eq!(result_name(0), "ACCEPTED");
+        assert_eq!(result_name(3), "UNSUPPORTED");
+        assert_eq!(result_name(200), "MAV_RESULT 200");
     }
 
     #[test]

@@ -60,6 +60,7 @@ pub struct Engine {
     wind_period_us: u64,
     last_wind_us: Option<u64>,
     named_values: bool,
+    wind_messages: crate::config::WindMessages,
     external_wind: bool,
     external_period_us: u64,
     last_external_us: Option<u64>,
@@ -106,6 +107,7 @@ impl Engine {
             wind_period_us: (1e6 / s.wind_cov_hz) as u64,
             last_wind_us: None,
             named_values: s.named_values,
+            wind_messages: config.file.output.wind_messages,
             external_wind: s.external_wind,
             external_period_us: (1e6 / s.external_wind_hz) as u64,
             last_external_us: None,
@@ -161,9 +163,15 @@ impl Engine {
                 component,
                 kind,
             } if self.autopilot.map(|a| (a.0, a.1)) != Some((*system, *component)) => {
+                let names = match self.wind_messages.resolve(Some(*kind)) {
+                    (true, true) => "WIND_COV and WIND",
+                    (true, false) => "WIND_COV",
+                    (false, _) => "WIND",
+                };
                 tracing::info!(
-                    "autopilot: {} at system {system}, component {component}",
-                    kind.name()
+                    "autopilot: {} at system {system}, component {component}; sending {names} ([output] wind_messages = {})",
+                    kind.name(),
+                    self.wind_messages.name()
                 );
                 self.autopilot = Some((*system, *component, *kind));
                 if self.system_id.is_none() || self.system_id == Some(*system) {
@@ -172,7 +180,12 @@ impl Engine {
                 let a = self.autopilot;
                 self.snapshot.send_modify(|s| s.autopilot = a);
             }
-            Incoming::CommandAck { command, result, .. } => self.on_ack(*command, *result),
+            Incoming::CommandAck {
+                command,
+                result,
+                component,
+                ..
+            } => self.on_ack(*command, *result, *component),
             _ => {}
         }
         self.core.on_incoming(t_us, &msg);
@@ -185,7 +198,7 @@ impl Engine {
         self.snapshot.send_modify(|s| s.frames_in += 1);
     }
 
-    fn on_ack(&mut self, command: u16, result: u8) {
+    fn on_ack(&mut self, command: u16, result: u8, component: u8) {
         match command {
             codec::CMD_SET_MESSAGE_INTERVAL if result != 0 => {
                 self.warn_once(&format!(
@@ -193,6 +206,14 @@ impl Engine {
                 ));
             }
             codec::CMD_EXTERNAL_WIND_ESTIMATE => {
+                // Each kind of answer logged once (the command repeats).
+                let text = format!(
+                    "MAV_CMD_EXTERNAL_WIND_ESTIMATE: COMMAND_ACK {} from component {component}",
+                    codec::result_name(result)
+                );
+                if self.warned.insert(text.clone()) {
+                    tracing::info!("{text}");
+                }
                 // PX4 answers twice: ACCEPTED from EKF2, UNSUPPORTED from
                 // Commander. Any ACCEPTED settles it.
                 if let Some(p) = self.external_pending.as_mut() {
@@ -263,7 +284,13 @@ impl Engine {
             return;
         };
         self.last_wind_us = Some(now);
-        self.send(&codec::wind_cov(&w));
+        let (cov, wind) = self.wind_messages.resolve(self.autopilot.map(|a| a.2));
+        if cov {
+            self.send(&codec::wind_cov(&w));
+        }
+        if wind {
+            self.send(&codec::ardupilot_wind(&w));
+        }
         if self.named_values {
             let ms = (e.time_us / 1000) as u32;
             let nan = f32::NAN;
@@ -272,6 +299,15 @@ impl Engine {
             self.send(&codec::named_value("FS_PHI1", p1, ms));
             self.send(&codec::named_value("FS_PHI2", p2, ms));
             self.send(&codec::named_value("FS_METHOD", e.method.code(), ms));
+            // The wind itself, for a ground station to plot beside the
+            // autopilot's: where it comes FROM (deg) and its speed (m/s).
+            let ne = nalgebra::Vector2::new(w.north, w.east);
+            self.send(&codec::named_value(
+                "FS_WDIR",
+                crate::frames::from_deg(&ne) as f32,
+                ms,
+            ));
+            self.send(&codec::named_value("FS_WSPD", ne.norm() as f32, ms));
         }
         let latency = self.clock.now_us().saturating_sub(frame.time_us);
         self.snapshot.send_modify(|s| {

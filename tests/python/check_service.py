@@ -127,7 +127,7 @@ def main():
     names = {}
     for _, v in got["NAMED_VALUE_FLOAT"]:
         names.setdefault(v.name, []).append(v)
-    if set(names) != {"FS_PHI1", "FS_PHI2", "FS_METHOD"}:
+    if set(names) != {"FS_PHI1", "FS_PHI2", "FS_METHOD", "FS_WDIR", "FS_WSPD"}:
         fail(f"NAMED_VALUE_FLOAT names {sorted(names)}")
     if names["FS_METHOD"][-1].value != 1.0:
         fail(f"FS_METHOD {names['FS_METHOD'][-1].value}, expected 1 (triangle)")
@@ -137,6 +137,13 @@ def main():
         fail(f"FS_PHI1 {phi1}")
     if not math.isnan(names["FS_PHI2"][-1].value):
         fail("FS_PHI2 should be NaN for the triangle (one flow)")
+    # FS_WDIR / FS_WSPD: the last WIND_COV's wind, FROM and speed.
+    lw = wc[-1][1]
+    frm = (math.degrees(math.atan2(lw.wind_y, lw.wind_x)) + 180.0) % 360.0
+    if abs((names["FS_WDIR"][-1].value - frm + 180.0) % 360.0 - 180.0) > 0.5:
+        fail(f"FS_WDIR {names['FS_WDIR'][-1].value}, the last WIND_COV comes from {frm:.1f}")
+    if abs(names["FS_WSPD"][-1].value - math.hypot(lw.wind_x, lw.wind_y)) > 0.01:
+        fail(f"FS_WSPD {names['FS_WSPD'][-1].value}")
     if abs(names["FS_METHOD"][-1].time_boot_ms - wc[-1][1].time_usec / 1000.0) > 1000:
         fail("NAMED_VALUE_FLOAT time_boot_ms is not on the WIND_COV clock")
     print(f"OK: {len(hb)} HEARTBEAT, {len(got['WIND_COV'])} WIND_COV at {rate:.2f} Hz "

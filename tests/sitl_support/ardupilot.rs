@@ -2,10 +2,9 @@
 //! from the ground-station port (SERIAL0).
 
 use super::gcs::{Gcs, Step, StepFailed};
-use super::{instance_seed, tcp_free, Proc};
+use super::{instance_seed, script, tcp_free, Proc};
 use mavlink::dialects::ardupilotmega::{self as d, MavCmd, MavMessage as Msg};
 use std::path::Path;
-use std::process::Command;
 use std::time::Duration;
 
 /// A running ArduPilot SITL and its ground-station client.
@@ -30,9 +29,10 @@ fn ports(n: u16) -> [u16; 3] {
     [5760 + 10 * n, 5762 + 10 * n, 5763 + 10 * n]
 }
 
-/// Start `bin` (`--model model --defaults parm`) in `dir` on a free
-/// instance, connect the ground station; the start is retried once.
-pub fn start(bin: &Path, model: &str, parm: &Path, dir: &Path) -> Result<ArduSitl, StepFailed> {
+/// Start ArduCopter or ArduPlane (`variant` copter | plane, by
+/// `sitl/ardupilot.sh start`) in `dir` on a free instance, connect the
+/// ground station; the start is retried once.
+pub fn start(variant: &str, dir: &Path) -> Result<ArduSitl, StepFailed> {
     let mut last = String::new();
     for attempt in 0..2 {
         let seed = instance_seed();
@@ -42,25 +42,13 @@ pub fn start(bin: &Path, model: &str, parm: &Path, dir: &Path) -> Result<ArduSit
         else {
             return Err(StepFailed("no free ArduPilot SITL instance (5760+10N)".into()));
         };
-        let mut cmd = Command::new(bin);
-        cmd.current_dir(dir).args([
-            "--model",
-            model,
-            "--speedup",
-            "1",
-            "-w",
-            "-I",
-            &n.to_string(),
-            "--defaults",
-            parm.to_str().unwrap(),
-            "--home",
-            "-35.363261,149.165230,584,353",
-        ]);
-        let log = dir.join(format!("{model}-{attempt}.log"));
+        let mut cmd = script("ardupilot.sh", &["start", variant, &n.to_string()]);
+        cmd.arg(dir);
+        let log = dir.join(format!("{variant}-{attempt}.log"));
         let mut proc =
-            Proc::spawn(model, cmd, &log).map_err(|e| StepFailed(format!("start {}: {e}", bin.display())))?;
+            Proc::spawn(variant, cmd, &log).map_err(|e| StepFailed(format!("start {variant}: {e}")))?;
         let address = format!("tcpout:127.0.0.1:{}", ports(n)[0]);
-        match Gcs::connect(&address, Duration::from_secs(15)) {
+        match Gcs::connect(&address, Duration::from_secs(15), &dir.join("gcs.tlog")) {
             Ok(mut gcs) if proc.running() => {
                 gcs.start_heartbeat();
                 match gcs.wait_autopilot(Duration::from_secs(30)) {
@@ -320,14 +308,21 @@ pub fn fly_copter(g: &Gcs, alt: f64, legs: &[Leg]) -> Step<Flight> {
     Ok(f)
 }
 
-/// A waypoint for GUIDED (MAV_CMD_DO_REPOSITION): north, east of home, m.
-pub fn reposition(g: &Gcs, home: (i32, i32), north_m: f64, east_m: f64, alt: f64) -> Step<()> {
+/// A waypoint (MAV_CMD_DO_REPOSITION): `north_m`, `east_m` of `home`, at
+/// `alt` m above home (ArduPilot) or NaN: the current altitude (PX4), at
+/// `speed` m/s (-1: the autopilot's default).
+pub fn reposition(g: &Gcs, home: (i32, i32), north_m: f64, east_m: f64, alt: f64, speed: f32) -> Step<()> {
     let lat = home.0 as f64 + north_m / 111_319.5 * 1e7;
     let lon = home.1 as f64 + east_m / (111_319.5 * (home.0 as f64 * 1e-7).to_radians().cos()) * 1e7;
+    let frame = if alt.is_finite() {
+        d::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+    } else {
+        d::MavFrame::MAV_FRAME_GLOBAL
+    };
     for _ in 0..3 {
         let since = g.now();
         g.send(&Msg::COMMAND_INT(d::COMMAND_INT_DATA {
-            param1: -1.0,
+            param1: speed,
             param2: 1.0, // MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
             param3: 0.0,
             param4: f32::NAN,
@@ -337,7 +332,7 @@ pub fn reposition(g: &Gcs, home: (i32, i32), north_m: f64, east_m: f64, alt: f64
             command: MavCmd::MAV_CMD_DO_REPOSITION,
             target_system: g.target.0,
             target_component: g.target.1,
-            frame: d::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            frame,
             current: 0,
             autocontinue: 0,
         }));
@@ -352,6 +347,13 @@ pub fn reposition(g: &Gcs, home: (i32, i32), north_m: f64, east_m: f64, alt: f64
         }
     }
     g.fail("waypoint", "no COMMAND_ACK")
+}
+
+/// Metres north and east of `home` (lat, lon in 1e-7 deg).
+pub fn offset_m(home: (i32, i32), p: (i32, i32)) -> (f64, f64) {
+    let dn = (p.0 - home.0) as f64 / 1e7 * 111_319.5;
+    let de = (p.1 - home.1) as f64 / 1e7 * 111_319.5 * (home.0 as f64 * 1e-7).to_radians().cos();
+    (dn, de)
 }
 
 /// Home (lat, lon in 1e-7 deg) from GLOBAL_POSITION_INT.
@@ -380,23 +382,20 @@ pub fn fly_plane(g: &Gcs, alt: f64, waypoints: &[(f64, f64)], per_wp: f64) -> St
         height(g).is_some_and(|h| h > alt - 5.0)
     })?;
     for (k, wp) in waypoints.iter().enumerate() {
-        reposition(g, home, wp.0, wp.1, alt)?;
+        reposition(g, home, wp.0, wp.1, alt, -1.0)?;
         if k == 0 {
             // Cruise from here: the take-off climb is at full power.
             f.airborne = g.now() + 8.0;
         }
-        let step = format!("waypoint {} ({:.0} N, {:.0} E)", k + 1, wp.0, wp.1);
         let end = g.now() + per_wp;
         let mut close = false;
         while g.now() < end && !close {
             std::thread::sleep(Duration::from_millis(200));
             if let Some(p) = position(g) {
-                let dn = (p.0 - home.0) as f64 / 1e7 * 111_319.5;
-                let de = (p.1 - home.1) as f64 / 1e7 * 111_319.5 * (home.0 as f64 * 1e-7).to_radians().cos();
+                let (dn, de) = offset_m(home, p);
                 close = (dn - wp.0).hypot(de - wp.1) < 120.0;
             }
         }
-        let _ = step;
     }
     f.legs_done = g.now();
     set_mode(g, "RTL", 11)?;

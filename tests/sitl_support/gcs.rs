@@ -32,6 +32,8 @@ pub struct Gcs {
     reader: Option<std::thread::JoinHandle<()>>,
     /// When the client connected.
     pub t0: Instant,
+    /// The same, UNIX seconds (the tlog's clock).
+    pub t0_unix: f64,
     /// The autopilot's system and component, once heard.
     pub target: (u8, u8),
     seq: std::sync::atomic::AtomicU8,
@@ -51,19 +53,20 @@ impl std::fmt::Display for StepFailed {
 pub type Step<T> = Result<T, StepFailed>;
 
 impl Gcs {
-    /// Connect (retrying while the port is not up yet, up to `within`).
-    pub fn connect(address: &str, within: Duration) -> Step<Gcs> {
+    /// Connect (retrying while the port is not up yet, up to `within`);
+    /// everything received is also written to `tlog` (UNIX-time stamps).
+    pub fn connect(address: &str, within: Duration, tlog: &std::path::Path) -> Step<Gcs> {
         let start = Instant::now();
         let conn = loop {
             match mavlink::connect::<Msg>(address) {
                 Ok(c) => break c,
-                Err(e) if start.elapsed() < within => {
-                    let _ = e;
-                    std::thread::sleep(Duration::from_millis(200));
-                }
+                Err(_) if start.elapsed() < within => std::thread::sleep(Duration::from_millis(200)),
                 Err(e) => return Err(StepFailed(format!("connect to {address}: {e}"))),
             }
         };
+        let mut file = std::io::BufWriter::new(
+            std::fs::File::create(tlog).map_err(|e| StepFailed(format!("{}: {e}", tlog.display())))?,
+        );
         let conn: Arc<Conn> = Arc::new(Box::new(conn));
         let log: Arc<(Mutex<Vec<Rx>>, Condvar)> = Arc::default();
         let stop = Arc::new(AtomicBool::new(false));
@@ -71,13 +74,32 @@ impl Gcs {
         let reader = {
             let (conn, log, stop) = (conn.clone(), log.clone(), stop.clone());
             std::thread::spawn(move || {
+                use std::io::Write as _;
                 while !stop.load(Ordering::Relaxed) {
-                    match conn.recv() {
-                        Ok((h, msg)) => {
+                    match conn.recv_raw() {
+                        Ok(raw) => {
+                            let unix_us = std::time::SystemTime::now()
+                                .duration_since(std::time::UNIX_EPOCH)
+                                .map(|d| d.as_micros() as u64)
+                                .unwrap_or(0);
+                            let bytes = match &raw {
+                                mavlink::MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
+                                mavlink::MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
+                            };
+                            let _ = file.write_all(&unix_us.to_be_bytes());
+                            let _ = file.write_all(bytes);
+                            let _ = file.flush();
+                            let Ok(msg) = <Msg as mavlink::Message>::parse(
+                                raw.version(),
+                                raw.message_id(),
+                                raw.payload(),
+                            ) else {
+                                continue;
+                            };
                             let rx = Rx {
                                 t: t0.elapsed().as_secs_f64(),
-                                sys: h.system_id as u8,
-                                comp: h.component_id,
+                                sys: raw.system_id() as u8,
+                                comp: raw.component_id(),
                                 msg,
                             };
                             let (l, cv) = &*log;
@@ -108,6 +130,11 @@ impl Gcs {
             stop,
             reader: Some(reader),
             t0,
+            t0_unix: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs_f64())
+                .unwrap_or(0.0)
+                - t0.elapsed().as_secs_f64(),
             target: (0, 0),
             seq: Default::default(),
         })

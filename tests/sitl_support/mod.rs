@@ -15,80 +15,42 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
-/// Where the SITL binaries are, or why they are not there.
-pub struct SitlDir {
-    /// ArduCopter binary.
-    pub arducopter: Option<PathBuf>,
-    /// ArduPlane binary.
-    pub arduplane: Option<PathBuf>,
-    /// copter defaults.
-    pub copter_parm: Option<PathBuf>,
-    /// plane defaults.
-    pub plane_parm: Option<PathBuf>,
-    /// PX4's `bin/px4`.
-    pub px4: Option<PathBuf>,
-    /// PX4's ROMFS `etc/`.
-    pub px4_etc: Option<PathBuf>,
-}
-
-fn existing(p: PathBuf) -> Option<PathBuf> {
-    p.is_file().then_some(p)
-}
-
-fn existing_dir(p: PathBuf) -> Option<PathBuf> {
-    p.is_dir().then_some(p)
-}
-
 /// How to point the tests at a build.
 pub const HOW: &str = "SITL tests skipped: no autopilot binaries. Point them at a build:\n  \
 FLOWSHADOW_SITL_DIR=DIR (arducopter, arduplane, copter.parm, plane.parm, px4/bin/px4, px4/etc), or\n  \
-ARDUPILOT_DIR=~/ardupilot (build/sitl/bin/arducopter after ./waf copter; Tools/autotest/...parm) and\n  \
-PX4_DIR=~/PX4-Autopilot (build/px4_sitl_default/bin/px4 after make px4_sitl_default)\n\
+ARDUPILOT_DIR=~/ardupilot (build/sitl/bin/arducopter, arduplane: ./waf copter plane) and\n  \
+PX4_DIR=~/PX4-Autopilot (build/px4_sitl_default: make px4_sitl_default)\n\
 then: cargo test --release --test sitl -- --nocapture";
 
-impl SitlDir {
-    /// From `FLOWSHADOW_SITL_DIR`, else `ARDUPILOT_DIR` / `PX4_DIR`.
-    pub fn from_env() -> SitlDir {
-        if let Some(dir) = std::env::var_os("FLOWSHADOW_SITL_DIR") {
-            let d = PathBuf::from(dir);
-            return SitlDir {
-                arducopter: existing(d.join("arducopter")),
-                arduplane: existing(d.join("arduplane")),
-                copter_parm: existing(d.join("copter.parm")),
-                plane_parm: existing(d.join("plane.parm")),
-                px4: existing(d.join("px4/bin/px4")),
-                px4_etc: existing_dir(d.join("px4/etc")),
-            };
-        }
-        let ap = std::env::var_os("ARDUPILOT_DIR").map(PathBuf::from);
-        let px = std::env::var_os("PX4_DIR").map(PathBuf::from);
-        let ap_file = |rel: &str| ap.as_ref().and_then(|d| existing(d.join(rel)));
-        SitlDir {
-            arducopter: ap_file("build/sitl/bin/arducopter"),
-            arduplane: ap_file("build/sitl/bin/arduplane"),
-            copter_parm: ap_file("Tools/autotest/default_params/copter.parm"),
-            plane_parm: ap_file("Tools/autotest/models/plane.parm"),
-            px4: px
-                .as_ref()
-                .and_then(|d| existing(d.join("build/px4_sitl_default/bin/px4"))),
-            px4_etc: px
-                .as_ref()
-                .and_then(|d| existing_dir(d.join("build/px4_sitl_default/etc"))),
-        }
-    }
+/// `bash sitl/<script> <args>`: the scripts know where each SITL is and how
+/// to start it, for the tests and for the user's walkthrough alike.
+pub fn script(name: &str, args: &[&str]) -> Command {
+    let mut c = Command::new("bash");
+    c.arg(repo(&format!("sitl/{name}"))).args(args);
+    c
+}
 
-    /// `Some(paths)` when all are there; `None` (after saying how to point
-    /// the test at a build) when they are not, unless
-    /// `FLOWSHADOW_SITL_REQUIRED=1`, which makes that a failure (CI).
-    pub fn need(&self, what: &str, paths: &[&Option<PathBuf>]) -> Option<Vec<PathBuf>> {
-        if paths.iter().all(|p| p.is_some()) {
-            return Some(paths.iter().map(|p| (*p).clone().unwrap()).collect());
+/// Whether `sitl/<script> find <args>` finds the SITL `what`. When it does
+/// not, say how to point the test at a build (the test then passes as
+/// skipped), unless `FLOWSHADOW_SITL_REQUIRED=1` (CI): then fail.
+pub fn have(what: &str, name: &str, args: &[&str]) -> bool {
+    let mut a = vec!["find"];
+    a.extend_from_slice(args);
+    let o = script(name, &a).output().expect("bash");
+    match o.status.code() {
+        Some(0) => {
+            eprintln!("{what}: {}", String::from_utf8_lossy(&o.stdout).trim());
+            true
         }
-        if std::env::var("FLOWSHADOW_SITL_REQUIRED").as_deref() == Ok("1") {
-            panic!("FLOWSHADOW_SITL_REQUIRED=1 but the {what} SITL is missing.\n{HOW}");
+        Some(3) => {
+            let why = String::from_utf8_lossy(&o.stderr);
+            if std::env::var("FLOWSHADOW_SITL_REQUIRED").as_deref() == Ok("1") {
+                panic!("FLOWSHADOW_SITL_REQUIRED=1 but the {what} SITL is missing: {why}\n{HOW}");
+            }
+            eprintln!("{what}: {}{HOW}", why);
+            false
         }
-        eprintln!("{what}: {HOW}");
-        None
+        _ => panic!("sitl/{name} find: {o:?}"),
     }
 }
 
@@ -189,7 +151,7 @@ pub fn udp_free(ports: &[u16]) -> bool {
     held.iter().all(|h| h.is_ok())
 }
 
-/// A scratch folder under `target/sitl-tests/`, kept when the test fails.
+/// A scratch folder under `target/sitl-tests/`.
 pub fn scratch(name: &str) -> tempfile::TempDir {
     let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/sitl-tests");
     std::fs::create_dir_all(&base).unwrap();

@@ -118,10 +118,10 @@ pub fn non_finite_claims(covs: &[(f64, mavlink::dialects::ardupilotmega::WIND_CO
         .collect()
 }
 
-/// ArduPilot's WIND (direction = FROM, deg) from `sys`, as winds toward.
-pub fn ardupilot_winds(log: &[Rx], sys: u8, from: f64, to: f64) -> Vec<Wind> {
+/// WIND (direction = FROM, deg) from `(sys, comp)`, as winds toward.
+pub fn ardupilot_winds(log: &[Rx], sys: u8, comp: u8, from: f64, to: f64) -> Vec<Wind> {
     log.iter()
-        .filter(|r| r.sys == sys && r.t >= from && r.t <= to)
+        .filter(|r| r.sys == sys && r.comp == comp && r.t >= from && r.t <= to)
         .filter_map(|r| match &r.msg {
             Msg::WIND(w) if w.speed.is_finite() && w.direction.is_finite() => {
                 let toward = (w.direction as f64 + 180.0).to_radians();
