@@ -587,19 +587,14 @@ pub fn run_service(a: RunArgs) -> Result<(), CliError> {
             config.file.service.wind_cov_hz,
             config.file.output.wind_messages.name()
         );
-        shutdown.cancelled().await;
-        if tokio::time::timeout(std::time::Duration::from_secs(1), running.join())
-            .await
-            .is_err()
-        {
-            tracing::warn!("some tasks did not stop within 1 s");
-        }
+        let supervised = running.supervise(shutdown.clone()).await;
         if let Some(t) = tap {
             if let Ok(mut f) = t.lock() {
                 // An empty frame is the recorder's cue to flush.
                 f(0, &[]);
             }
         }
+        supervised?;
         Ok(())
     })
 }

@@ -238,6 +238,15 @@ pub struct LinkConfig {
     pub system_id: u8,
     /// Our component id (191, MAV_COMP_ID_ONBOARD_COMPUTER).
     pub component_id: u8,
+    /// The autopilot's system id; 0 = that of the first HEARTBEAT of a real
+    /// autopilot (a vehicle MAV_TYPE, MAV_AUTOPILOT neither INVALID nor
+    /// GENERIC). Held for the run: telemetry, ACKs and heartbeats from any
+    /// other system or component are ignored and counted.
+    pub target_system: u8,
+    /// The autopilot's component id; 0 = any (the first one heard).
+    pub target_component: u8,
+    /// Allow system id (and component id) 255, a ground station's.
+    pub allow_gcs_system_id: bool,
     /// Rate asked for ATTITUDE and LOCAL_POSITION_NED (and
     /// GLOBAL_POSITION_INT), Hz.
     pub stream_hz: f64,
@@ -251,6 +260,9 @@ impl Default for LinkConfig {
             connect: "udpin:0.0.0.0:14540".into(),
             system_id: 0,
             component_id: 191,
+            target_system: 0,
+            target_component: 0,
+            allow_gcs_system_id: false,
             stream_hz: 25.0,
             reconnect_max_s: 5.0,
         }
@@ -578,6 +590,28 @@ impl Config {
         if file.sim.wind_ned.iter().any(|w| !w.is_finite()) {
             return Err(value("[sim] wind_ned must be finite".into()));
         }
+        let l = &file.link;
+        // 255 is the ground station's id in ArduPilot's defaults (its
+        // SYSID_MYGCS): our heartbeat would then feed the GCS-loss failsafe.
+        if l.system_id == 255 && !l.allow_gcs_system_id {
+            return Err(value(
+                "[link] system_id = 255 is a ground station's id (ArduPilot's SYSID_MYGCS default): our heartbeat would keep its GCS failsafe from firing. Use 0 (the autopilot's id), or set allow_gcs_system_id = true".into(),
+            ));
+        }
+        if l.component_id == 0 || (l.component_id == 255 && !l.allow_gcs_system_id) {
+            return Err(value(format!(
+                "[link] component_id must be 1..=254 (191 is MAV_COMP_ID_ONBOARD_COMPUTER), got {}",
+                l.component_id
+            )));
+        }
+        // Stale must mean something: at least two samples of each stream
+        // within it, and no longer than 5 s of dead reckoning on old data.
+        if sv.stale_s > 5.0 || sv.stale_s * l.stream_hz < 2.0 {
+            return Err(value(format!(
+                "[service] stale_s = {} with [link] stream_hz = {}: stale_s must be at most 5 s and hold at least two samples (stale_s * stream_hz >= 2)",
+                sv.stale_s, l.stream_hz
+            )));
+        }
         file.sim.params.validate().map_err(|e| value(e.to_string()))?;
         file.sensor.validate().map_err(value)?;
         if file.estimator.refine > 100 {
@@ -622,6 +656,23 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unsafe_link_settings_are_refused() {
+        let bad = |text: &str, want: &str| {
+            let e = Config::parse(text, "x.toml").unwrap_err().to_string();
+            assert!(e.contains(want), "{text}: {e}");
+        };
+        bad("[link]\nsystem_id = 255\n", "SYSID_MYGCS");
+        bad("[link]\ncomponent_id = 0\n", "component_id must be 1..=254");
+        bad(
+            "[service]\nstale_s = 60\n[link]\nstream_hz = 1\n",
+            "stale_s must be at most 5 s",
+        );
+        bad("[service]\nstale_s = 0.05\n", "stale_s * stream_hz >= 2");
+        let ok = Config::parse("[link]\nsystem_id = 255\nallow_gcs_system_id = true\n", "x.toml");
+        assert!(ok.is_ok(), "{ok:?}");
+    }
 
     #[test]
     fn wind_messages_by_autopilot() {

@@ -45,7 +45,14 @@ pub struct Telemetry {
     vel: VecDeque<(u64, Vector3<f64>)>,
     last_local_us: Option<u64>,
     alt: Option<(u64, f64)>,
+    /// The estimator's newest word on the velocity: (arrival, valid).
+    estimator_ok: Option<(u64, bool)>,
+    /// The GPS receiver's: (arrival, 3D fix or better).
+    gps_ok: Option<(u64, bool)>,
 }
+
+/// How long a word on the velocity's validity holds, us.
+const NAV_STATUS_US: u64 = 2_000_000;
 
 fn lerp_angle(a: f64, b: f64, f: f64) -> f64 {
     crate::angle::wrap_rad(a + f * crate::angle::wrap_rad(b - a))
@@ -100,12 +107,38 @@ impl Telemetry {
                 if self
                     .last_local_us
                     .is_some_and(|l| t_us.saturating_sub(l) < 1_000_000)
+                    || !self.global_velocity_valid(t_us)
                 {
                     return;
                 }
             }
         }
         push(&mut self.vel, t_us, v);
+    }
+
+    /// The autopilot's word on its horizontal velocity: from its estimator
+    /// (`estimator`) or its GPS receiver.
+    pub fn push_nav_status(&mut self, t_us: u64, estimator: bool, velocity_valid: bool) {
+        let slot = if estimator {
+            &mut self.estimator_ok
+        } else {
+            &mut self.gps_ok
+        };
+        *slot = Some((t_us, velocity_valid));
+    }
+
+    /// Whether GLOBAL_POSITION_INT's velocity may be used at `t_us`:
+    /// ArduPilot fills it with zeros whenever its AHRS has no velocity, so
+    /// it counts only while the estimator (EKF_STATUS_REPORT,
+    /// ESTIMATOR_STATUS) says the velocity is valid, or, with no word from
+    /// an estimator in the last 2 s, while the GPS has a 3D fix.
+    pub fn global_velocity_valid(&self, t_us: u64) -> bool {
+        let recent = |s: Option<(u64, bool)>| s.filter(|(t, _)| t_us.saturating_sub(*t) <= NAV_STATUS_US);
+        match (recent(self.estimator_ok), recent(self.gps_ok)) {
+            (Some((_, ok)), _) => ok,
+            (None, Some((_, ok))) => ok,
+            (None, None) => false,
+        }
     }
 
     /// An altitude (m AMSL) arrived at `t_us`.
@@ -158,6 +191,22 @@ impl Telemetry {
         self.vel.back().map(|s| s.1)
     }
 
+    /// The newest attitude, when it arrived at most `limit_us` before `now_us`.
+    pub fn attitude_within(&self, now_us: u64, limit_us: u64) -> Option<Attitude> {
+        self.att
+            .back()
+            .filter(|s| now_us.saturating_sub(s.0) <= limit_us)
+            .map(|s| s.1)
+    }
+
+    /// The newest altitude (m AMSL), when it arrived at most `limit_us`
+    /// before `now_us`: `wind_alt` is NaN otherwise.
+    pub fn altitude_within(&self, now_us: u64, limit_us: u64) -> Option<f64> {
+        self.alt
+            .filter(|a| now_us.saturating_sub(a.0) <= limit_us)
+            .map(|a| a.1)
+    }
+
     /// The newest altitude, if any.
     pub fn altitude(&self) -> Option<f64> {
         self.alt.map(|a| a.1)
@@ -172,6 +221,34 @@ impl Telemetry {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn global_velocity_only_when_the_autopilot_says_it_is_valid() {
+        // ArduPilot fills GLOBAL_POSITION_INT's velocity with zeros while its
+        // AHRS has none: without a word that it is valid it is not used.
+        let v = Vector3::new(5.0, 0.0, 0.0);
+        let mut t = Telemetry::new();
+        t.push_velocity(1_000, v, VelocitySource::Global);
+        assert!(t.last_velocity().is_none(), "taken with no word on its validity");
+        // The EKF says it is not valid, though the GPS has a fix.
+        t.push_nav_status(1_000, false, true);
+        t.push_nav_status(1_000, true, false);
+        t.push_velocity(2_000, v, VelocitySource::Global);
+        assert!(t.last_velocity().is_none(), "taken against the estimator's word");
+        // The EKF says it is.
+        t.push_nav_status(3_000, true, true);
+        t.push_velocity(4_000, v, VelocitySource::Global);
+        assert_eq!(t.last_velocity(), Some(v));
+        // The estimator's word grows old (over 2 s): the GPS fix decides.
+        t.push_nav_status(1_500_000, false, true);
+        assert!(t.global_velocity_valid(2_004_000));
+        let mut g = Telemetry::new();
+        g.push_nav_status(0, false, true);
+        assert!(g.global_velocity_valid(1_000_000) && !g.global_velocity_valid(3_000_000));
+        // LOCAL_POSITION_NED needs no such word.
+        g.push_velocity(5_000_000, v, VelocitySource::Local);
+        assert_eq!(g.last_velocity(), Some(v));
+    }
 
     #[test]
     fn interpolates_and_wraps_yaw() {
@@ -201,7 +278,9 @@ mod tests {
         t.push_velocity(0, Vector3::new(1.0, 0.0, 0.0), VelocitySource::Local);
         t.push_velocity(10, Vector3::new(9.0, 0.0, 0.0), VelocitySource::Global);
         assert_eq!(t.at(10).unwrap().v_ned.x, 1.0);
-        // Without LOCAL_POSITION_NED for a second, GLOBAL_POSITION_INT counts.
+        // Without LOCAL_POSITION_NED for a second, GLOBAL_POSITION_INT counts
+        // (while the autopilot says its velocity is valid).
+        t.push_nav_status(1_900_000, true, true);
         t.push_velocity(2_000_000, Vector3::new(3.0, 0.0, 0.0), VelocitySource::Global);
         assert_eq!(t.at(2_000_000).unwrap().v_ned.x, 3.0);
     }

@@ -89,13 +89,24 @@ fn ardupilot_fixture_within_10_deg_and_1_mps_of_sim_wind() {
     );
     let rows: Vec<&str> = lines.collect();
     assert!(rows.len() > 900, "{}", rows.len());
+    // Blind (Method 2) until the EKF says its velocity is valid (EKF3 is
+    // using GPS 40 s after boot; before, ArduPilot's GLOBAL_POSITION_INT
+    // carries a zero-filled velocity), the triangle from then on.
+    let method = |r: &&str| r.split(',').nth(1).map(str::to_string);
+    let first = rows
+        .iter()
+        .position(|r| method(r).as_deref() == Some("triangle"))
+        .unwrap();
     assert!(
-        rows.iter()
-            .skip(20)
-            .all(|r| r.split(',').nth(1) == Some("triangle")),
-        "{}",
-        rows[20]
+        rows[20..first]
+            .iter()
+            .all(|r| method(r).as_deref() == Some("method2")),
+        "{first}"
     );
+    assert!(first < 250, "{first}");
+    assert!(rows[first..]
+        .iter()
+        .all(|r| method(r).as_deref() == Some("triangle")));
     // The copy of the log holds every record plus ours, in time order.
     let mut r = TlogReader::open(&out).unwrap();
     let (mut ours, mut last) = (0u64, 0u64);

@@ -77,3 +77,38 @@ fn bad_configs_are_clear_errors() {
     assert!(!err.contains("backtrace"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn a_task_that_ends_stops_the_service_with_an_error() {
+    // The array source is a recording of 0.5 s: when it ends the service
+    // must not stay up sending nothing; it exits non-zero, naming the
+    // task, so systemd (Restart=on-failure) restarts it.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let sample = std::fs::read_to_string(root.join("samples/paper-model/array.csv")).unwrap();
+    let short: Vec<&str> = sample.lines().take(52).collect();
+    let rec = dir.path().join("short.csv");
+    std::fs::write(&rec, short.join("\n") + "\n").unwrap();
+    let cfg = dir.path().join("replay.toml");
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    std::fs::write(
+        &cfg,
+        format!(
+            "[link]\nconnect = \"udpout:127.0.0.1:{}\"\n[source]\nkind = \"replay\"\npath = {:?}\n[service]\ncalibration = {:?}\n",
+            sock.local_addr().unwrap().port(),
+            rec.to_str().unwrap(),
+            root.join("samples/paper-model/calibration.toml").to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let t = Instant::now();
+    let o = Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+        .args(["run", "--config", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "exited 0 after its source ended: {err}");
+    assert!(err.contains("ended before shutdown"), "{err}");
+    assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
+    assert!(!err.contains("panicked"), "{err}");
+}

@@ -42,6 +42,16 @@ pub mod ids {
     pub const GLOBAL_POSITION_INT: u32 = 33;
     /// COMMAND_ACK.
     pub const COMMAND_ACK: u32 = 77;
+    /// COMMAND_LONG.
+    pub const COMMAND_LONG: u32 = 76;
+    /// COMMAND_INT.
+    pub const COMMAND_INT: u32 = 75;
+    /// GPS_RAW_INT.
+    pub const GPS_RAW_INT: u32 = 24;
+    /// EKF_STATUS_REPORT (ArduPilot).
+    pub const EKF_STATUS_REPORT: u32 = 193;
+    /// ESTIMATOR_STATUS (PX4).
+    pub const ESTIMATOR_STATUS: u32 = 230;
     /// WIND_COV.
     pub const WIND_COV: u32 = 231;
 }
@@ -125,13 +135,16 @@ pub fn named_value(name: &str, value: f32, time_boot_ms: u32) -> Msg {
     })
 }
 
-/// STATUSTEXT (text up to 50 characters; longer is cut).
+/// STATUSTEXT (text up to 50 bytes; longer is cut at a character boundary).
 pub fn statustext(severity: MavSeverity, text: &str) -> Msg {
-    let mut t = text.to_string();
-    t.truncate(50);
+    let mut cut = text.len().min(50);
+    while !text.is_char_boundary(cut) {
+        cut -= 1;
+    }
+    let t = &text[..cut];
     Msg::STATUSTEXT(dialect::STATUSTEXT_DATA {
         severity,
-        text: chars(&t),
+        text: chars(t),
     })
 }
 
@@ -145,6 +158,16 @@ pub fn set_message_interval(target_system: u8, target_component: u8, msg_id: u32
         target_component,
         ..Default::default()
     })
+}
+
+/// The length MAVLink 2 sends of a `len`-byte payload: trailing zero bytes
+/// are cut (one byte at least stays).
+fn trimmed(payload: &[u8], len: usize) -> usize {
+    let mut n = len;
+    while n > 1 && payload[n - 1] == 0 {
+        n -= 1;
+    }
+    n
 }
 
 /// A COMMAND_LONG whose command our dialect does not know.
@@ -170,12 +193,7 @@ impl MessageData for RawCommandLong {
         payload[30] = self.target_system;
         payload[31] = self.target_component;
         payload[32] = 0;
-        // MAVLink 2 truncates trailing zero bytes of the payload.
-        let mut n = Self::ENCODED_LEN;
-        while n > 1 && payload[n - 1] == 0 {
-            n -= 1;
-        }
-        n
+        trimmed(payload, Self::ENCODED_LEN)
     }
 
     fn deser(
@@ -184,6 +202,61 @@ impl MessageData for RawCommandLong {
     ) -> Result<Self, mavlink::error::ParserError> {
         Err(mavlink::error::ParserError::UnknownMessage { id: Self::ID })
     }
+}
+
+/// COMMAND_ACK for any command number (the dialect's enum knows only some).
+struct RawCommandAck {
+    command: u16,
+    result: u8,
+    target_system: u8,
+    target_component: u8,
+}
+
+impl MessageData for RawCommandAck {
+    type Message = Msg;
+    const ID: u32 = 77;
+    const NAME: &'static str = "COMMAND_ACK";
+    const EXTRA_CRC: u8 = 143;
+    const ENCODED_LEN: usize = 10;
+
+    fn ser(&self, _version: mavlink::MavlinkVersion, payload: &mut [u8]) -> usize {
+        payload[..10].fill(0);
+        payload[0..2].copy_from_slice(&self.command.to_le_bytes());
+        payload[2] = self.result;
+        // progress (3) and result_param2 (4..8) stay 0.
+        payload[8] = self.target_system;
+        payload[9] = self.target_component;
+        trimmed(payload, Self::ENCODED_LEN)
+    }
+
+    fn deser(
+        _version: mavlink::MavlinkVersion,
+        _payload: &[u8],
+    ) -> Result<Self, mavlink::error::ParserError> {
+        Err(mavlink::error::ParserError::UnknownMessage { id: Self::ID })
+    }
+}
+
+/// MAV_RESULT_UNSUPPORTED.
+pub const RESULT_UNSUPPORTED: u8 = 3;
+
+/// A COMMAND_ACK of `command` with `result`, to the sender of the command.
+pub fn command_ack(
+    header: MavHeader,
+    command: u16,
+    result: u8,
+    target_system: u8,
+    target_component: u8,
+) -> Raw {
+    let data = RawCommandAck {
+        command,
+        result,
+        target_system,
+        target_component,
+    };
+    let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+    raw.serialize_message_data(header, &data);
+    Raw::V2(raw)
 }
 
 /// A MAV_RESULT's name (its number when unknown).
@@ -315,12 +388,65 @@ pub enum Incoming {
     },
     /// STATUSTEXT.
     StatusText(String),
+    /// A COMMAND_LONG or COMMAND_INT (any command number).
+    Command {
+        /// MAV_CMD.
+        command: u16,
+        /// Whom it is for.
+        target_system: u8,
+        /// Whom it is for.
+        target_component: u8,
+    },
+    /// Whether the autopilot's horizontal velocity is valid: from
+    /// EKF_STATUS_REPORT (ArduPilot) and ESTIMATOR_STATUS (PX4), its
+    /// estimator's word, or GPS_RAW_INT (a 3D fix or better).
+    NavStatus {
+        /// From the estimator (EKF_STATUS_REPORT, ESTIMATOR_STATUS), not
+        /// the GPS receiver.
+        estimator: bool,
+        /// Horizontal velocity valid.
+        velocity_valid: bool,
+    },
     /// Anything else (its message id).
     Other(u32),
 }
 
 fn text<const N: usize>(c: &mavlink::types::CharArray<N>) -> String {
     c.to_str().unwrap_or("").trim_end_matches('\0').to_string()
+}
+
+/// A MAV_TYPE that flies, drives or floats: what an autopilot reports.
+pub fn is_vehicle(t: MavType) -> bool {
+    use MavType::*;
+    matches!(
+        t,
+        MAV_TYPE_FIXED_WING
+            | MAV_TYPE_QUADROTOR
+            | MAV_TYPE_COAXIAL
+            | MAV_TYPE_HELICOPTER
+            | MAV_TYPE_AIRSHIP
+            | MAV_TYPE_FREE_BALLOON
+            | MAV_TYPE_ROCKET
+            | MAV_TYPE_GROUND_ROVER
+            | MAV_TYPE_SURFACE_BOAT
+            | MAV_TYPE_SUBMARINE
+            | MAV_TYPE_HEXAROTOR
+            | MAV_TYPE_OCTOROTOR
+            | MAV_TYPE_TRICOPTER
+            | MAV_TYPE_FLAPPING_WING
+            | MAV_TYPE_KITE
+            | MAV_TYPE_VTOL_TAILSITTER_DUOROTOR
+            | MAV_TYPE_VTOL_TAILSITTER_QUADROTOR
+            | MAV_TYPE_VTOL_TILTROTOR
+            | MAV_TYPE_VTOL_FIXEDROTOR
+            | MAV_TYPE_VTOL_TAILSITTER
+            | MAV_TYPE_VTOL_TILTWING
+            | MAV_TYPE_VTOL_RESERVED5
+            | MAV_TYPE_DODECAROTOR
+            | MAV_TYPE_DECAROTOR
+            | MAV_TYPE_PARAFOIL
+            | MAV_TYPE_GENERIC_MULTIROTOR
+    )
 }
 
 /// Decode a frame.
@@ -338,6 +464,18 @@ pub fn decode(raw: &Raw) -> Incoming {
             component,
         };
     }
+    if id == ids::COMMAND_LONG || id == ids::COMMAND_INT {
+        // Raw, so that commands our dialect does not know still get an
+        // answer: command u16 at 28, target system 30, component 31 (both
+        // messages; MAVLink 2 may have cut trailing zeros).
+        let p = raw.payload();
+        let b = |i: usize| p.get(i).copied().unwrap_or(0);
+        return Incoming::Command {
+            command: u16::from_le_bytes([b(28), b(29)]),
+            target_system: b(30),
+            target_component: b(31),
+        };
+    }
     let Ok(msg) = <Msg as mavlink::Message>::parse(raw.version(), id, raw.payload()) else {
         return Incoming::Other(id);
     };
@@ -349,10 +487,9 @@ pub fn decode(raw: &Raw) -> Incoming {
                 MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => AutopilotKind::ArduPilot,
                 _ => AutopilotKind::Other,
             };
-            if matches!(
-                h.mavtype,
-                MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
-            ) {
+            // A camera, gimbal, GCS or companion is not an autopilot, nor
+            // is a GENERIC one (cameras and gimbals often say GENERIC).
+            if !is_vehicle(h.mavtype) || h.autopilot == MavAutopilot::MAV_AUTOPILOT_GENERIC {
                 return Incoming::OtherHeartbeat;
             }
             Incoming::Autopilot {
@@ -387,6 +524,20 @@ pub fn decode(raw: &Raw) -> Incoming {
             value: n.value,
         },
         Msg::STATUSTEXT(s) => Incoming::StatusText(text(&s.text)),
+        Msg::EKF_STATUS_REPORT(e) => Incoming::NavStatus {
+            estimator: true,
+            // EKF_VELOCITY_HORIZ, and not EKF_CONST_POS_MODE (which holds a
+            // made-up position and zero velocity before GPS is in use).
+            velocity_valid: e.flags.bits() & 2 != 0 && e.flags.bits() & 128 == 0,
+        },
+        Msg::ESTIMATOR_STATUS(e) => Incoming::NavStatus {
+            estimator: true,
+            velocity_valid: e.flags.bits() & 2 != 0, // ESTIMATOR_VELOCITY_HORIZ
+        },
+        Msg::GPS_RAW_INT(g) => Incoming::NavStatus {
+            estimator: false,
+            velocity_valid: g.fix_type as u8 >= 3, // GPS_FIX_TYPE_3D_FIX
+        },
         _ => Incoming::Other(id),
     }
 }
@@ -404,7 +555,10 @@ mod tests {
     }
 
     fn roundtrip(msg: &Msg) -> Msg {
-        let raw = encode(hdr(), msg);
+        roundtrip_raw(&encode(hdr(), msg))
+    }
+
+    fn roundtrip_raw(raw: &Raw) -> Msg {
         <Msg as mavlink::Message>::parse(raw.version(), raw.message_id(), raw.payload()).unwrap()
     }
 
@@ -428,6 +582,45 @@ mod tests {
             assert!((d.speed as f64 - (n * n + e * e).sqrt()).abs() < 1e-5);
             assert!(d.speed_z.is_nan());
         }
+    }
+
+    #[test]
+    fn statustext_cuts_at_a_character_boundary() {
+        // A path of multi-byte characters past byte 50 once panicked here.
+        let text = format!("cannot open /tmp/{}", "é".repeat(40));
+        let Msg::STATUSTEXT(d) = roundtrip(&statustext(MavSeverity::MAV_SEVERITY_ERROR, &text)) else {
+            panic!()
+        };
+        let got = d.text.to_str().unwrap().trim_end_matches('\0').to_string();
+        assert!(got.len() <= 50 && text.starts_with(&got), "{got:?}");
+        assert_eq!(got.len(), 49, "cut before the character that would cross byte 50");
+    }
+
+    #[test]
+    fn commands_decode_raw_and_acks_encode_any_command() {
+        // An unknown command number (our dialect's enum lacks 43004).
+        let raw = external_wind_estimate(hdr(), 1, 191, 5.0, 0.5, 270.0, 10.0);
+        assert_eq!(
+            decode(&raw),
+            Incoming::Command {
+                command: 43004,
+                target_system: 1,
+                target_component: 191
+            }
+        );
+        let ack = command_ack(hdr(), 43004, RESULT_UNSUPPORTED, 255, 190);
+        match decode(&ack) {
+            Incoming::CommandAck { command, result, .. } => assert_eq!((command, result), (43004, 3)),
+            other => panic!("{other:?}"),
+        }
+        // The standard parser reads a known command's ACK; the target is in
+        // the extension bytes.
+        let raw = command_ack(hdr(), 511, 3, 255, 190);
+        let Msg::COMMAND_ACK(a) = roundtrip_raw(&raw) else {
+            panic!()
+        };
+        assert_eq!(a.command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
+        assert_eq!(&raw.payload()[8..10], &[255, 190]);
     }
 
     #[test]

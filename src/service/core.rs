@@ -331,6 +331,10 @@ impl Core {
                 self.telemetry.push_velocity(t_us, *v_ned, VelocitySource::Global);
                 self.telemetry.push_altitude(t_us, *alt_m);
             }
+            Incoming::NavStatus {
+                estimator,
+                velocity_valid,
+            } => self.telemetry.push_nav_status(t_us, *estimator, *velocity_valid),
             _ => {}
         }
     }
@@ -815,7 +819,11 @@ impl Core {
             let motion = Self::hint(&att, &v, self.mount_yaw);
             motion_first(&mut e, &motion);
         }
-        let wind_ne = match (e.phi2_deg, e.v2_mps, self.telemetry.last_attitude()) {
+        let wind_ne = match (
+            e.phi2_deg,
+            e.v2_mps,
+            self.telemetry.attitude_within(t, self.stale_us),
+        ) {
             (Some(phi2), Some(v2), Some(att)) => {
                 let w_a = crate::angle::unit(phi2.to_radians()) * v2;
                 self.rotate(&att, &w_a, &Vector3::zeros())
@@ -971,7 +979,9 @@ impl Core {
         let phi2 = e.phi2_deg?;
         // No speed (the literal `unit` amplitude gives none): no wind to send.
         let v2 = e.v2_mps?;
-        let wind_ne = match self.telemetry.last_attitude() {
+        // Rotated to NED only with an attitude younger than `stale_s`: an
+        // old yaw would turn the wind and nothing would say so.
+        let wind_ne = match self.telemetry.attitude_within(t, self.stale_us) {
             Some(att) => {
                 let w_a = crate::angle::unit(phi2.to_radians()) * v2;
                 self.rotate(&att, &w_a, &Vector3::zeros())
@@ -1021,7 +1031,7 @@ impl Core {
             east: mean.y,
             var_horiz: if from_cov { floor2.sqrt() } else { spread },
             horiz_accuracy: (var + floor2).sqrt(),
-            alt_amsl_m: self.telemetry.altitude(),
+            alt_amsl_m: self.telemetry.altitude_within(now_us, self.stale_us),
         })
     }
 }
@@ -1290,8 +1300,10 @@ mod tests {
         sim.settle(flows);
         for k in 0..frames {
             let t = k * 10_000;
+            // The velocity stops after `telemetry` frames (GNSS lost); the
+            // attitude goes on, as a blind wind's rotation needs.
+            core.on_incoming(t, &Incoming::Attitude(att));
             if k < telemetry {
-                core.on_incoming(t, &Incoming::Attitude(att));
                 core.on_incoming(t, &Incoming::LocalVelocity(v));
             }
             let mut f = sim.step(flows);

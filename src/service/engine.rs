@@ -30,6 +30,10 @@ pub struct Snapshot {
     pub array_frames: u64,
     /// SET_MESSAGE_INTERVAL requests sent.
     pub interval_requests: u64,
+    /// Heartbeats, telemetry and ACKs ignored: not from the autopilot held.
+    pub ignored_from_others: u64,
+    /// Commands to our component answered (COMMAND_ACK UNSUPPORTED).
+    pub commands_answered: u64,
     /// STATUSTEXTs sent.
     pub statustexts: Vec<String>,
     /// Latency of each WIND_COV from the acquisition of the frame it
@@ -54,6 +58,12 @@ pub struct Engine {
     system_id: Option<u8>,
     component_id: u8,
     autopilot: Option<(u8, u8, AutopilotKind)>,
+    /// `[link] target_system`, `target_component` (0 = any).
+    target: (u8, u8),
+    /// The velocity-validity streams have been asked for.
+    nav_status_requested: bool,
+    /// The autopilot refused SET_MESSAGE_INTERVAL: no more requests.
+    intervals_refused: bool,
     seq: u8,
     streams: [Stream; 3],
     stream_interval_us: f32,
@@ -97,6 +107,9 @@ impl Engine {
             system_id: (l.system_id != 0).then_some(l.system_id),
             component_id: l.component_id,
             autopilot: None,
+            target: (l.target_system, l.target_component),
+            nav_status_requested: false,
+            intervals_refused: false,
             seq: 0,
             streams: [
                 stream(codec::ids::ATTITUDE),
@@ -147,46 +160,86 @@ impl Engine {
         tracing::info!("STATUSTEXT: {text}");
         self.send(&codec::statustext(severity, text));
         let t = text.to_string();
-        self.snapshot.send_modify(|s| s.statustexts.push(t));
+        self.snapshot.send_modify(|s| {
+            // The newest 64: a long flight's list must not grow for ever.
+            if s.statustexts.len() >= 64 {
+                s.statustexts.remove(0);
+            }
+            s.statustexts.push(t)
+        });
     }
 
     /// A frame arrived from the link at `t_us`.
     pub fn on_raw(&mut self, t_us: u64, raw: &Raw) {
         let msg = codec::decode(raw);
+        let from = (raw.system_id() as u8, raw.component_id());
+        self.snapshot.send_modify(|s| s.frames_in += 1);
+        if let Incoming::Autopilot { kind, .. } = &msg {
+            if self.autopilot.is_none() && self.wanted(from) {
+                self.hold(from, *kind);
+            }
+        }
+        if let Incoming::Command {
+            command,
+            target_system,
+            target_component,
+        } = msg
+        {
+            // For us: answered, whoever asks (we support none).
+            let ours = target_component == self.component_id
+                && (target_system == 0 || Some(target_system) == self.system_id);
+            if ours && self.system_id.is_some() {
+                let h = self.header();
+                self.send_raw(codec::command_ack(
+                    h,
+                    command,
+                    codec::RESULT_UNSUPPORTED,
+                    from.0,
+                    from.1,
+                ));
+                self.snapshot.send_modify(|s| s.commands_answered += 1);
+            }
+            return;
+        }
+        let from_target = self.autopilot.is_some_and(|a| (a.0, a.1) == from);
+        let counts = matches!(
+            msg,
+            Incoming::Autopilot { .. }
+                | Incoming::Attitude(_)
+                | Incoming::LocalVelocity(_)
+                | Incoming::GlobalPosition { .. }
+                | Incoming::NavStatus { .. }
+                | Incoming::CommandAck { .. }
+        );
+        if counts && !from_target {
+            // Another vehicle, a camera, a second autopilot on a merged
+            // link: its telemetry must not steer our wind.
+            self.snapshot.send_modify(|s| s.ignored_from_others += 1);
+            let text = match self.autopilot {
+                Some((sys, comp, _)) => format!(
+                    "ignoring system {}, component {}: the autopilot is system {sys}, component {comp}",
+                    from.0, from.1
+                ),
+                None => format!(
+                    "ignoring telemetry from system {}, component {} until an autopilot's HEARTBEAT",
+                    from.0, from.1
+                ),
+            };
+            self.warn_once(&text);
+            return;
+        }
         let id = raw.message_id();
         for s in self.streams.iter_mut().filter(|s| s.id == id) {
             s.last_seen_us = Some(t_us);
         }
-        match &msg {
-            Incoming::Autopilot {
-                system,
-                component,
-                kind,
-            } if self.autopilot.map(|a| (a.0, a.1)) != Some((*system, *component)) => {
-                let names = match self.wind_messages.resolve(Some(*kind)) {
-                    (true, true) => "WIND_COV and WIND",
-                    (true, false) => "WIND_COV",
-                    (false, _) => "WIND",
-                };
-                tracing::info!(
-                    "autopilot: {} at system {system}, component {component}; sending {names} ([output] wind_messages = {})",
-                    kind.name(),
-                    self.wind_messages.name()
-                );
-                self.autopilot = Some((*system, *component, *kind));
-                if self.system_id.is_none() || self.system_id == Some(*system) {
-                    self.system_id = Some(*system);
-                }
-                let a = self.autopilot;
-                self.snapshot.send_modify(|s| s.autopilot = a);
-            }
-            Incoming::CommandAck {
-                command,
-                result,
-                component,
-                ..
-            } => self.on_ack(*command, *result, *component),
-            _ => {}
+        if let Incoming::CommandAck {
+            command,
+            result,
+            component,
+            ..
+        } = &msg
+        {
+            self.on_ack(*command, *result, *component);
         }
         self.core.on_incoming(t_us, &msg);
         if matches!(
@@ -195,14 +248,42 @@ impl Engine {
         ) {
             self.state.send_replace(self.core.telemetry().at(t_us));
         }
-        self.snapshot.send_modify(|s| s.frames_in += 1);
+    }
+
+    /// Whether `from` may be taken for the autopilot (`[link]
+    /// target_system` / `target_component`, 0 = any).
+    fn wanted(&self, from: (u8, u8)) -> bool {
+        (self.target.0 == 0 || self.target.0 == from.0) && (self.target.1 == 0 || self.target.1 == from.1)
+    }
+
+    /// Take `from` for the autopilot, for the rest of the run.
+    fn hold(&mut self, (system, component): (u8, u8), kind: AutopilotKind) {
+        let names = match self.wind_messages.resolve(Some(kind)) {
+            (true, true) => "WIND_COV and WIND",
+            (true, false) => "WIND_COV",
+            (false, _) => "WIND",
+        };
+        tracing::info!(
+            "autopilot: {} at system {system}, component {component}, held for the run; sending {names} ([output] wind_messages = {})",
+            kind.name(),
+            self.wind_messages.name()
+        );
+        self.autopilot = Some((system, component, kind));
+        if self.system_id.is_none() {
+            self.system_id = Some(system);
+        }
+        let a = self.autopilot;
+        self.snapshot.send_modify(|s| s.autopilot = a);
     }
 
     fn on_ack(&mut self, command: u16, result: u8, component: u8) {
         match command {
             codec::CMD_SET_MESSAGE_INTERVAL if result != 0 => {
+                // Asking again would only repeat the refusal.
+                self.intervals_refused = true;
                 self.warn_once(&format!(
-                    "the autopilot refused SET_MESSAGE_INTERVAL (MAV_RESULT {result})"
+                    "the autopilot refused SET_MESSAGE_INTERVAL ({}): not asking again; set its stream rates (SRn_*, MAV_n_RATE)",
+                    codec::result_name(result)
                 ));
             }
             codec::CMD_EXTERNAL_WIND_ESTIMATE => {
@@ -325,7 +406,13 @@ impl Engine {
         let now = self.clock.now_us();
         if let Some((sys, comp, _)) = self.autopilot {
             let mut requests = vec![];
-            for s in self.streams.iter_mut() {
+            // After a refusal nothing more is asked.
+            let streams = if self.intervals_refused {
+                &mut [][..]
+            } else {
+                &mut self.streams[..]
+            };
+            for s in streams.iter_mut() {
                 let missing = s.last_seen_us.is_none_or(|t| now.saturating_sub(t) > 1_000_000);
                 let may = s
                     .last_request_us
@@ -336,8 +423,21 @@ impl Engine {
                     requests.push(s.id);
                 }
             }
+            // Once: the messages that say whether GLOBAL_POSITION_INT's
+            // velocity is valid (2 Hz), the EKF's on ArduPilot.
+            if !self.nav_status_requested && !self.intervals_refused {
+                self.nav_status_requested = true;
+                let kind = self.autopilot.map(|a| a.2);
+                requests.push(codec::ids::GPS_RAW_INT);
+                if kind == Some(AutopilotKind::ArduPilot) {
+                    requests.push(codec::ids::EKF_STATUS_REPORT);
+                }
+            }
             for id in requests {
-                let interval = self.stream_interval_us;
+                let interval = match id {
+                    codec::ids::GPS_RAW_INT | codec::ids::EKF_STATUS_REPORT => 500_000.0,
+                    _ => self.stream_interval_us,
+                };
                 self.send(&codec::set_message_interval(sys, comp, id, interval));
                 self.snapshot.send_modify(|s| s.interval_requests += 1);
             }

@@ -72,12 +72,18 @@ pub enum ServiceError {
     /// A setting the service needs.
     #[error("{0}")]
     Config(String),
+    /// A task of the running service ended or panicked before shutdown.
+    #[error("{0}")]
+    TaskEnded(String),
 }
 
 /// A running service.
 pub struct Running {
     /// What the engine shows.
     pub snapshot: watch::Receiver<Snapshot>,
+    /// The engine's view of the vehicle (the held autopilot's telemetry,
+    /// interpolated), as the sim source follows it.
+    pub vehicle: watch::Receiver<Option<crate::telemetry::VehicleState>>,
     /// The tasks.
     pub tasks: Vec<tokio::task::JoinHandle<()>>,
 }
@@ -87,6 +93,50 @@ impl Running {
     pub async fn join(self) {
         for t in self.tasks {
             let _ = t.await;
+        }
+    }
+
+    /// Run until `shutdown`, or until a task ends or panics first: then
+    /// shut the rest down and say which, so `run` exits non-zero and
+    /// systemd (`Restart=on-failure`) restarts the service instead of
+    /// leaving a process that sends nothing.
+    pub async fn supervise(self, shutdown: CancellationToken) -> Result<(), ServiceError> {
+        let (tx, mut rx) = mpsc::channel::<String>(self.tasks.len().max(1));
+        let mut waiting = vec![];
+        for (i, t) in self.tasks.into_iter().enumerate() {
+            let tx = tx.clone();
+            waiting.push(tokio::spawn(async move {
+                let why = match t.await {
+                    Ok(()) => format!("task {i} ended"),
+                    Err(e) if e.is_panic() => format!("task {i} panicked"),
+                    Err(_) => format!("task {i} was cancelled"),
+                };
+                let _ = tx.send(why).await;
+            }));
+        }
+        drop(tx);
+        let failed = tokio::select! {
+            biased;
+            _ = shutdown.cancelled() => None,
+            why = rx.recv() => why,
+        };
+        // A task that ended because shutdown began is no failure.
+        let failed = failed.filter(|_| !shutdown.is_cancelled());
+        if failed.is_some() {
+            shutdown.cancel();
+        }
+        // Every task gets 1 s to stop.
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(1), async {
+            for w in waiting {
+                let _ = w.await;
+            }
+        })
+        .await;
+        match failed {
+            None => Ok(()),
+            Some(why) => Err(ServiceError::TaskEnded(format!(
+                "{why} before shutdown: stopping so a supervisor can restart the service"
+            ))),
         }
     }
 }
@@ -136,6 +186,7 @@ where
     tracing::info!("calibration: {}", calibration.z_summary());
     let core = core::Core::new(config, calibration);
     let (engine, snapshot, engine_state) = Engine::new(config, core, clock, out_tx);
+    let vehicle = engine_state.clone();
     // The sim source follows the engine's view of the vehicle.
     tasks.push(tokio::spawn(forward_state(
         engine_state,
@@ -153,7 +204,11 @@ where
         shutdown.clone(),
     )));
     tasks.push(tokio::spawn(engine.run(frames_rx, in_rx, ev_rx, shutdown)));
-    Ok(Running { snapshot, tasks })
+    Ok(Running {
+        snapshot,
+        vehicle,
+        tasks,
+    })
 }
 
 /// Start the configured array source. The sim source returns the

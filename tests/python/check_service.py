@@ -91,10 +91,13 @@ def main():
         fail(f"HEARTBEAT system id {hb[-1][1].get_srcSystem()}, expected the autopilot's {SYS}")
 
     req = sorted({int(c.param1) for _, c in got["COMMAND_LONG"] if c.command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL})
-    if req != [30, 32, 33]:
+    # ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT at the stream rate;
+    # GPS_RAW_INT (is GLOBAL_POSITION_INT's velocity valid?) at 2 Hz.
+    if req != [24, 30, 32, 33]:
         fail(f"SET_MESSAGE_INTERVAL asked for {req}")
     for _, c in got["COMMAND_LONG"]:
-        if c.target_system != SYS or c.target_component != 1 or not (0 < c.param2 <= 50000):
+        slow = int(c.param1) == 24
+        if c.target_system != SYS or c.target_component != 1 or not (0 < c.param2 <= (500000 if slow else 50000)):
             fail(f"SET_MESSAGE_INTERVAL fields {c}")
 
     wc = [(t, w) for t, w in got["WIND_COV"] if t > 3.0]
