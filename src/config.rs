@@ -257,7 +257,7 @@ pub struct LinkConfig {
 impl Default for LinkConfig {
     fn default() -> Self {
         Self {
-            connect: "udpin:0.0.0.0:14540".into(),
+            connect: "udpin:127.0.0.1:14540".into(),
             system_id: 0,
             component_id: 191,
             target_system: 0,

@@ -509,3 +509,91 @@ async fn auto_takes_two_sources_for_two_sources() {
     eprintln!("two sources under auto: median wind error {err:.2} m/s");
     assert!(err < 1.5, "median wind error {err} m/s");
 }
+
+/// A peer that accepts and closes at once carried nothing: the backoff
+/// keeps growing (it once started over at every connection: 40 in 10 s).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_peer_that_closes_at_once_is_retried_ever_more_slowly() {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let shutdown = CancellationToken::new();
+    let mut config = Config::default_config();
+    config.file.link.connect = format!("tcpout:127.0.0.1:{port}");
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let t0 = tokio::time::Instant::now();
+    let mut connections = 0;
+    while t0.elapsed() < Duration::from_secs(6) {
+        if let Ok(Ok((s, _))) = tokio::time::timeout(Duration::from_millis(200), listener.accept()).await {
+            connections += 1;
+            drop(s);
+        }
+    }
+    shutdown.cancel();
+    running.join().await;
+    // 0.25 + 0.5 + 1 + 2 s of waits fit in 6 s: five connections at most.
+    assert!((2..=6).contains(&connections), "{connections} connections in 6 s");
+}
+
+/// After an outage nothing stale bursts out: what queued while the link
+/// was down (heartbeats, requests, winds) is dropped at the reconnection.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn nothing_stale_bursts_out_after_an_outage() {
+    use tokio::io::AsyncReadExt;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let shutdown = CancellationToken::new();
+    let mut config = Config::default_config();
+    config.file.link.connect = format!("tcpout:{addr}");
+    config.file.link.reconnect_max_s = 0.5;
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    // Up for 2 s, with an autopilot heartbeat so the service speaks.
+    let (mut s, _) = tokio::time::timeout(Duration::from_secs(5), listener.accept())
+        .await
+        .unwrap()
+        .unwrap();
+    let hb = codec::encode(
+        mavlink::MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        },
+        &flowshadow::link::Msg::HEARTBEAT(flowshadow::link::dialect::HEARTBEAT_DATA {
+            mavtype: flowshadow::link::dialect::MavType::MAV_TYPE_QUADROTOR,
+            autopilot: flowshadow::link::dialect::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            mavlink_version: 3,
+            ..Default::default()
+        }),
+    );
+    use tokio::io::AsyncWriteExt;
+    s.write_all(flowshadow::link::raw_bytes(&hb)).await.unwrap();
+    let mut buf = vec![0u8; 65536];
+    let t0 = tokio::time::Instant::now();
+    while t0.elapsed() < Duration::from_secs(2) {
+        let _ = tokio::time::timeout(Duration::from_millis(100), s.read(&mut buf)).await;
+    }
+    // Down for 5 s: the port closed, nothing accepts.
+    drop(s);
+    drop(listener);
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    let listener = tokio::net::TcpListener::bind(addr).await.unwrap();
+    let (mut s, _) = tokio::time::timeout(Duration::from_secs(5), listener.accept())
+        .await
+        .unwrap()
+        .unwrap();
+    // What arrives in the first 0.2 s after the reconnection.
+    let t1 = tokio::time::Instant::now();
+    let mut got = vec![];
+    while t1.elapsed() < Duration::from_millis(200) {
+        if let Ok(Ok(n)) = tokio::time::timeout(Duration::from_millis(20), s.read(&mut buf)).await {
+            got.extend_from_slice(&buf[..n]);
+        }
+    }
+    shutdown.cancel();
+    running.join().await;
+    let (frames, _) = flowshadow::link::parse_frames(&got);
+    assert!(
+        frames.len() <= 3,
+        "{} messages burst out after the outage",
+        frames.len()
+    );
+}

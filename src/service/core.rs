@@ -77,6 +77,10 @@ pub enum InUse {
     Fit2,
 }
 
+/// The fewest estimates with a wind in the output window for a wind to go
+/// out.
+pub const MIN_OUTPUT_ESTIMATES: usize = 3;
+
 /// Time constant of the rule's smoothing, s.
 pub const RULE_TAU_S: f64 = 0.5;
 /// The rule switches to two sources when its smoothed statistic
@@ -1002,14 +1006,17 @@ impl Core {
 
     /// The smoothed output at `now_us`: the mean over the output window of
     /// the estimates that have a wind, their 1-sigma spread, and the
-    /// accuracy. `None` when the window holds none.
+    /// accuracy. `None` when the window holds fewer than
+    /// [`MIN_OUTPUT_ESTIMATES`].
     pub fn wind_out(&mut self, now_us: u64) -> Option<WindOut> {
         let from = now_us.saturating_sub(self.window_us);
         while self.recent.front().is_some_and(|e| e.time_us < from) {
             self.recent.pop_front();
         }
         let n = self.recent.len();
-        if n == 0 {
+        // One or two estimates say nothing of the wind's variability: a
+        // window of one would claim var_horiz = 0.
+        if n < MIN_OUTPUT_ESTIMATES {
             return None;
         }
         let mean: Vector2<f64> =
@@ -1317,6 +1324,31 @@ mod tests {
         Flow {
             heading_rad: r.y.atan2(r.x),
             speed_mps: r.norm(),
+        }
+    }
+
+    #[test]
+    fn no_wind_from_a_window_of_one_estimate() {
+        // A window of one estimate once went out claiming var_horiz = 0.
+        let att = Attitude::deg(0.0, 0.0, 0.0);
+        let flows = [flow_of(Vector2::new(0.0, 5.0))];
+        for (frames, want) in [(5u64, 1usize), (6, 2), (7, 3)] {
+            let mut core = run_flows_for(
+                ServiceMethod::Triangle,
+                att,
+                Vector3::zeros(),
+                &flows,
+                3,
+                frames,
+                frames,
+            );
+            assert_eq!(core.stats.estimates as usize, want);
+            let out = core.wind_out((frames - 1) * 10_000);
+            assert_eq!(
+                out.is_some(),
+                want >= MIN_OUTPUT_ESTIMATES,
+                "{want} estimates: {out:?}"
+            );
         }
     }
 

@@ -1,5 +1,7 @@
 //! The link task: connect, read and write concurrently, reconnect with
-//! backoff (0.25 s doubling to `[link] reconnect_max_s`).
+//! backoff (0.25 s doubling to `[link] reconnect_max_s`, starting over only
+//! once a connection has carried something). What the engine queued while
+//! the link was down is dropped at the reconnection, not sent late.
 
 use super::{CancellationToken, Clock};
 use crate::link::{LinkError, Raw, Transport};
@@ -53,11 +55,21 @@ pub async fn run<T, F, Fut>(
             Err(e) => tracing::warn!("link: {e}; retrying in {:.2} s", backoff.as_secs_f64()),
             Ok(t) => {
                 tracing::info!("link: connected");
-                backoff = first;
+                // What queued while the link was down is stale: old
+                // WIND_COVs, heartbeats and requests must not burst out.
+                let mut stale = 0usize;
+                while outgoing.try_recv().is_ok() {
+                    stale += 1;
+                }
+                if stale > 0 {
+                    tracing::info!("link: dropped {stale} messages queued while it was down");
+                }
+                let carried = std::sync::atomic::AtomicBool::new(false);
                 let reader = async {
                     loop {
                         let raw = t.recv().await?;
                         tap(&recorder, &raw);
+                        carried.store(true, std::sync::atomic::Ordering::Relaxed);
                         if to_engine.send((clock.now_us(), raw)).await.is_err() {
                             return Ok::<bool, LinkError>(true);
                         }
@@ -75,6 +87,12 @@ pub async fn run<T, F, Fut>(
                     r = reader => r,
                     r = writer => r,
                 };
+                // The backoff starts over only after the link carried
+                // something: a peer that accepts and closes at once is
+                // retried ever more slowly, not 40 times in 10 s.
+                if carried.load(std::sync::atomic::Ordering::Relaxed) {
+                    backoff = first;
+                }
                 match done {
                     Ok(_) => return,
                     Err(e) => tracing::warn!("link: {e}; reconnecting in {:.2} s", backoff.as_secs_f64()),
