@@ -307,7 +307,7 @@ pub enum CliError {
     #[error(transparent)]
     Offline(#[from] OfflineError),
     /// A file.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: String,
@@ -566,6 +566,12 @@ fn signals() -> crate::service::CancellationToken {
 pub fn run_service(a: RunArgs) -> Result<(), CliError> {
     let mut config = load_config(Some(&a.config))?;
     if let Some(c) = a.connect {
+        crate::config::check_connect(&c).map_err(|m| {
+            CliError::Config(ConfigError::Value {
+                path: "--connect".into(),
+                message: m,
+            })
+        })?;
         config.file.link.connect = c;
     }
     if let Some(w) = a.sim_wind_ned {

@@ -269,6 +269,36 @@ impl Default for LinkConfig {
     }
 }
 
+/// The connection strings the service accepts.
+pub const CONNECT_FORMS: &str =
+    "udpin:HOST:PORT, udpout:HOST:PORT, udpbcast:HOST:PORT, tcpin:HOST:PORT, tcpout:HOST:PORT or serial:PATH:BAUD";
+
+/// Whether `s` is a connection string of a form the link accepts (checked
+/// at start-up, so a typo is an error at once, not a retry for ever).
+pub fn check_connect(s: &str) -> Result<(), String> {
+    let bad = |why: &str| Err(format!("[link] connect = {s:?}: {why}; use {CONNECT_FORMS}"));
+    let Some((kind, rest)) = s.split_once(':') else {
+        return bad("no kind before ':'");
+    };
+    let Some((head, tail)) = rest.rsplit_once(':') else {
+        return bad("no ':' before the port or baud rate");
+    };
+    if head.is_empty() {
+        return bad("no host or path");
+    }
+    match kind {
+        "udpin" | "udpout" | "udpbcast" | "tcpin" | "tcpout" => match tail.parse::<u16>() {
+            Ok(_) => Ok(()),
+            Err(_) => bad(&format!("{tail:?} is not a port (0-65535)")),
+        },
+        "serial" => match tail.parse::<u32>() {
+            Ok(b) if b > 0 => Ok(()),
+            _ => bad(&format!("{tail:?} is not a baud rate")),
+        },
+        _ => bad(&format!("unknown kind {kind:?}")),
+    }
+}
+
 /// `[service]`: what the service estimates and sends.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -498,7 +528,7 @@ pub struct Config {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// Could not read the file.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: String,
@@ -591,6 +621,7 @@ impl Config {
             return Err(value("[sim] wind_ned must be finite".into()));
         }
         let l = &file.link;
+        check_connect(&l.connect).map_err(value)?;
         // 255 is the ground station's id in ArduPilot's defaults (its
         // SYSID_MYGCS): our heartbeat would then feed the GCS-loss failsafe.
         if l.system_id == 255 && !l.allow_gcs_system_id {
@@ -656,6 +687,29 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn connection_strings_are_checked_at_once() {
+        for ok in [
+            "udpin:127.0.0.1:14540",
+            "tcpout:127.0.0.1:5762",
+            "serial:/dev/ttyAMA0:921600",
+            "udpout:[::1]:14550",
+        ] {
+            assert!(check_connect(ok).is_ok(), "{ok}");
+        }
+        for bad in [
+            "bogus:xx",
+            "udpin:127.0.0.1",
+            "tcpout:host:99999",
+            "serial:/dev/ttyS0:fast",
+            "udpin::14540",
+            "14540",
+        ] {
+            let e = check_connect(bad).unwrap_err();
+            assert!(e.contains("serial:PATH:BAUD") && e.contains(bad), "{bad}: {e}");
+        }
+    }
 
     #[test]
     fn unsafe_link_settings_are_refused() {

@@ -25,7 +25,7 @@ use std::io::{BufRead, Write};
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
     /// I/O failure.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: String,

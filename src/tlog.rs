@@ -104,7 +104,7 @@ const BUF_LEN: usize = 64 * 1024;
 #[derive(Debug, thiserror::Error)]
 pub enum TlogError {
     /// The file could not be opened.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Open {
         /// The file.
         path: String,

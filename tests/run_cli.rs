@@ -74,6 +74,25 @@ fn bad_configs_are_clear_errors() {
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("[source] path (the recording) is needed"), "{err}");
+    // A missing file: the OS error said once.
+    let o = Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+        .args(["run", "--config", "/nonexistent.toml"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert_eq!(err.matches("No such file").count(), 1, "{err}");
+    // A malformed connection string: at once, with the accepted forms
+    // (it once retried for ever, "Protocol unsupported").
+    let cfg_ok = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml");
+    let t = Instant::now();
+    let o = Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+        .args(["run", "--config", cfg_ok.to_str().unwrap(), "--connect", "bogus:xx"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && t.elapsed() < Duration::from_secs(2), "{err}");
+    assert!(err.contains("udpin:HOST:PORT") && err.contains("serial:PATH:BAUD"), "{err}");
     assert!(!err.contains("backtrace"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
