@@ -362,3 +362,44 @@ async fn commands_to_us_are_answered_and_a_refusal_is_not_repeated() {
     );
     assert_eq!(snap.interval_requests as usize, asks.len());
 }
+
+#[tokio::test(start_paused = true)]
+async fn impossible_telemetry_is_dropped_and_counted() {
+    // Our own autopilot, now and then sending nonsense: a yaw of 100 rad
+    // (it wraps to -30 deg) and a velocity of 400 m/s.
+    let script: Vec<(f64, (u8, u8), Msg)> = (0..20)
+        .flat_map(|k| {
+            let t = 2.0 + 0.2 * k as f64;
+            [
+                (
+                    t,
+                    (1, 1),
+                    Msg::ATTITUDE(dialect::ATTITUDE_DATA {
+                        yaw: 100.0,
+                        ..Default::default()
+                    }),
+                ),
+                (
+                    t + 0.01,
+                    (1, 1),
+                    Msg::LOCAL_POSITION_NED(dialect::LOCAL_POSITION_NED_DATA {
+                        vx: 400.0,
+                        ..Default::default()
+                    }),
+                ),
+            ]
+        })
+        .collect();
+    let Flown { sent, snap, yaws, .. } = fly_script(&[VEHICLE], &script, 7.0, |_| {}).await;
+    assert!(
+        yaws.iter().all(|y| y.abs() < 1.0),
+        "{:?}",
+        yaws.iter().find(|y| y.abs() >= 1.0)
+    );
+    assert_eq!(snap.telemetry_rejected, 40);
+    let w = winds(&sent, 3.0);
+    assert!(
+        !w.is_empty() && w.iter().all(|h| (h - 90.0).abs() < 10.0),
+        "{w:?}"
+    );
+}

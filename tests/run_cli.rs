@@ -87,12 +87,24 @@ fn bad_configs_are_clear_errors() {
     let cfg_ok = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml");
     let t = Instant::now();
     let o = Command::new(env!("CARGO_BIN_EXE_flowshadow"))
-        .args(["run", "--config", cfg_ok.to_str().unwrap(), "--connect", "bogus:xx"])
+        .args([
+            "run",
+            "--config",
+            cfg_ok.to_str().unwrap(),
+            "--connect",
+            "bogus:xx",
+        ])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && t.elapsed() < Duration::from_secs(2), "{err}");
-    assert!(err.contains("udpin:HOST:PORT") && err.contains("serial:PATH:BAUD"), "{err}");
+    assert!(
+        !o.status.success() && t.elapsed() < Duration::from_secs(2),
+        "{err}"
+    );
+    assert!(
+        err.contains("udpin:HOST:PORT") && err.contains("serial:PATH:BAUD"),
+        "{err}"
+    );
     assert!(!err.contains("backtrace"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
@@ -130,4 +142,100 @@ fn a_task_that_ends_stops_the_service_with_an_error() {
     assert!(err.contains("ended before shutdown"), "{err}");
     assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
     assert!(!err.contains("panicked"), "{err}");
+}
+
+/// kill -9 loses less than a second, and what is left parses: `record`
+/// syncs every 0.5 s, `run --record-tlog` flushes every 0.5 s.
+#[test]
+fn kill_9_loses_under_a_second_and_the_rest_parses() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let cfg = root.join("config/sim.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let kill9 = |child: &mut std::process::Child| {
+        Command::new("kill")
+            .args(["-KILL", &child.id().to_string()])
+            .status()
+            .unwrap();
+        let _ = child.wait();
+    };
+    // record: the simulated array at 100 Hz.
+    let rec = dir.path().join("rec.csv");
+    let t0 = Instant::now();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+        .args([
+            "record",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            rec.to_str().unwrap(),
+        ])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(2600));
+    let killed_at = t0.elapsed().as_secs_f64();
+    kill9(&mut child);
+    let config = flowshadow::config::Config::load(&cfg).unwrap();
+    let file = std::io::BufReader::new(std::fs::File::open(&rec).unwrap());
+    let mut r = flowshadow::recording::ArrayReader::new(file, "rec.csv", &config.geometry, false).unwrap();
+    let mut f = flowshadow::pipeline::Frame::new(config.geometry.len());
+    let mut last_us = 0;
+    let mut n = 0;
+    while r.next_frame(&mut f).unwrap() {
+        last_us = f.time_us;
+        n += 1;
+    }
+    let lost = killed_at - last_us as f64 / 1e6;
+    eprintln!("record: {n} frames kept, {lost:.2} s lost to kill -9");
+    assert!(n > 100 && lost < 1.0, "{n} frames, {lost:.2} s lost");
+
+    // run --record-tlog, sending into a UDP socket that answers nothing.
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let tlog = dir.path().join("run.tlog");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+        .args([
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--connect",
+            &format!("udpout:{}", sock.local_addr().unwrap()),
+            "--record-tlog",
+            tlog.to_str().unwrap(),
+        ])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Our heartbeats arrive at 1 Hz; kill just before the fourth is due,
+    // 0.3 s after the third was recorded... and sent.
+    sock.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let mut buf = [0u8; 512];
+    for _ in 0..3 {
+        sock.recv(&mut buf).unwrap();
+    }
+    let sent_at = std::time::SystemTime::now();
+    std::thread::sleep(Duration::from_millis(700));
+    kill9(&mut child);
+    let mut r = flowshadow::tlog::TlogReader::open(&tlog).unwrap();
+    let mut last = 0u64;
+    let mut n = 0;
+    while let Some(rec) = r.next_record().unwrap() {
+        last = rec.time_us;
+        n += 1;
+    }
+    let sent_us = sent_at.duration_since(std::time::UNIX_EPOCH).unwrap().as_micros() as u64;
+    let lost = sent_us.saturating_sub(last) as f64 / 1e6;
+    eprintln!(
+        "run --record-tlog: {n} records kept; the last heartbeat sent before kill -9 is in it: {}",
+        lost < 0.1
+    );
+    assert!(n >= 3, "{n} records");
+    assert!(
+        lost < 0.1,
+        "the third heartbeat, sent {lost:.2} s before the last record kept, is missing"
+    );
+    assert!(
+        r.stats().is_clean() || r.stats().problems().iter().all(|p| p.contains("trailing")),
+        "{:?}",
+        r.stats().problems()
+    );
 }

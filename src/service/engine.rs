@@ -34,6 +34,8 @@ pub struct Snapshot {
     pub ignored_from_others: u64,
     /// Commands to our component answered (COMMAND_ACK UNSUPPORTED).
     pub commands_answered: u64,
+    /// Telemetry dropped for a non-finite or impossible field.
+    pub telemetry_rejected: u64,
     /// STATUSTEXTs sent.
     pub statustexts: Vec<String>,
     /// Latency of each WIND_COV from the acquisition of the frame it
@@ -46,6 +48,28 @@ struct Stream {
     id: u32,
     last_seen_us: Option<u64>,
     last_request_us: Option<u64>,
+}
+
+/// The fastest ground speed taken as real, m/s.
+const MAX_SPEED_MPS: f64 = 150.0;
+
+/// Why a telemetry message cannot be true: a non-finite field, an angle
+/// outside +-2 pi, a speed over 150 m/s.
+fn impossible(msg: &Incoming) -> Option<&'static str> {
+    let tau = std::f64::consts::TAU;
+    match msg {
+        Incoming::Attitude(a) => {
+            let ok = [a.roll, a.pitch, a.yaw]
+                .iter()
+                .all(|x| x.is_finite() && x.abs() <= tau);
+            (!ok).then_some("an attitude angle not finite or outside +-2 pi")
+        }
+        Incoming::LocalVelocity(v) | Incoming::GlobalPosition { v_ned: v, .. } => {
+            let ok = v.iter().all(|x| x.is_finite()) && v.norm() <= MAX_SPEED_MPS;
+            (!ok).then_some("a velocity not finite or over 150 m/s")
+        }
+        _ => None,
+    }
 }
 
 /// The engine.
@@ -226,6 +250,13 @@ impl Engine {
                 ),
             };
             self.warn_once(&text);
+            return;
+        }
+        if let Some(why) = impossible(&msg) {
+            // Dropped before the history: a corrupted or buggy sender must
+            // not steer the wind.
+            self.snapshot.send_modify(|s| s.telemetry_rejected += 1);
+            self.warn_once(&format!("dropping telemetry with {why}"));
             return;
         }
         let id = raw.message_id();
