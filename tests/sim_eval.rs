@@ -186,7 +186,7 @@ fn eval_fits_beat_the_papers_methods_where_the_readme_says() {
         }
         // The Cramer-Rao bound is computed (with 3 trials it is an
         // underestimate: the gusts and wobble are sampled 3 times per cell;
-        // the README's comparison is at 20 trials).
+        // docs/evaluation.md's comparison is at 20 trials).
         assert!(f.crb1_phi2.is_finite() && f.crb1_phi2 > 0.5, "{row:?}");
         assert!(f.fit1_v2 < 0.9, "{row:?}");
     }
@@ -357,7 +357,7 @@ fn eval_runs_the_physics_of_the_config() {
     assert!(err.contains("jitter"), "{err}");
 }
 
-/// The diagnosis in the README ("Where fit2's error comes from"): on the
+/// The diagnosis in docs/science.md ("Where fit2's error comes from"): on the
 /// 2x2 the blind fit's large errors come from the wakes' turbulence (jitter
 /// and vortex shedding, aliased by the 100 Hz sampling). The same trials
 /// with it switched off put fit2 under 10 deg at alpha = 90 where the
@@ -393,7 +393,7 @@ fn fit2_is_limited_by_the_wake_turbulence() {
     }
 }
 
-/// The README's "Which disturbance, and where": in a cell where fit2 is
+/// docs/science.md's "Which disturbance, and where": in a cell where fit2 is
 /// lost (phi1 15, alpha 90, 5.2 / 7.3 m/s), the wakes' turbulence is noise,
 /// not bias. On the mean of many frames fit2 finds the truth; frame by
 /// frame it does so in about half the frames with the turbulence, in

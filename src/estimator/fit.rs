@@ -34,7 +34,7 @@
 //! F statistic `F = ((RSS1 - RSS2) / 2) / (RSS2 / (m - 4))` (`m` = 2 x the
 //! whiskers used) must exceed `two_flow_f`. Otherwise the estimate is one
 //! flow (`phi1`, `v1`; `phi2`, `v2` empty), so a single flow is not split in
-//! two. The threshold was set on the simulator (see the README).
+//! two. The threshold was set on the simulator (docs/science.md).
 //!
 //! ## Where fit2's error comes from (the 2x2, window 5)
 //! On noisy simulator frames at alpha >= 90 deg the global search almost
@@ -69,7 +69,7 @@
 //! heading wobbling, gusts moving a whole flow's speed): `heading_floor_deg`
 //! and `speed_floor` (a fraction of the speed). All three were fitted on the
 //! simulator so that the 95 % interval covers the truth 95 % of the time
-//! (see the README; `cargo test coverage`). Known inputs (fit1's phi1, v1)
+//! (docs/science.md; `cargo test coverage`). Known inputs (fit1's phi1, v1)
 //! have zero variance.
 
 use super::forward::ForwardModel;
@@ -1951,7 +1951,7 @@ mod tests {
 
     /// Noisy simulator cells: fit2's 95 % intervals, with the other minima
     /// and the labels in them, cover the truth about 95 % of the time
-    /// (the Jacobian's alone covered 70-80 %: README).
+    /// (the Jacobian's alone covered 70-80 %: docs/science.md).
     #[test]
     fn fit2_coverage_on_noisy_cells() {
         let (mut n, mut hit, mut finite) = (0usize, [0usize; 2], 0usize);

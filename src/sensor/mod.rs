@@ -25,7 +25,7 @@
 //! ## Config
 //! [`SensorConfig`] is the `[sensor]` table of the config
 //! ([`ConfigFile::sensor`](crate::config::ConfigFile)); which source runs is
-//! `[source] kind`. The README's hardware section lists the keys.
+//! `[source] kind`. docs/hardware.md lists the keys.
 
 pub mod array;
 pub mod fake;

@@ -1957,7 +1957,7 @@ mod tests {
         let w = core.wind_out(5_990_000).unwrap();
         let err = (Vector2::new(w.north, w.east) - Vector2::new(0.0, 5.0)).norm();
         eprintln!("blind, flying faster than the wind: wind {w:?}, error {err:.2} m/s");
-        // fit2 on the 2x2 is poor (README), and says so; but what it sends
+        // fit2 on the 2x2 is poor (docs/evaluation.md), and says so; but what it sends
         // is the wind, not the drone's own motion (-v, 8 m/s south), which
         // fit2's stronger flow would have made of it (10.4 m/s off).
         let from_motion = (Vector2::new(w.north, w.east) - Vector2::new(-8.0, 0.0)).norm();
