@@ -207,11 +207,6 @@ impl Telemetry {
             .map(|a| a.1)
     }
 
-    /// The newest altitude, if any.
-    pub fn altitude(&self) -> Option<f64> {
-        self.alt.map(|a| a.1)
-    }
-
     /// Forget everything (e.g. the vehicle rebooted).
     pub fn clear(&mut self) {
         *self = Self::default();

@@ -61,7 +61,7 @@ fn start_flowshadow(dir: &Scratch, config: &str, connect: &str, wind: [f64; 2], 
         .arg(dir.join("flowshadow.tlog"))
         .args(extra)
         .env("RUST_LOG", "info");
-    Proc::spawn("flowshadow", cmd, &dir.join("flowshadow.log")).expect("start flowshadow")
+    Proc::spawn(cmd, &dir.join("flowshadow.log")).expect("start flowshadow")
 }
 
 /// From our own tlog (everything the service received and sent, on one

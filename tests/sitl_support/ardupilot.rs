@@ -11,8 +11,8 @@ use std::time::Duration;
 pub struct ArduSitl {
     /// The instance (`-I N`).
     pub instance: u16,
-    /// The SITL process.
-    pub proc: Proc,
+    /// The SITL process, held: dropping it stops the SITL.
+    pub _proc: Proc,
     /// The ground-station client on SERIAL0.
     pub gcs: Gcs,
 }
@@ -45,8 +45,7 @@ pub fn start(variant: &str, dir: &Path) -> Result<ArduSitl, StepFailed> {
         let mut cmd = script("ardupilot.sh", &["start", variant, &n.to_string()]);
         cmd.arg(dir);
         let log = dir.join(format!("{variant}-{attempt}.log"));
-        let mut proc =
-            Proc::spawn(variant, cmd, &log).map_err(|e| StepFailed(format!("start {variant}: {e}")))?;
+        let mut proc = Proc::spawn(cmd, &log).map_err(|e| StepFailed(format!("start {variant}: {e}")))?;
         let address = format!("tcpout:127.0.0.1:{}", ports(n)[0]);
         match Gcs::connect(&address, Duration::from_secs(15), &dir.join("gcs.tlog")) {
             Ok(mut gcs) if proc.running() => {
@@ -55,7 +54,7 @@ pub fn start(variant: &str, dir: &Path) -> Result<ArduSitl, StepFailed> {
                     Ok(_) => {
                         return Ok(ArduSitl {
                             instance: n,
-                            proc,
+                            _proc: proc,
                             gcs,
                         })
                     }

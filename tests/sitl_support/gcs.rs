@@ -29,7 +29,8 @@ pub struct Gcs {
     conn: Arc<Conn>,
     log: Arc<(Mutex<Vec<Rx>>, Condvar)>,
     stop: Arc<AtomicBool>,
-    reader: Option<std::thread::JoinHandle<()>>,
+    /// The reader thread: it ends when the peer goes away or on `stop`.
+    _reader: std::thread::JoinHandle<()>,
     /// When the client connected.
     pub t0: Instant,
     /// The same, UNIX seconds (the tlog's clock).
@@ -128,7 +129,7 @@ impl Gcs {
             conn,
             log,
             stop,
-            reader: Some(reader),
+            _reader: reader,
             t0,
             t0_unix: std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
@@ -251,11 +252,6 @@ impl Gcs {
         Ok(hb)
     }
 
-    /// Our ground-station heartbeat, once.
-    pub fn heartbeat(&self) {
-        self.send(&gcs_heartbeat());
-    }
-
     /// SET_MESSAGE_INTERVAL for one message.
     pub fn request_interval(&self, msg_id: u32, hz: f32) {
         self.command_nowait(
@@ -330,15 +326,6 @@ impl Gcs {
             .rev()
             .filter(|r| r.sys == self.target.0 && r.comp == self.target.1)
             .find_map(|r| f(&r.msg))
-    }
-
-    /// Stop the reader.
-    pub fn close(mut self) -> Vec<Rx> {
-        self.stop.store(true, Ordering::Relaxed);
-        let log = self.messages();
-        // The reader may be blocked in recv: it ends when the peer goes away.
-        drop(self.reader.take());
-        log
     }
 }
 

@@ -2,8 +2,6 @@
 //! autopilot binaries, free instances, processes stopped by their own ids,
 //! the ground-station client, the flights and the scoring.
 
-#![allow(dead_code)]
-
 pub mod ardupilot;
 pub mod gcs;
 pub mod px4;
@@ -57,8 +55,6 @@ pub fn have(what: &str, name: &str, args: &[&str]) -> bool {
 /// A process the test started, stopped by its own id (its process group)
 /// when dropped, including on a panic.
 pub struct Proc {
-    /// What it is, for messages.
-    pub name: String,
     child: Child,
     /// Its combined output.
     pub log: PathBuf,
@@ -66,14 +62,13 @@ pub struct Proc {
 
 impl Proc {
     /// Start `cmd` in its own process group, output to `log`.
-    pub fn spawn(name: &str, mut cmd: Command, log: &Path) -> std::io::Result<Proc> {
+    pub fn spawn(mut cmd: Command, log: &Path) -> std::io::Result<Proc> {
         use std::os::unix::process::CommandExt;
         let out = std::fs::File::create(log)?;
         let err = out.try_clone()?;
         cmd.stdin(Stdio::null()).stdout(out).stderr(err).process_group(0);
         let child = cmd.spawn()?;
         Ok(Proc {
-            name: name.to_string(),
             child,
             log: log.to_path_buf(),
         })
@@ -82,11 +77,6 @@ impl Proc {
     /// Still running?
     pub fn running(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))
-    }
-
-    /// The process id.
-    pub fn pid(&self) -> u32 {
-        self.child.id()
     }
 
     /// The last `n` lines of its output.

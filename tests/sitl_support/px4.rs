@@ -18,8 +18,8 @@ use std::time::Duration;
 pub struct Px4Sitl {
     /// The instance (`-i N`).
     pub instance: u16,
-    /// The PX4 process.
-    pub proc: Proc,
+    /// The PX4 process, held: dropping it stops PX4.
+    pub _proc: Proc,
     /// The ground-station client.
     pub gcs: Gcs,
 }
@@ -52,7 +52,7 @@ pub fn start(dir: &Path) -> Result<Px4Sitl, StepFailed> {
         let mut cmd = script("px4.sh", &["start", &i.to_string()]);
         cmd.arg(&work);
         let log = dir.join(format!("px4-{attempt}.log"));
-        let mut proc = Proc::spawn("px4", cmd, &log).map_err(|e| StepFailed(format!("start PX4: {e}")))?;
+        let mut proc = Proc::spawn(cmd, &log).map_err(|e| StepFailed(format!("start PX4: {e}")))?;
         std::thread::sleep(Duration::from_secs(2));
         if proc.running() {
             match Gcs::connect(
@@ -66,7 +66,7 @@ pub fn start(dir: &Path) -> Result<Px4Sitl, StepFailed> {
                         Ok(_) => {
                             return Ok(Px4Sitl {
                                 instance: i,
-                                proc,
+                                _proc: proc,
                                 gcs,
                             })
                         }
