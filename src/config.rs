@@ -317,7 +317,8 @@ pub struct ServiceConfig {
     pub stale_s: f64,
     /// Mounting yaw of the array in the body frame, deg.
     pub mount_yaw_deg: f64,
-    /// Window of the output smoothing and of `var_horiz`, s.
+    /// Window of the output smoothing (the mean sent, and the spread in
+    /// `horiz_accuracy`), s.
     pub output_window_s: f64,
     /// How often the rule (`auto`) runs the blind fit while telemetry is
     /// fresh, Hz (at most once a frame).

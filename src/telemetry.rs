@@ -49,6 +49,50 @@ pub struct Telemetry {
     estimator_ok: Option<(u64, bool)>,
     /// The GPS receiver's: (arrival, 3D fix or better).
     gps_ok: Option<(u64, bool)>,
+    /// Measured rates, (arrival, value): horizontal acceleration (m/s^2)
+    /// and yaw rate (rad/s), each between samples at least
+    /// [`RATE_SPAN_US`] apart (a burst's samples arrive too close together
+    /// to time).
+    accel: VecDeque<(u64, f64)>,
+    yaw_rate: VecDeque<(u64, f64)>,
+}
+
+/// Samples this far apart (arrival) give a rate.
+const RATE_SPAN_US: u64 = 200_000;
+/// Rates are remembered this long: the bound is the largest of them.
+const RATE_KEEP_US: u64 = 3_000_000;
+/// The bounds never go below these: the vehicle may start a manoeuvre
+/// in the gap (m/s^2, rad/s).
+pub const ACCEL_FLOOR: f64 = 0.3;
+/// See [`ACCEL_FLOOR`]: 2 deg/s.
+pub const YAW_RATE_FLOOR: f64 = 0.034_906_585_039_886_59;
+
+/// The rate between the newest sample and the newest one at least
+/// [`RATE_SPAN_US`] before it, pushed into `rates`.
+fn note_rate<T>(q: &VecDeque<(u64, T)>, rates: &mut VecDeque<(u64, f64)>, diff: impl Fn(&T, &T) -> f64) {
+    let Some((tn, vn)) = q.back() else { return };
+    let Some((t0, v0)) = q
+        .iter()
+        .rev()
+        .find(|(t, _)| tn.saturating_sub(*t) >= RATE_SPAN_US)
+    else {
+        return;
+    };
+    let dt = (tn - t0) as f64 / 1e6;
+    let r = diff(vn, v0) / dt;
+    if r.is_finite() {
+        rates.push_back((*tn, r));
+    }
+    while rates
+        .front()
+        .is_some_and(|(t, _)| tn.saturating_sub(*t) > RATE_KEEP_US)
+    {
+        rates.pop_front();
+    }
+}
+
+fn bound(rates: &VecDeque<(u64, f64)>, floor: f64) -> f64 {
+    rates.iter().map(|r| r.1).fold(floor, f64::max)
 }
 
 /// How long a word on the velocity's validity holds, us.
@@ -93,6 +137,9 @@ impl Telemetry {
     pub fn push_attitude(&mut self, t_us: u64, att: Attitude) {
         if att.is_finite() {
             push(&mut self.att, t_us, att);
+            note_rate(&self.att, &mut self.yaw_rate, |a, b| {
+                crate::angle::wrap_rad(a.yaw - b.yaw).abs()
+            });
         }
     }
 
@@ -114,6 +161,19 @@ impl Telemetry {
             }
         }
         push(&mut self.vel, t_us, v);
+        note_rate(&self.vel, &mut self.accel, |a, b| (a - b).xy().norm());
+    }
+
+    /// How far the held telemetry may be off `age_s` after its newest
+    /// sample, by the largest rates measured over the last 3 s (floored
+    /// at [`ACCEL_FLOOR`], [`YAW_RATE_FLOOR`]): (ground velocity, m/s; yaw,
+    /// rad).
+    pub fn drift_bound(&self, age_s: f64) -> (f64, f64) {
+        let age = age_s.max(0.0);
+        (
+            bound(&self.accel, ACCEL_FLOOR) * age,
+            bound(&self.yaw_rate, YAW_RATE_FLOOR) * age,
+        )
     }
 
     /// The autopilot's word on its horizontal velocity: from its estimator

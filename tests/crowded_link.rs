@@ -26,6 +26,9 @@ struct Peer {
     heartbeat_from_s: f64,
     /// Answers SET_MESSAGE_INTERVAL with MAV_RESULT_UNSUPPORTED.
     refuse_intervals: bool,
+    /// Telemetry in bursts: nothing for the last `.1` s of every `.0` s
+    /// (0: a steady stream).
+    gaps: (f64, f64),
 }
 
 const VEHICLE: Peer = Peer {
@@ -37,6 +40,7 @@ const VEHICLE: Peer = Peer {
     telemetry_until_s: f64::INFINITY,
     heartbeat_from_s: 0.0,
     refuse_intervals: false,
+    gaps: (0.0, 0.0),
 };
 
 /// What the service sent: (seconds, sender, message).
@@ -116,7 +120,8 @@ async fn fly_script(
                     ..Default::default()
                 }));
             }
-            if t < p.telemetry_until_s && (t / step).round() as u64 % 2 == 0 {
+            let in_gap = p.gaps.0 > 0.0 && (t + 1e-9) % p.gaps.0 >= p.gaps.0 - p.gaps.1;
+            if t < p.telemetry_until_s && !in_gap && (t / step).round() as u64 % 2 == 0 {
                 let ms = (t * 1000.0) as u32;
                 out.push(Msg::ATTITUDE(dialect::ATTITUDE_DATA {
                     time_boot_ms: ms,
@@ -402,4 +407,103 @@ async fn impossible_telemetry_is_dropped_and_counted() {
         !w.is_empty() && w.iter().all(|h| (h - 90.0).abs() < 10.0),
         "{w:?}"
     );
+}
+
+/// The STATUSTEXTs the service sent: (seconds, severity, text).
+fn texts(sent: &Sent) -> Vec<(f64, dialect::MavSeverity, String)> {
+    sent.iter()
+        .filter_map(|(t, _, m)| match m {
+            Msg::STATUSTEXT(s) => {
+                let end = s.text.iter().position(|&b| b == 0).unwrap_or(s.text.len());
+                Some((
+                    *t,
+                    s.severity,
+                    String::from_utf8_lossy(&s.text[..end]).into_owned(),
+                ))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+#[tokio::test(start_paused = true)]
+async fn telemetry_in_bursts_is_bridged_without_a_storm_of_statustexts() {
+    // A 0.6 s gap in the telemetry every second, as over a radio link: 33
+    // STATUSTEXTs went out in 30 s, half of them WARNINGs, and the output
+    // window mixed triangle and blind estimates. The hovering vehicle
+    // cannot have changed much in 0.6 s: the triangle goes on.
+    let v = Peer {
+        gaps: (1.0, 0.6),
+        ..VEHICLE
+    };
+    let Flown { sent, snap, .. } = fly(&[v], 30.0, |_| {}).await;
+    let said = texts(&sent);
+    let methods: Vec<_> = said
+        .iter()
+        .filter(|s| s.2.contains("wind by") || s.2.contains("blind"))
+        .collect();
+    assert_eq!(methods.len(), 1, "{said:?}");
+    assert!(methods[0].2.contains("wind by triangle"), "{said:?}");
+    assert!(
+        said.iter()
+            .all(|s| s.1 != dialect::MavSeverity::MAV_SEVERITY_WARNING),
+        "{said:?}"
+    );
+    assert_eq!(snap.in_use.map(|m| m.name()), Some("triangle"));
+    // The wind (5 m/s toward the east) all along, at its rate.
+    let w = winds(&sent, 2.0);
+    assert!(
+        w.len() as f64 >= 0.9 * 5.0 * 28.0,
+        "only {} winds in 28 s",
+        w.len()
+    );
+    for h in &w {
+        assert!((h - 90.0).abs() < 10.0, "wind toward {h:.1} deg, truth 90");
+    }
+    // The accuracy says when the telemetry was held: it grows in the gaps.
+    let acc: Vec<f32> = sent
+        .iter()
+        .filter_map(|(t, _, m)| match m {
+            Msg::WIND_COV(c) if *t > 2.0 && c.wind_x.is_finite() => Some(c.horiz_accuracy),
+            _ => None,
+        })
+        .collect();
+    let (lo, hi) = acc
+        .iter()
+        .fold((f32::MAX, 0.0f32), |(a, b), &x| (a.min(x), b.max(x)));
+    assert!(
+        hi > lo + 0.1,
+        "horiz_accuracy {lo:.2}..{hi:.2} m/s: the gaps do not show"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_flickering_stream_is_said_at_most_every_10_s() {
+    // 3.5 s without telemetry every 5 s: more than the held telemetry may
+    // bridge, so the service goes blind in each gap, and back. Each change
+    // was a STATUSTEXT (12 in 30 s); now three at once, then at most one
+    // each 10 s.
+    let v = Peer {
+        gaps: (5.0, 3.5),
+        ..VEHICLE
+    };
+    let Flown { sent, snap, .. } = fly(&[v], 30.0, |_| {}).await;
+    let said = texts(&sent);
+    assert_eq!(snap.statustexts.len(), said.len());
+    let methods: Vec<_> = said
+        .iter()
+        .filter(|s| s.2.contains("wind by") || s.2.contains("telemetry"))
+        .collect();
+    assert!(methods.len() >= 3, "the loss was never said: {said:?}");
+    // A token bucket: over any stretch, at most 3 plus one per 10 s.
+    for i in 0..methods.len() {
+        for j in i..methods.len() {
+            let n = (j - i + 1) as f64;
+            assert!(
+                n <= 3.0 + (methods[j].0 - methods[i].0) / 10.0 + 1e-9,
+                "{n} in {:.1} s: {methods:?}",
+                methods[j].0 - methods[i].0
+            );
+        }
+    }
 }

@@ -335,3 +335,78 @@ fn sitl_scripts_say_how_to_point_at_a_build() {
         assert!(err.contains("missing /nonexistent-sitl/"), "{script}: {err}");
     }
 }
+
+/// The share of the estimates in an estimates CSV (after the first
+/// triangle) that are blind, and how many there are in all.
+fn blind_share(csv: &Path) -> (f64, usize) {
+    let text = std::fs::read_to_string(csv).unwrap();
+    let methods: Vec<String> = text
+        .lines()
+        .skip(1)
+        .filter_map(|r| r.split(',').nth(1).map(str::to_string))
+        .collect();
+    let first = methods
+        .iter()
+        .position(|m| m == "triangle")
+        .unwrap_or(methods.len());
+    let after = &methods[first..];
+    let blind = after.iter().filter(|m| m.as_str() != "triangle").count();
+    (blind as f64 / after.len().max(1) as f64, methods.len())
+}
+
+#[test]
+fn telemetry_in_bursts_is_bridged_in_replay() {
+    // The recorded ArduCopter flight as a radio link delivers it: every
+    // 2 s the link holds for 1.1 s, then delivers what it held in one
+    // burst. Replayed, half the estimates once went blind (the telemetry
+    // was stale in every gap) and the wind with them.
+    let dir = tempfile::tempdir().unwrap();
+    let bursty = dir.path().join("bursty.tlog");
+    let mut r = TlogReader::open(&fixture(ARDU)).unwrap();
+    let mut w = flowshadow::tlog::TlogWriter::new(std::fs::File::create(&bursty).unwrap());
+    let (mut t0, mut held) = (None, 0u64);
+    while let Some(mut rec) = r.next_record().unwrap() {
+        let start = *t0.get_or_insert(rec.time_us);
+        let t = rec.time_us - start;
+        if t % 2_000_000 >= 900_000 {
+            held += 1;
+            rec.time_us = start + (t / 2_000_000 + 1) * 2_000_000 + held * 20;
+        } else {
+            held = 0;
+        }
+        w.write_record(&rec).unwrap();
+    }
+    w.flush().unwrap();
+    drop(w);
+    let run = |log: &Path, name: &str| {
+        let est = dir.path().join(name);
+        let (text, s) = replay(&[
+            "--tlog",
+            log.to_str().unwrap(),
+            "--sim",
+            "--estimates",
+            est.to_str().unwrap(),
+        ]);
+        let (blind, n) = blind_share(&est);
+        eprintln!(
+            "{name}: {n} estimates, {:.0} % blind after the first triangle; {}",
+            100.0 * blind,
+            text.lines()
+                .find(|l| l.starts_with("  flowshadow "))
+                .unwrap_or("")
+        );
+        (s, blind)
+    };
+    let (steady, steady_blind) = run(&fixture(ARDU), "steady.csv");
+    let (b, b_blind) = run(&bursty, "bursty.csv");
+    assert!(steady_blind < 0.01, "{steady_blind}");
+    assert!(b_blind < 0.15, "{:.0} % blind in bursts", 100.0 * b_blind);
+    assert!(b[0] > 0.8 * steady[0], "{} WIND_COVs against {}", b[0], steady[0]);
+    assert!(
+        b[1] < steady[1] + 3.0 && b[2] < 10.0,
+        "heading median {} p90 {} deg",
+        b[1],
+        b[2]
+    );
+    assert!(b[3] < 0.5, "speed median {} m/s", b[3]);
+}

@@ -5,9 +5,10 @@
 //!   clock, counted from the service's start (our "time since boot").
 //! - `wind_x`, `wind_y`: the wind velocity toward North and East, m/s.
 //! - `wind_z`: NaN (not measured).
-//! - `var_horiz`: 1-sigma variability of the horizontal wind over the output
-//!   window (about the last second), m/s.
-//! - `horiz_accuracy`: 1-sigma accuracy of the estimate, m/s.
+//! - `var_horiz`: the wind's variability as the spec has it: the RMS
+//!   variation of the 1 Hz low-passed wind over the last 10 s, m/s; NaN
+//!   until it spans 2 s.
+//! - `horiz_accuracy`: 1-sigma accuracy of the wind sent, m/s.
 //! - `var_vert`: NaN; `vert_accuracy`: 0.
 //! - `wind_alt`: GLOBAL_POSITION_INT.alt / 1000 (m AMSL) when known, else NaN.
 //!

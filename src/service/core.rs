@@ -58,7 +58,7 @@ use crate::estimator::{Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, M
 use crate::frames::{flow1_array, wind_ned, Attitude};
 use crate::link::codec::{Incoming, WindOut};
 use crate::pipeline::{Frame, Front, Pipeline};
-use crate::telemetry::{Telemetry, VelocitySource};
+use crate::telemetry::{Telemetry, VehicleState, VelocitySource};
 use nalgebra::{Vector2, Vector3};
 use std::collections::VecDeque;
 
@@ -80,6 +80,19 @@ pub enum InUse {
 /// The fewest estimates with a wind in the output window for a wind to go
 /// out.
 pub const MIN_OUTPUT_ESTIMATES: usize = 3;
+
+/// Telemetry older than `[service] stale_s` still serves (bridged) while
+/// what the vehicle's measured motion could have changed in the gap stays
+/// within this, m/s ([`Core::usable_telemetry`]).
+pub const BRIDGE_MPS: f64 = 1.5;
+/// And never longer than this, s.
+pub const BRIDGE_MAX_S: f64 = 3.0;
+/// `var_horiz` is the RMS variation of the 1 Hz low-passed wind over this
+/// span, s (the spec's "variability of wind in XY, RMS of a 1 Hz lowpassed
+/// wind estimate").
+pub const VARIABILITY_S: f64 = 10.0;
+/// Before the low-passed wind spans this, s, `var_horiz` is NaN (unknown).
+pub const VARIABILITY_MIN_S: f64 = 2.0;
 
 /// Time constant of the rule's smoothing, s.
 pub const RULE_TAU_S: f64 = 0.5;
@@ -221,6 +234,16 @@ pub struct Core {
     window_us: u64,
     recent: VecDeque<WindEstimate>,
     in_use: Option<InUse>,
+    /// Whether telemetry serves the estimates (hysteresis: see
+    /// [`Core::usable_telemetry`]).
+    tel_ok: bool,
+    /// The airflow of the last estimate that had one, m/s (the yaw part of
+    /// the bridging bound).
+    last_airflow: Option<f64>,
+    /// The 1 Hz low-passed wind (time, north-east) and its recent history,
+    /// for `var_horiz`.
+    lowpass: Option<(u64, Vector2<f64>)>,
+    lowpassed: VecDeque<(u64, Vector2<f64>)>,
     events: Vec<CoreEvent>,
     tilted: bool,
     stats: CoreStats,
@@ -293,6 +316,10 @@ impl Core {
             window_us: (s.output_window_s * 1e6) as u64,
             recent: VecDeque::new(),
             in_use: None,
+            tel_ok: false,
+            last_airflow: None,
+            lowpass: None,
+            lowpassed: VecDeque::new(),
             events: vec![],
             tilted: false,
             stats: CoreStats::default(),
@@ -350,9 +377,86 @@ impl Core {
 
     fn set_in_use(&mut self, m: InUse, reason: &'static str) {
         if self.in_use != Some(m) {
+            // The output window and the variability hold one method's
+            // estimates: a triangle's and a blind method's are not averaged.
+            self.recent.clear();
+            self.lowpass = None;
+            self.lowpassed.clear();
             self.in_use = Some(m);
             self.events.push(CoreEvent::Method { to: m, reason });
         }
+    }
+
+    /// The telemetry at `t` if it may serve, with how far it may be off
+    /// (m/s of wind).
+    ///
+    /// Fresh telemetry (both streams within `stale_s`) serves. Once serving,
+    /// it goes on serving through a gap (telemetry in bursts, as over a
+    /// radio link) while the newest sample, held, cannot be off by more
+    /// than [`BRIDGE_MPS`]: the ground velocity by the largest acceleration
+    /// measured over the last 3 s times the gap, the airflow's rotation by
+    /// the largest yaw rate times the gap (each with a floor,
+    /// [`crate::telemetry::ACCEL_FLOOR`]), and never past [`BRIDGE_MAX_S`].
+    /// After that it serves again once fresh: stale comes later than
+    /// `stale_s`, fresh at `stale_s` (the band between is the hysteresis).
+    fn usable_telemetry(&mut self, t: u64) -> Option<(VehicleState, f64)> {
+        let age_us = self.telemetry.newest_us().map(|n| t.saturating_sub(n));
+        let fresh = age_us.is_some_and(|a| a <= self.stale_us);
+        let state = self.telemetry.at(t);
+        let age_s = age_us.map_or(f64::INFINITY, |a| a as f64 / 1e6);
+        let (dv, dyaw) = self.telemetry.drift_bound(age_s);
+        let airflow = self.last_airflow.unwrap_or_else(|| {
+            // Unknown yet: the ground speed and a fresh breeze.
+            state.map_or(0.0, |s| s.v_ned.xy().norm()) + 5.0
+        });
+        let drift = dv + airflow * dyaw;
+        self.tel_ok = fresh || (self.tel_ok && age_s <= BRIDGE_MAX_S && drift <= BRIDGE_MPS);
+        if !self.tel_ok {
+            return None;
+        }
+        state.map(|s| (s, drift))
+    }
+
+    /// Feed an accepted estimate's wind to the 1 Hz low-pass behind
+    /// `var_horiz`.
+    fn note_lowpass(&mut self, t: u64, w: Vector2<f64>) {
+        // First order, corner 1 Hz: tau = 1 / (2 pi) s.
+        let tau = 1.0 / (2.0 * std::f64::consts::PI);
+        let lp = match self.lowpass {
+            Some((t0, y)) if t > t0 => {
+                let a = 1.0 - (-((t - t0) as f64 / 1e6) / tau).exp();
+                y + (w - y) * a
+            }
+            Some((_, y)) => y,
+            None => w,
+        };
+        self.lowpass = Some((t, lp));
+        self.lowpassed.push_back((t, lp));
+        let from = t.saturating_sub((VARIABILITY_S * 1e6) as u64);
+        while self.lowpassed.front().is_some_and(|e| e.0 < from) {
+            self.lowpassed.pop_front();
+        }
+    }
+
+    /// `var_horiz`: the RMS variation of the low-passed wind about its
+    /// mean over the last [`VARIABILITY_S`]; NaN before it spans
+    /// [`VARIABILITY_MIN_S`].
+    fn variability(&self) -> f64 {
+        let (Some(a), Some(b)) = (self.lowpassed.front(), self.lowpassed.back()) else {
+            return f64::NAN;
+        };
+        if ((b.0 - a.0) as f64 / 1e6) < VARIABILITY_MIN_S {
+            return f64::NAN;
+        }
+        let n = self.lowpassed.len() as f64;
+        let mean = self.lowpassed.iter().map(|e| e.1).sum::<Vector2<f64>>() / n;
+        (self
+            .lowpassed
+            .iter()
+            .map(|e| (e.1 - mean).norm_squared())
+            .sum::<f64>()
+            / n)
+            .sqrt()
     }
 
     /// Feed a frame; the estimate it gave, if any.
@@ -367,8 +471,8 @@ impl Core {
             self.stats.too_few_whiskers += 1;
             return None;
         }
-        let fresh = self.telemetry.is_fresh(t, self.stale_us);
-        let state = if fresh { self.telemetry.at(t) } else { None };
+        let usable = self.usable_telemetry(t);
+        let state = usable.map(|u| u.0);
         let est = match (self.method, state) {
             (ServiceMethod::Triangle, Some(s)) => {
                 self.set_in_use(InUse::Triangle, "telemetry fresh");
@@ -435,6 +539,14 @@ impl Core {
                 self.method2(t, &readings)
             }
         };
+        // Telemetry held through a gap: what it may be off by adds to the
+        // estimate's accuracy (the blind methods use none).
+        let est = est.map(|mut e| {
+            if let (Some((_, drift)), InUse::Triangle | InUse::Method1 | InUse::Fit1) = (usable, e.method) {
+                e.floor_mps = e.floor_mps.hypot(drift);
+            }
+            e
+        });
         // What the whiskers say of the airflow whatever the estimate.
         let sensed = faster(self.bz_airflow(t, &readings), self.rail_past());
         if let Some(e) = est {
@@ -446,9 +558,13 @@ impl Core {
         match est {
             Some(e) => {
                 self.stats.estimates += 1;
+                if let Some(a) = e.airflow_mps {
+                    self.last_airflow = Some(a);
+                }
                 if let Some(w) = e.wind_ne {
                     self.last_wind = Some(w);
                     self.recent.push_back(e);
+                    self.note_lowpass(t, w);
                 }
                 Some(e)
             }
@@ -1029,14 +1145,11 @@ impl Core {
             .sum::<f64>()
             / n as f64;
         let floor2 = self.recent.iter().map(|e| e.floor_mps * e.floor_mps).sum::<f64>() / n as f64;
-        let spread = var.sqrt();
-        // The fits' own covariance, when every estimate in the window has one.
-        let from_cov = self.recent.iter().all(|e| e.from_cov);
         Some(WindOut {
             time_usec: self.recent.back().map(|e| e.time_us).unwrap_or(now_us),
             north: mean.x,
             east: mean.y,
-            var_horiz: if from_cov { floor2.sqrt() } else { spread },
+            var_horiz: self.variability(),
             horiz_accuracy: (var + floor2).sqrt(),
             alt_amsl_m: self.telemetry.altitude_within(now_us, self.stale_us),
         })
@@ -1350,6 +1463,48 @@ mod tests {
                 "{want} estimates: {out:?}"
             );
         }
+    }
+
+    #[test]
+    fn var_horiz_is_the_variability_of_the_low_passed_wind() {
+        // The spec: "variability of wind in XY, RMS of a 1 Hz lowpassed
+        // wind estimate". It once carried the spread of the output window
+        // (or a fit's accuracy), and 0 for a window of one estimate.
+        let mut config = Config::default_config();
+        config.file.service.method = ServiceMethod::Triangle;
+        let run = |gust: f64| {
+            let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 5);
+            let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+            let mut core = Core::new(&config, cal);
+            let att = Attitude::deg(0.0, 0.0, 0.0);
+            let wind_at =
+                |t: f64| Vector2::new(0.0, 5.0 + gust * (2.0 * std::f64::consts::PI * 0.1 * t).sin());
+            sim.settle(&[flow_of(wind_at(0.0))]);
+            let mut seen = vec![];
+            for k in 0..1200u64 {
+                let t = k * 10_000;
+                core.on_incoming(t, &Incoming::Attitude(att));
+                core.on_incoming(t, &Incoming::LocalVelocity(Vector3::zeros()));
+                let mut f = sim.step(&[flow_of(wind_at(t as f64 / 1e6))]);
+                f.time_us = t;
+                core.on_frame(&f);
+                if let Some(w) = core.wind_out(t) {
+                    seen.push((t as f64 / 1e6, w.var_horiz));
+                }
+            }
+            seen
+        };
+        let steady = run(0.0);
+        let early: Vec<_> = steady.iter().filter(|s| s.0 < 1.9).collect();
+        assert!(
+            !early.is_empty() && early.iter().all(|s| s.1.is_nan()),
+            "{early:?}"
+        );
+        let last = steady.last().unwrap().1;
+        assert!(last.is_finite() && last < 0.3, "steady wind: var_horiz {last}");
+        // A wind swinging +-1.5 m/s at 0.1 Hz: RMS 1.06 m/s over a period.
+        let gusty = run(1.5).last().unwrap().1;
+        assert!((0.8..1.3).contains(&gusty), "gusty wind: var_horiz {gusty}");
     }
 
     #[test]

@@ -100,7 +100,19 @@ pub struct Engine {
     last_external_us: Option<u64>,
     external_pending: Option<(u64, bool, Vec<u8>)>,
     warned: HashSet<String>,
+    /// The method STATUSTEXT last sent, the newest one held back by the
+    /// rate limit, and the limit's tokens (with when they were counted).
+    method_said: Option<String>,
+    method_pending: Option<(MavSeverity, String)>,
+    method_tokens: (u64, f64),
 }
+
+/// Method changes are said at once up to this many in a row; then one per
+/// [`METHOD_TEXT_EVERY_US`] (a token bucket). The newest held back goes out
+/// when a token is due, unless the method is back to the one last said.
+pub const METHOD_TEXT_BURST: f64 = 3.0;
+/// See [`METHOD_TEXT_BURST`], us.
+pub const METHOD_TEXT_EVERY_US: u64 = 10_000_000;
 
 impl Engine {
     /// An engine over a core.
@@ -150,6 +162,9 @@ impl Engine {
             last_external_us: None,
             external_pending: None,
             warned: HashSet::new(),
+            method_said: None,
+            method_pending: None,
+            method_tokens: (0, METHOD_TEXT_BURST),
         };
         (e, snap_rx, state_rx)
     }
@@ -191,6 +206,27 @@ impl Engine {
             }
             s.statustexts.push(t)
         });
+    }
+
+    /// Send the pending method STATUSTEXT if the rate limit allows.
+    fn say_method(&mut self) {
+        let now = self.clock.now_us();
+        let (at, tokens) = self.method_tokens;
+        let tokens =
+            (tokens + now.saturating_sub(at) as f64 / METHOD_TEXT_EVERY_US as f64).min(METHOD_TEXT_BURST);
+        self.method_tokens = (now, tokens);
+        let Some((sev, text)) = self.method_pending.take() else {
+            return;
+        };
+        if self.method_said.as_ref() == Some(&text) {
+            // Back to what was last said: nothing new to say.
+        } else if tokens >= 1.0 {
+            self.statustext(sev, &text);
+            self.method_said = Some(text);
+            self.method_tokens.1 -= 1.0;
+        } else {
+            self.method_pending = Some((sev, text));
+        }
     }
 
     /// A frame arrived from the link at `t_us`.
@@ -360,7 +396,8 @@ impl Engine {
                             format!("flowshadow: {reason}, wind by {}", m.name()),
                         ),
                     };
-                    self.statustext(sev, &text);
+                    self.method_pending = Some((sev, text));
+                    self.say_method();
                 }
                 CoreEvent::Tilt => self.statustext(
                     MavSeverity::MAV_SEVERITY_WARNING,
@@ -434,6 +471,7 @@ impl Engine {
 
     /// Once a second: streams, the external wind estimate.
     pub fn housekeeping(&mut self) {
+        self.say_method();
         let now = self.clock.now_us();
         if let Some((sys, comp, _)) = self.autopilot {
             let mut requests = vec![];

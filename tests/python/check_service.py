@@ -117,7 +117,9 @@ def main():
             fail(f"WIND_COV wind {w.wind_x} {w.wind_y}")
         if not (math.isnan(w.wind_z) and math.isnan(w.var_vert) and w.vert_accuracy == 0.0):
             fail(f"WIND_COV vertical fields {w}")
-        if not (0.0 <= w.var_horiz <= w.horiz_accuracy < 5.0):
+        # var_horiz is the wind's variability: NaN (unknown) until the
+        # low-passed wind spans 2 s, then a small number in a steady wind.
+        if not (0.0 < w.horiz_accuracy < 5.0) or not (math.isnan(w.var_horiz) or 0.0 <= w.var_horiz < 2.0):
             fail(f"WIND_COV var_horiz {w.var_horiz} horiz_accuracy {w.horiz_accuracy}")
         if abs(w.wind_alt - ALT_MM / 1000.0) > 1e-3:
             fail(f"WIND_COV wind_alt {w.wind_alt}")

@@ -105,14 +105,15 @@ pub fn claimed(
         .collect()
 }
 
-/// WIND_COVs that claim a wind but carry a non-finite value where a value
-/// is claimed (var_horiz, horiz_accuracy), or claim half a wind.
+/// WIND_COVs that claim a wind but carry a non-finite accuracy, an
+/// infinite variability (NaN is "unknown", as in the first 2 s of a
+/// method), or claim half a wind.
 pub fn non_finite_claims(covs: &[(f64, mavlink::dialects::ardupilotmega::WIND_COV_DATA)]) -> Vec<String> {
     covs.iter()
         .filter(|(_, w)| {
             let half = w.wind_x.is_finite() != w.wind_y.is_finite();
             let claims = w.wind_x.is_finite() && w.wind_y.is_finite();
-            half || (claims && !(w.var_horiz.is_finite() && w.horiz_accuracy.is_finite()))
+            half || (claims && (w.var_horiz.is_infinite() || !w.horiz_accuracy.is_finite()))
         })
         .map(|(t, w)| format!("{t:.2} s: {w:?}"))
         .collect()
