@@ -507,3 +507,35 @@ async fn a_flickering_stream_is_said_at_most_every_10_s() {
         }
     }
 }
+
+#[tokio::test(start_paused = true)]
+async fn nothing_goes_out_under_a_guessed_system_id() {
+    // A system-7 autopilot heard only from 2 s on. Before, 4 heartbeats and
+    // a WARNING went out as system 1 first. Now nothing goes out before its
+    // heartbeat, and what was to be said (a STATUSTEXT) is said then, as
+    // system 7.
+    let seven = Peer {
+        sys: 7,
+        heartbeat_from_s: 2.0,
+        telemetry_until_s: 0.0,
+        ..VEHICLE
+    };
+    let Flown { sent, snap, .. } = fly(&[seven], 5.0, |_| {}).await;
+    assert_eq!(snap.autopilot.map(|a| (a.0, a.1)), Some((7, 1)));
+    let first = sent.first().map(|s| s.0).unwrap_or(f64::NAN);
+    assert!(
+        first >= 2.0,
+        "sent at {first:.2} s, before the autopilot was heard: {:?}",
+        sent.first()
+    );
+    assert!(
+        sent.iter().all(|(_, from, _)| *from == (7, 191)),
+        "{:?}",
+        sent.iter().find(|s| s.1 != (7, 191))
+    );
+    assert!(sent.iter().any(|(_, _, m)| matches!(m, Msg::HEARTBEAT(_))));
+    // The first thing the service had to say (no telemetry: blind) was
+    // kept, and said as system 7.
+    let said = texts(&sent);
+    assert!(said.iter().any(|s| s.2.contains("Method 2 (blind)")), "{said:?}");
+}

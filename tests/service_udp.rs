@@ -146,7 +146,10 @@ async fn telemetry_loss_means_method2_and_back() {
     tokio::time::sleep(Duration::from_secs(2)).await;
     assert_eq!(snap.borrow().in_use, Some(InUse::Triangle));
     s.vehicle.control.send_modify(|c| c.silent = true);
-    tokio::time::sleep(Duration::from_secs_f64(stale_s + 2.0)).await;
+    // Held through a gap for at most BRIDGE_MAX_S (telemetry in bursts),
+    // then stale.
+    let bridge = flowshadow::service::core::BRIDGE_MAX_S;
+    tokio::time::sleep(Duration::from_secs_f64(stale_s.max(bridge) + 1.5)).await;
     assert_eq!(snap.borrow().in_use, Some(InUse::Method2));
     // WIND_COV goes on, rotated with the last attitude, saying it is worth less.
     let acc_blind = snap.borrow().wind.unwrap().horiz_accuracy;
@@ -445,12 +448,28 @@ async fn reconnects_with_backoff_when_a_tcp_link_drops() {
     config.file.link.reconnect_max_s = 0.5;
     let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
     let mut buf = [0u8; 64];
+    let hb = codec::encode(
+        mavlink::MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        },
+        &flowshadow::link::dialect::MavMessage::HEARTBEAT(flowshadow::link::dialect::HEARTBEAT_DATA {
+            mavtype: flowshadow::link::dialect::MavType::MAV_TYPE_QUADROTOR,
+            autopilot: flowshadow::link::dialect::MavAutopilot::MAV_AUTOPILOT_PX4,
+            mavlink_version: 3,
+            ..Default::default()
+        }),
+    );
     for round in 0..2 {
+        use tokio::io::AsyncWriteExt;
         let (mut s, _) = tokio::time::timeout(Duration::from_secs(5), listener.accept())
             .await
             .unwrap_or_else(|_| panic!("no connection in round {round}"))
             .unwrap();
-        // Our HEARTBEAT arrives, as MAVLink 2.
+        // The autopilot's heartbeat (nothing goes out before one is
+        // heard), then ours arrives, as MAVLink 2.
+        s.write_all(flowshadow::link::raw_bytes(&hb)).await.unwrap();
         let n = tokio::time::timeout(Duration::from_secs(3), s.read(&mut buf))
             .await
             .unwrap()
@@ -596,4 +615,147 @@ async fn nothing_stale_bursts_out_after_an_outage() {
         "{} messages burst out after the outage",
         frames.len()
     );
+}
+
+/// `udpin` with an autopilot and a second sender on the same port: the
+/// crate's server answered whoever sent last, which left the autopilot
+/// with 2 of 60 WIND_COVs and no HEARTBEAT.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn udpin_answers_the_autopilot_not_a_second_sender() {
+    use flowshadow::link::dialect::{self, MavMessage as Msg};
+    use flowshadow::link::udp::UdpTransport;
+    use flowshadow::link::{raw_bytes, Link};
+    use tokio::net::UdpSocket;
+    let t = UdpTransport::bind("127.0.0.1:0", (0, 0)).await.unwrap();
+    let at = t.local_addr().unwrap();
+    let mut config = Config::default_config();
+    config.file.link.connect = format!("udpin:{at}");
+    config.file.sim.wind_ned = [0.0, 5.0];
+    let shutdown = CancellationToken::new();
+    let mut link = Some(Link::Udp(t));
+    let running = service::spawn_with(&config, Clock::start(), shutdown.clone(), None, move || {
+        let l = link.take();
+        async move { l.ok_or(flowshadow::link::LinkError::Closed) }
+    })
+    .unwrap();
+    let vehicle = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let other = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let frame = |sys: u8, comp: u8, m: &Msg| {
+        let h = mavlink::MavHeader {
+            system_id: sys as u32,
+            component_id: comp,
+            sequence: 0,
+        };
+        raw_bytes(&codec::encode(h, m)).to_vec()
+    };
+    let count = |s: &UdpSocket, n: &mut [u32; 2]| {
+        let mut b = [0u8; 2048];
+        while let Ok((k, _)) = s.try_recv_from(&mut b) {
+            for raw in flowshadow::link::parse_frames(&b[..k]).0 {
+                match raw.message_id() {
+                    codec::ids::WIND_COV => n[0] += 1,
+                    0 => n[1] += 1,
+                    _ => {}
+                }
+            }
+        }
+    };
+    let (mut to_vehicle, mut to_other) = ([0u32; 2], [0u32; 2]);
+    for k in 0..200u32 {
+        // 20 Hz from both: the autopilot's heartbeat and telemetry; a
+        // ground station's heartbeat and the same telemetry as system 1.
+        if k % 20 == 0 {
+            let hb = |mavtype, autopilot| {
+                Msg::HEARTBEAT(dialect::HEARTBEAT_DATA {
+                    mavtype,
+                    autopilot,
+                    mavlink_version: 3,
+                    ..Default::default()
+                })
+            };
+            vehicle
+                .send_to(
+                    &frame(
+                        1,
+                        1,
+                        &hb(
+                            dialect::MavType::MAV_TYPE_QUADROTOR,
+                            dialect::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                        ),
+                    ),
+                    at,
+                )
+                .await
+                .unwrap();
+            other
+                .send_to(
+                    &frame(
+                        255,
+                        190,
+                        &hb(
+                            dialect::MavType::MAV_TYPE_GCS,
+                            dialect::MavAutopilot::MAV_AUTOPILOT_INVALID,
+                        ),
+                    ),
+                    at,
+                )
+                .await
+                .unwrap();
+        }
+        let ms = k * 50;
+        for (s, yaw) in [(&vehicle, 0.0f32), (&other, 1.5)] {
+            s.send_to(
+                &frame(
+                    1,
+                    1,
+                    &Msg::ATTITUDE(dialect::ATTITUDE_DATA {
+                        time_boot_ms: ms,
+                        yaw,
+                        ..Default::default()
+                    }),
+                ),
+                at,
+            )
+            .await
+            .unwrap();
+            s.send_to(
+                &frame(
+                    1,
+                    1,
+                    &Msg::LOCAL_POSITION_NED(dialect::LOCAL_POSITION_NED_DATA {
+                        time_boot_ms: ms,
+                        ..Default::default()
+                    }),
+                ),
+                at,
+            )
+            .await
+            .unwrap();
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        count(&vehicle, &mut to_vehicle);
+        count(&other, &mut to_other);
+    }
+    let snap = running.snapshot.borrow().clone();
+    shutdown.cancel();
+    running.join().await;
+    eprintln!(
+        "udpin, 10 s: the autopilot got {to_vehicle:?} (WIND_COV, HEARTBEAT), the other sender {to_other:?}"
+    );
+    assert!(
+        to_vehicle[0] >= 40,
+        "the autopilot got {} WIND_COVs in 10 s",
+        to_vehicle[0]
+    );
+    assert!(
+        to_vehicle[1] >= 8,
+        "the autopilot got {} HEARTBEATs in 10 s",
+        to_vehicle[1]
+    );
+    assert_eq!(to_other, [0, 0], "the second sender got our messages");
+    // The wind is the autopilot's (nose north, wind toward the east), not
+    // turned by the other sender's yaw.
+    let w = snap.wind.unwrap();
+    let toward = w.east.atan2(w.north).to_degrees();
+    assert!((toward - 90.0).abs() < 10.0, "wind toward {toward:.1} deg");
 }

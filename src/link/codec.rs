@@ -66,12 +66,18 @@ pub fn encode(header: MavHeader, msg: &Msg) -> Raw {
 
 /// Our HEARTBEAT: an onboard controller, not an autopilot.
 pub fn heartbeat() -> Msg {
+    heartbeat_with(MavState::MAV_STATE_ACTIVE)
+}
+
+/// Our HEARTBEAT with a `system_status`: BOOT before the array's first
+/// frame, CRITICAL while it sends none.
+pub fn heartbeat_with(system_status: MavState) -> Msg {
     Msg::HEARTBEAT(dialect::HEARTBEAT_DATA {
         custom_mode: 0,
         mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
         autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
         base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
+        system_status,
         mavlink_version: 3,
     })
 }

@@ -9,6 +9,7 @@
 //! MAVLink 1 and 2 frames are both accepted; we send MAVLink 2.
 
 pub mod codec;
+pub mod udp;
 
 use std::future::Future;
 
@@ -88,6 +89,46 @@ impl Transport for MavlinkTransport {
             .await
             .map(|_| ())
             .map_err(|e| LinkError::Send(e.to_string()))
+    }
+}
+
+/// The link to the autopilot: `udpin:` and `udpout:` our own
+/// ([`udp::UdpTransport`]: `udpin` held to the autopilot's address), the
+/// rest (`tcpin:`, `tcpout:`, `udpbcast:`, `serial:`) the crate's.
+pub enum Link {
+    /// Ours.
+    Udp(udp::UdpTransport),
+    /// The crate's.
+    Crate(MavlinkTransport),
+}
+
+impl Link {
+    /// Open `address`; `target` is `[link] target_system`,
+    /// `target_component` (0 = any), for `udpin`.
+    pub async fn open(address: &str, target: (u8, u8)) -> Result<Self, LinkError> {
+        if let Some(hp) = address.strip_prefix("udpin:") {
+            return Ok(Self::Udp(udp::UdpTransport::bind(hp, target).await?));
+        }
+        if let Some(hp) = address.strip_prefix("udpout:") {
+            return Ok(Self::Udp(udp::UdpTransport::connect(hp).await?));
+        }
+        Ok(Self::Crate(MavlinkTransport::connect(address).await?))
+    }
+}
+
+impl Transport for Link {
+    async fn recv(&self) -> Result<Raw, LinkError> {
+        match self {
+            Self::Udp(t) => t.recv().await,
+            Self::Crate(t) => t.recv().await,
+        }
+    }
+
+    async fn send(&self, frame: &Raw) -> Result<(), LinkError> {
+        match self {
+            Self::Udp(t) => t.send(frame).await,
+            Self::Crate(t) => t.send(frame).await,
+        }
     }
 }
 

@@ -86,7 +86,7 @@ pub const MIN_OUTPUT_ESTIMATES: usize = 3;
 /// within this, m/s ([`Core::usable_telemetry`]).
 pub const BRIDGE_MPS: f64 = 1.5;
 /// And never longer than this, s.
-pub const BRIDGE_MAX_S: f64 = 3.0;
+pub const BRIDGE_MAX_S: f64 = 2.0;
 /// `var_horiz` is the RMS variation of the 1 Hz low-passed wind over this
 /// span, s (the spec's "variability of wind in XY, RMS of a 1 Hz lowpassed
 /// wind estimate").

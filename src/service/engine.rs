@@ -14,6 +14,9 @@ use tokio::sync::{mpsc, watch};
 /// What the engine shows the rest of the process (demo, tests, bench).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Snapshot {
+    /// The array has sent no frame for [`ARRAY_SILENT_US`] (a dead or
+    /// unplugged source): HEARTBEAT says MAV_STATE_CRITICAL.
+    pub array_down: bool,
     /// The newest estimate.
     pub estimate: Option<WindEstimate>,
     /// The newest WIND_COV content sent.
@@ -105,7 +108,27 @@ pub struct Engine {
     method_said: Option<String>,
     method_pending: Option<(MavSeverity, String)>,
     method_tokens: (u64, f64),
+    /// The link is `udpout`/`udpbcast`: its peer may wait to hear from us
+    /// before it sends, so heartbeats go out before the autopilot is heard.
+    wake_up: bool,
+    /// When the last array frame came, and whether the array is down.
+    last_frame_us: Option<u64>,
+    array_down: bool,
+    /// What was to go out before our system id was known (the autopilot's,
+    /// with `[link] system_id = 0`): sent once it is, the oldest dropped
+    /// past [`HELD_BACK`].
+    held_back: std::collections::VecDeque<Msg>,
 }
+
+/// No array frame for this long, us: the array is down (HEARTBEAT
+/// MAV_STATE_CRITICAL, a STATUSTEXT) until frames come again.
+pub const ARRAY_SILENT_US: u64 = 1_000_000;
+/// Before the first frame the HEARTBEAT says MAV_STATE_BOOT, for this long
+/// (a serial bridge's hello, the first I2C cycle), us; then the array is down.
+pub const ARRAY_BOOT_US: u64 = 3_000_000;
+
+/// Messages kept while our system id is not known yet.
+pub const HELD_BACK: usize = 16;
 
 /// Method changes are said at once up to this many in a row; then one per
 /// [`METHOD_TEXT_EVERY_US`] (a token bucket). The newest held back goes out
@@ -165,6 +188,10 @@ impl Engine {
             method_said: None,
             method_pending: None,
             method_tokens: (0, METHOD_TEXT_BURST),
+            wake_up: l.connect.starts_with("udpout:") || l.connect.starts_with("udpbcast:"),
+            held_back: std::collections::VecDeque::new(),
+            last_frame_us: None,
+            array_down: false,
         };
         (e, snap_rx, state_rx)
     }
@@ -172,13 +199,25 @@ impl Engine {
     fn header(&mut self) -> MavHeader {
         self.seq = self.seq.wrapping_add(1);
         MavHeader {
-            system_id: self.system_id.unwrap_or(1) as u32,
+            system_id: self.system_id.unwrap_or(0) as u32,
             component_id: self.component_id,
             sequence: self.seq,
         }
     }
 
     fn send(&mut self, msg: &Msg) {
+        if self.system_id.is_none() {
+            // Nothing goes out under a guessed system id: kept until the
+            // autopilot's is known. (Heartbeats are not kept; see
+            // `heartbeat`.)
+            if !matches!(msg, Msg::HEARTBEAT(_)) {
+                if self.held_back.len() == HELD_BACK {
+                    self.held_back.pop_front();
+                }
+                self.held_back.push_back(msg.clone());
+            }
+            return;
+        }
         let raw = codec::encode(self.header(), msg);
         self.send_raw(raw);
     }
@@ -339,6 +378,9 @@ impl Engine {
         if self.system_id.is_none() {
             self.system_id = Some(system);
         }
+        for m in std::mem::take(&mut self.held_back) {
+            self.send(&m);
+        }
         let a = self.autopilot;
         self.snapshot.send_modify(|s| s.autopilot = a);
     }
@@ -378,6 +420,12 @@ impl Engine {
 
     /// An array frame from the source.
     pub fn on_frame(&mut self, frame: &Frame) {
+        self.last_frame_us = Some(self.clock.now_us());
+        if self.array_down {
+            self.array_down = false;
+            self.snapshot.send_modify(|s| s.array_down = false);
+            self.statustext(MavSeverity::MAV_SEVERITY_INFO, "flowshadow: array frames back");
+        }
         let est = self.core.on_frame(frame);
         for ev in self.core.take_events() {
             match ev {
@@ -553,7 +601,40 @@ impl Engine {
 
     /// Our HEARTBEAT.
     pub fn heartbeat(&mut self) {
-        self.send(&codec::heartbeat());
+        use crate::link::dialect::MavState;
+        let now = self.clock.now_us();
+        let status = match self.last_frame_us {
+            Some(l) if now.saturating_sub(l) <= ARRAY_SILENT_US => MavState::MAV_STATE_ACTIVE,
+            None if now <= ARRAY_BOOT_US => MavState::MAV_STATE_BOOT,
+            _ => MavState::MAV_STATE_CRITICAL,
+        };
+        if status == MavState::MAV_STATE_CRITICAL && !self.array_down {
+            self.array_down = true;
+            self.snapshot.send_modify(|s| s.array_down = true);
+            let secs = self.last_frame_us.map_or(now, |l| now.saturating_sub(l)) as f64 / 1e6;
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                &format!("flowshadow: no array frames for {secs:.0} s, no wind"),
+            );
+        }
+        match self.system_id {
+            Some(_) => self.send(&codec::heartbeat_with(status)),
+            // A udpout peer (a UDP server endpoint of mavlink-router, the
+            // demo's vehicle) learns our address from what we send: before
+            // the autopilot is heard, our heartbeat goes out as system 1,
+            // the autopilots' default (`[link] system_id` makes it exact).
+            // On any other link nothing goes out until then.
+            None if self.wake_up => {
+                self.seq = self.seq.wrapping_add(1);
+                let h = MavHeader {
+                    system_id: 1,
+                    component_id: self.component_id,
+                    sequence: self.seq,
+                };
+                self.send_raw(codec::encode(h, &codec::heartbeat_with(status)));
+            }
+            None => {}
+        }
     }
 
     /// A message from the source (a dead whisker, a source error).
@@ -577,11 +658,13 @@ impl Engine {
             tokio::select! {
                 biased;
                 _ = shutdown.cancelled() => break,
+                // The timers first: ready once a second, cheap, and never
+                // starved by frames an estimator cannot keep up with.
+                _ = hb.tick() => self.heartbeat(),
+                _ = house.tick() => self.housekeeping(),
                 Some((t, raw)) = incoming.recv() => self.on_raw(t, &raw),
                 Some(f) = frames.recv() => self.on_frame(&f),
                 Some(text) = source_events.recv() => self.on_source_event(&text),
-                _ = hb.tick() => self.heartbeat(),
-                _ = house.tick() => self.housekeeping(),
             }
         }
     }

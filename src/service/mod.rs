@@ -56,7 +56,7 @@ impl Default for Clock {
 
 use crate::calibration::{Calibration, CalibrationError};
 use crate::config::{Config, SourceKind};
-use crate::link::{LinkError, MavlinkTransport, Raw, Transport};
+use crate::link::{Link, LinkError, Raw, Transport};
 use engine::{Engine, Snapshot};
 use link_task::Tap;
 use source::Source;
@@ -149,9 +149,10 @@ pub fn spawn(
     record: Option<Tap>,
 ) -> Result<Running, ServiceError> {
     let address = config.file.link.connect.clone();
+    let target = (config.file.link.target_system, config.file.link.target_component);
     spawn_with(config, clock, shutdown, record, move || {
         let a = address.clone();
-        async move { MavlinkTransport::connect(&a).await }
+        async move { Link::open(&a, target).await }
     })
 }
 
@@ -249,17 +250,58 @@ fn spawn_serial(
     shutdown: &CancellationToken,
     tasks: &mut Vec<tokio::task::JoinHandle<()>>,
 ) -> Result<(), ServiceError> {
-    let s = &config.file.sensor.serial;
-    let port = crate::sensor::serial::open(&s.port, s.baud)
+    let s = config.file.sensor.serial.clone();
+    // The first open must work: a wrong path is a config error at start-up.
+    let first = crate::sensor::serial::open(&s.port, s.baud)
         .map_err(|e| ServiceError::Config(format!("[sensor.serial] {}: {e}", s.port)))?;
     let (tx, mut rx) = mpsc::channel(64);
-    let clk = crate::sensor::MonotonicClock::new(clock.origin());
-    let reader = crate::sensor::serial::SerialReader::new(config.geometry.clone(), clk).with_events(tx);
+    let geometry = config.geometry.clone();
     let sd = shutdown.clone();
+    let said = events.clone();
     tasks.push(tokio::spawn(async move {
-        tokio::select! {
-            _ = sd.cancelled() => {}
-            end = reader.run(port, frames) => tracing::warn!("serial source ended: {end:?}"),
+        // Unplugged, reset or re-enumerated: reopened with backoff (0.25 s
+        // doubling to 5 s) for as long as the service runs. The engine's
+        // HEARTBEAT says MAV_STATE_CRITICAL while no frames come.
+        let mut port = Some(first);
+        let mut backoff = std::time::Duration::from_millis(250);
+        let mut lost_said = false;
+        loop {
+            if let Some(p) = port.take() {
+                let clk = crate::sensor::MonotonicClock::new(clock.origin());
+                let reader =
+                    crate::sensor::serial::SerialReader::new(geometry.clone(), clk).with_events(tx.clone());
+                let counters = reader.counters();
+                let end = tokio::select! {
+                    _ = sd.cancelled() => return,
+                    end = reader.run(p, frames.clone()) => end,
+                };
+                if matches!(end, crate::sensor::serial::SerialEnd::FramesClosed) {
+                    return;
+                }
+                if counters.snapshot().frames > 0 {
+                    backoff = std::time::Duration::from_millis(250);
+                    lost_said = false;
+                }
+                tracing::warn!("serial source {}: {end:?}; reopening", s.port);
+                if !lost_said {
+                    lost_said = true;
+                    let _ = said
+                        .send(format!("flowshadow: array serial lost, reopening {}", s.port))
+                        .await;
+                }
+            }
+            tokio::select! {
+                _ = sd.cancelled() => return,
+                _ = tokio::time::sleep(backoff) => {}
+            }
+            backoff = (backoff * 2).min(std::time::Duration::from_secs(5));
+            match crate::sensor::serial::open(&s.port, s.baud) {
+                Ok(p) => {
+                    tracing::info!("serial source {}: reopened", s.port);
+                    port = Some(p);
+                }
+                Err(e) => tracing::debug!("serial source {}: {e}", s.port),
+            }
         }
     }));
     tasks.push(tokio::spawn(async move {
