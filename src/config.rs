@@ -252,6 +252,12 @@ pub struct LinkConfig {
     pub stream_hz: f64,
     /// Longest wait between reconnection attempts, s.
     pub reconnect_max_s: f64,
+    /// MAVLink 2 signing: a file holding the 32-byte secret as 64 hex
+    /// digits. Everything we send is signed; a signed frame that does not
+    /// verify is dropped.
+    pub signing_key_file: Option<String>,
+    /// With a key: drop unsigned frames (and MAVLink 1) too.
+    pub require_signed: bool,
 }
 
 impl Default for LinkConfig {
@@ -265,6 +271,8 @@ impl Default for LinkConfig {
             allow_gcs_system_id: false,
             stream_hz: 25.0,
             reconnect_max_s: 5.0,
+            signing_key_file: None,
+            require_signed: false,
         }
     }
 }
@@ -625,6 +633,12 @@ impl Config {
         check_connect(&l.connect).map_err(value)?;
         // 255 is the ground station's id in ArduPilot's defaults (its
         // SYSID_MYGCS): our heartbeat would then feed the GCS-loss failsafe.
+        if l.require_signed && l.signing_key_file.is_none() {
+            return Err(value(
+                "[link] require_signed = true needs signing_key_file (the 32-byte key as 64 hex digits)"
+                    .into(),
+            ));
+        }
         if l.system_id == 255 && !l.allow_gcs_system_id {
             return Err(value(
                 "[link] system_id = 255 is a ground station's id (ArduPilot's SYSID_MYGCS default): our heartbeat would keep its GCS failsafe from firing. Use 0 (the autopilot's id), or set allow_gcs_system_id = true".into(),
@@ -725,6 +739,7 @@ mod tests {
             "stale_s must be at most 5 s",
         );
         bad("[service]\nstale_s = 0.05\n", "stale_s * stream_hz >= 2");
+        bad("[link]\nrequire_signed = true\n", "needs signing_key_file");
         let ok = Config::parse("[link]\nsystem_id = 255\nallow_gcs_system_id = true\n", "x.toml");
         assert!(ok.is_ok(), "{ok:?}");
     }

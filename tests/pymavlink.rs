@@ -25,3 +25,21 @@ fn pymavlink_decodes_heartbeat_wind_cov_and_named_values() {
     assert!(out.starts_with("OK:"), "{out}");
     eprintln!("{out}");
 }
+
+#[test]
+fn mavlink2_signing_both_ways_with_pymavlink() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let o = Command::new(common::python())
+        .arg(root.join("tests/python/check_signing.py"))
+        .arg(env!("CARGO_BIN_EXE_flowshadow"))
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{out}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(out.starts_with("OK:"), "{out}");
+    eprintln!("{out}");
+}

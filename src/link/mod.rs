@@ -9,6 +9,7 @@
 //! MAVLink 1 and 2 frames are both accepted; we send MAVLink 2.
 
 pub mod codec;
+pub mod signing;
 pub mod udp;
 
 use std::future::Future;

@@ -30,20 +30,34 @@ fn tap(t: &Option<Tap>, raw: &Raw) {
     }
 }
 
+/// How the link runs.
+pub struct LinkOptions {
+    /// Sees every frame read and sent (the tlog recorder).
+    pub recorder: Option<Tap>,
+    /// Longest wait between reconnection attempts.
+    pub backoff_max: Duration,
+    /// MAVLink 2 signing: what we send is signed, what we read checked.
+    pub signing: Option<Arc<crate::link::signing::Signing>>,
+}
+
 /// Run the link until shutdown (or until the engine's channels close).
 pub async fn run<T, F, Fut>(
     mut connect: F,
     clock: Clock,
     to_engine: mpsc::Sender<(u64, Raw)>,
     mut outgoing: mpsc::Receiver<Raw>,
-    recorder: Option<Tap>,
-    backoff_max: Duration,
+    opts: LinkOptions,
     shutdown: CancellationToken,
 ) where
     T: Transport,
     F: FnMut() -> Fut,
     Fut: Future<Output = Result<T, LinkError>>,
 {
+    let LinkOptions {
+        recorder,
+        backoff_max,
+        signing,
+    } = opts;
     let first = Duration::from_millis(250);
     let mut backoff = first;
     loop {
@@ -70,6 +84,14 @@ pub async fn run<T, F, Fut>(
                         let raw = t.recv().await?;
                         tap(&recorder, &raw);
                         carried.store(true, std::sync::atomic::Ordering::Relaxed);
+                        if let Some(s) = &signing {
+                            if !s.accept(&raw) {
+                                if s.rejected() == 1 {
+                                    tracing::warn!("link: dropping frames that are unsigned or badly signed ([link] signing_key_file, require_signed)");
+                                }
+                                continue;
+                            }
+                        }
                         if to_engine.send((clock.now_us(), raw)).await.is_err() {
                             return Ok::<bool, LinkError>(true);
                         }
@@ -77,6 +99,10 @@ pub async fn run<T, F, Fut>(
                 };
                 let writer = async {
                     while let Some(raw) = outgoing.recv().await {
+                        let raw = match &signing {
+                            Some(s) => s.sign(&raw),
+                            None => raw,
+                        };
                         t.send(&raw).await?;
                         tap(&recorder, &raw);
                     }

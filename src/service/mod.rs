@@ -84,6 +84,9 @@ pub struct Running {
     /// The engine's view of the vehicle (the held autopilot's telemetry,
     /// interpolated), as the sim source follows it.
     pub vehicle: watch::Receiver<Option<crate::telemetry::VehicleState>>,
+    /// MAVLink 2 signing, when a key is configured (its count of frames
+    /// dropped).
+    pub signing: Option<std::sync::Arc<crate::link::signing::Signing>>,
     /// The tasks.
     pub tasks: Vec<tokio::task::JoinHandle<()>>,
 }
@@ -169,6 +172,27 @@ where
     F: FnMut() -> Fut + Send + 'static,
     Fut: Future<Output = Result<T, LinkError>> + Send + 'static,
 {
+    let l = &config.file.link;
+    let signing = match &l.signing_key_file {
+        Some(path) => {
+            let key = crate::link::signing::read_key(path)
+                .map_err(|e| ServiceError::Config(format!("[link] signing_key_file: {e}")))?;
+            tracing::info!(
+                "link: MAVLink 2 signing on; {}",
+                if l.require_signed {
+                    "unsigned frames dropped"
+                } else {
+                    "unsigned frames accepted"
+                }
+            );
+            Some(std::sync::Arc::new(crate::link::signing::Signing::new(
+                key,
+                0,
+                l.require_signed,
+            )))
+        }
+        None => None,
+    };
     let (frames_tx, frames_rx) = mpsc::channel(256);
     let (in_tx, in_rx) = mpsc::channel::<(u64, Raw)>(1024);
     let (out_tx, out_rx) = mpsc::channel::<Raw>(256);
@@ -200,14 +224,18 @@ where
         clock,
         in_tx,
         out_rx,
-        record,
-        backoff,
+        link_task::LinkOptions {
+            recorder: record,
+            backoff_max: backoff,
+            signing: signing.clone(),
+        },
         shutdown.clone(),
     )));
     tasks.push(tokio::spawn(engine.run(frames_rx, in_rx, ev_rx, shutdown)));
     Ok(Running {
         snapshot,
         vehicle,
+        signing,
         tasks,
     })
 }

@@ -78,6 +78,13 @@ def main():
     hb = got["HEARTBEAT"]
     if len(hb) < 5:
         fail(f"{len(hb)} HEARTBEATs in 7 s")
+    # MAV_STATE_BOOT before the array's first frame, then ACTIVE.
+    statuses = [h.system_status for _, h in hb]
+    lead = 0
+    while lead < len(statuses) and statuses[lead] == mavutil.mavlink.MAV_STATE_BOOT:
+        lead += 1
+    if lead > 2 or any(s != mavutil.mavlink.MAV_STATE_ACTIVE for s in statuses[lead:]):
+        fail(f"HEARTBEAT system_status {statuses}")
     for _, h in hb:
         if h.type != mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER:
             fail(f"HEARTBEAT type {h.type}")
@@ -85,8 +92,6 @@ def main():
             fail(f"HEARTBEAT autopilot {h.autopilot}")
         if h.base_mode != 0 or h.custom_mode != 0 or h.mavlink_version != 3:
             fail(f"HEARTBEAT fields {h}")
-        if h.system_status != mavutil.mavlink.MAV_STATE_ACTIVE:
-            fail(f"HEARTBEAT system_status {h.system_status}")
     if hb[-1][1].get_srcSystem() != SYS:
         fail(f"HEARTBEAT system id {hb[-1][1].get_srcSystem()}, expected the autopilot's {SYS}")
 
