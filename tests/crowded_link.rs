@@ -29,6 +29,8 @@ struct Peer {
     /// Telemetry in bursts: nothing for the last `.1` s of every `.0` s
     /// (0: a steady stream).
     gaps: (f64, f64),
+    /// Reboots then: its time_boot_ms starts again from 0, s.
+    reboot_at_s: f64,
 }
 
 const VEHICLE: Peer = Peer {
@@ -41,6 +43,7 @@ const VEHICLE: Peer = Peer {
     heartbeat_from_s: 0.0,
     refuse_intervals: false,
     gaps: (0.0, 0.0),
+    reboot_at_s: f64::INFINITY,
 };
 
 /// What the service sent: (seconds, sender, message).
@@ -122,7 +125,8 @@ async fn fly_script(
             }
             let in_gap = p.gaps.0 > 0.0 && (t + 1e-9) % p.gaps.0 >= p.gaps.0 - p.gaps.1;
             if t < p.telemetry_until_s && !in_gap && (t / step).round() as u64 % 2 == 0 {
-                let ms = (t * 1000.0) as u32;
+                let boot = if t >= p.reboot_at_s { t - p.reboot_at_s } else { t };
+                let ms = (boot * 1000.0) as u32;
                 out.push(Msg::ATTITUDE(dialect::ATTITUDE_DATA {
                     time_boot_ms: ms,
                     yaw: p.yaw_deg.to_radians(),
@@ -538,4 +542,25 @@ async fn nothing_goes_out_under_a_guessed_system_id() {
     // kept, and said as system 7.
     let said = texts(&sent);
     assert!(said.iter().any(|s| s.2.contains("Method 2 (blind)")), "{said:?}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_reboot_of_the_autopilot_clears_its_history() {
+    // At 5 s the autopilot reboots: its time_boot_ms starts again. What it
+    // said before is another flight's; the history is cleared once, and
+    // the wind goes on from the new telemetry.
+    let v = Peer {
+        reboot_at_s: 5.0,
+        ..VEHICLE
+    };
+    let Flown { sent, snap, .. } = fly(&[v], 10.0, |_| {}).await;
+    assert_eq!(snap.autopilot_reboots, 1);
+    let w = winds(&sent, 7.0);
+    assert!(w.len() >= 10, "only {} winds after the reboot", w.len());
+    for h in &w {
+        assert!((h - 90.0).abs() < 10.0, "wind toward {h:.1} deg, truth 90");
+    }
+    // A steady stream is no reboot.
+    let Flown { snap, .. } = fly(&[VEHICLE], 6.0, |_| {}).await;
+    assert_eq!(snap.autopilot_reboots, 0);
 }

@@ -370,6 +370,13 @@ impl Core {
         }
     }
 
+    /// Forget the telemetry (the autopilot rebooted): estimates wait for it
+    /// to be fresh again.
+    pub fn reset_telemetry(&mut self) {
+        self.telemetry.clear();
+        self.tel_ok = false;
+    }
+
     /// Events since the last call.
     pub fn take_events(&mut self) -> Vec<CoreEvent> {
         std::mem::take(&mut self.events)
@@ -1121,8 +1128,9 @@ impl Core {
     }
 
     /// The smoothed output at `now_us`: the mean over the output window of
-    /// the estimates that have a wind, their 1-sigma spread, and the
-    /// accuracy. `None` when the window holds fewer than
+    /// the estimates that have a wind; the accuracy (their spread and the
+    /// methods' floors in quadrature); the wind's variability
+    /// ([`Core::variability`]). `None` when the window holds fewer than
     /// [`MIN_OUTPUT_ESTIMATES`].
     pub fn wind_out(&mut self, now_us: u64) -> Option<WindOut> {
         let from = now_us.saturating_sub(self.window_us);

@@ -35,6 +35,9 @@ pub struct Snapshot {
     pub interval_requests: u64,
     /// Heartbeats, telemetry and ACKs ignored: not from the autopilot held.
     pub ignored_from_others: u64,
+    /// Reboots of the autopilot seen (its ATTITUDE's time_boot_ms went back
+    /// by more than a second): each cleared its telemetry history.
+    pub autopilot_reboots: u64,
     /// Commands to our component answered (COMMAND_ACK UNSUPPORTED).
     pub commands_answered: u64,
     /// Telemetry dropped for a non-finite or impossible field.
@@ -114,6 +117,8 @@ pub struct Engine {
     /// When the last array frame came, and whether the array is down.
     last_frame_us: Option<u64>,
     array_down: bool,
+    /// The autopilot's newest ATTITUDE time_boot_ms (a reboot sends it back).
+    last_boot_ms: Option<u32>,
     /// What was to go out before our system id was known (the autopilot's,
     /// with `[link] system_id = 0`): sent once it is, the oldest dropped
     /// past [`HELD_BACK`].
@@ -192,6 +197,7 @@ impl Engine {
             held_back: std::collections::VecDeque::new(),
             last_frame_us: None,
             array_down: false,
+            last_boot_ms: None,
         };
         (e, snap_rx, state_rx)
     }
@@ -346,6 +352,23 @@ impl Engine {
         } = &msg
         {
             self.on_ack(*command, *result, *component);
+        }
+        if let Incoming::Attitude(_) = msg {
+            // time_boot_ms, the first field (MAVLink 2 trims only trailing
+            // zeros).
+            let p = raw.payload();
+            let b = |i: usize| p.get(i).copied().unwrap_or(0);
+            let ms = u32::from_le_bytes([b(0), b(1), b(2), b(3)]);
+            if self.last_boot_ms.is_some_and(|l| ms.saturating_add(1000) < l) {
+                // Rebooted: what came before is another flight's.
+                tracing::warn!(
+                    "the autopilot rebooted (ATTITUDE time_boot_ms {} -> {ms}): its telemetry history cleared",
+                    self.last_boot_ms.unwrap_or(0)
+                );
+                self.core.reset_telemetry();
+                self.snapshot.send_modify(|s| s.autopilot_reboots += 1);
+            }
+            self.last_boot_ms = Some(ms);
         }
         self.core.on_incoming(t_us, &msg);
         if matches!(
