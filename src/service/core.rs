@@ -1473,6 +1473,82 @@ mod tests {
         }
     }
 
+    /// The wind's errors with whiskers out: (median heading error deg,
+    /// median speed error m/s, median horiz_accuracy m/s, winds) over
+    /// several airflow headings, the triangle flying at 5 m/s in a 4 m/s
+    /// wind.
+    fn with_whiskers_out(method: ServiceMethod, out: &[usize]) -> (f64, f64, f64, usize) {
+        let mut config = Config::default_config();
+        config.file.service.method = method;
+        let (mut dh, mut ds, mut acc) = (vec![], vec![], vec![]);
+        for (i, course) in [0.0f64, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0]
+            .iter()
+            .enumerate()
+        {
+            let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 20 + i as u64);
+            let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+            let mut core = Core::new(&config, cal);
+            let att = Attitude::deg(0.0, 0.0, 0.0);
+            let c = course.to_radians();
+            let v = Vector3::new(5.0 * c.cos(), 5.0 * c.sin(), 0.0);
+            let wind = Vector3::new(0.0, 4.0, 0.0);
+            let r = crate::frames::relative_array(&att.r_na(0.0), &wind, &v);
+            let flows = [flow_of(r.xy())];
+            sim.settle(&flows);
+            for k in 0..400u64 {
+                let t = k * 10_000;
+                core.on_incoming(t, &Incoming::Attitude(att));
+                core.on_incoming(t, &Incoming::LocalVelocity(v));
+                let mut f = sim.step(&flows);
+                f.time_us = t;
+                for &w in out {
+                    f.samples[w] = None;
+                }
+                core.on_frame(&f);
+                if k >= 200 && k % 20 == 0 {
+                    if let Some(o) = core.wind_out(t) {
+                        let e = Vector2::new(o.east, o.north);
+                        let h = (e.x.atan2(e.y).to_degrees() - 90.0).abs();
+                        dh.push(h.min(360.0 - h));
+                        ds.push((e.norm() - 4.0).abs());
+                        acc.push(o.horiz_accuracy);
+                    }
+                }
+            }
+        }
+        let med = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+        };
+        let n = dh.len();
+        (med(dh), med(ds), med(acc), n)
+    }
+
+    #[test]
+    fn whiskers_out_three_and_two() {
+        // `cargo test --release --lib whiskers_out -- --nocapture` prints
+        // the figures of docs/reliability.md.
+        let all = with_whiskers_out(ServiceMethod::Triangle, &[]);
+        let three = with_whiskers_out(ServiceMethod::Triangle, &[3]);
+        let two = with_whiskers_out(ServiceMethod::Triangle, &[2, 3]);
+        for (name, r) in [
+            ("4 whiskers", all),
+            ("3 (whisker 4 out)", three),
+            ("2 (3 and 4 out)", two),
+        ] {
+            eprintln!(
+                "triangle, {name}: heading error median {:.1} deg, speed error median {:.2} m/s, horiz_accuracy median {:.2} m/s, {} winds",
+                r.0, r.1, r.2, r.3
+            );
+        }
+        for r in [all, three, two] {
+            assert!(r.3 >= 60, "{r:?}");
+            assert!(r.0 < 10.0 && r.1 < 1.0, "{r:?}");
+            // The accuracy claimed covers the error.
+            assert!(r.2 > r.1, "{r:?}");
+        }
+    }
+
     #[test]
     fn var_horiz_is_the_variability_of_the_low_passed_wind() {
         // The spec: "variability of wind in XY, RMS of a 1 Hz lowpassed
