@@ -980,13 +980,17 @@ impl Core {
                 self.tilted = false;
                 Some(w)
             }
-            Err(_) => {
+            Err(crate::frames::TriangleError::Tilt) => {
                 if !self.tilted {
                     self.events.push(CoreEvent::Tilt);
                 }
                 self.tilted = true;
                 None
             }
+            // A number that is not one (an estimate's NaN): no wind, and no
+            // word of a tilt that is not there (it once said "tilt over 60
+            // deg").
+            Err(_) => None,
         }
     }
 
@@ -1522,6 +1526,31 @@ mod tests {
         };
         let n = dh.len();
         (med(dh), med(ds), med(acc), n)
+    }
+
+    #[test]
+    fn a_nan_is_not_a_tilt() {
+        let mut core = run(
+            ServiceMethod::Triangle,
+            Attitude::deg(0.0, 0.0, 0.0),
+            Vector3::zeros(),
+            Vector3::new(0.0, 5.0, 0.0),
+            true,
+        );
+        core.take_events();
+        let level = Attitude::deg(0.0, 0.0, 0.0);
+        assert!(core
+            .rotate(&level, &Vector2::new(f64::NAN, 1.0), &Vector3::zeros())
+            .is_none());
+        assert!(core.take_events().is_empty());
+        assert!(core
+            .rotate(
+                &Attitude::deg(70.0, 0.0, 0.0),
+                &Vector2::new(3.0, 1.0),
+                &Vector3::zeros()
+            )
+            .is_none());
+        assert_eq!(core.take_events(), vec![CoreEvent::Tilt]);
     }
 
     #[test]
