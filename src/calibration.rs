@@ -37,7 +37,9 @@
 //!   during a step, leaves the whisker (bx, by) only), `speed_mps` positive;
 //! - each direction moved the reading by more than [`MIN_RESPONSE_MT`];
 //! - opposite directions oppose: `|r_p + r_m| <= 0.5 * (|r_p| + |r_m|)`;
-//! - the x and y responses are not near-parallel: `|sin(angle)| >= 0.2`.
+//! - the x and y responses are not near-parallel: `|sin(angle)| >= 0.2`;
+//! - the responses and the matrix are finite (readings near `f64::MAX`
+//!   overflow).
 
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
@@ -204,6 +206,10 @@ pub enum CalibrationError {
         /// Angle between them.
         angle_deg: f64,
     },
+    /// The readings are finite but so large that the derived response or
+    /// matrix is not (e.g. `plus_x - minus_x` overflows).
+    #[error("whisker {0}: the readings are too large to calibrate (the derived response is not finite)")]
+    TooLarge(u32),
     /// Two entries for one whisker.
     #[error("whisker {0} is calibrated twice")]
     Duplicate(u32),
@@ -246,7 +252,14 @@ pub fn derive(r: &WhiskerReadings) -> Result<WhiskerCal, CalibrationError> {
     }
     let cx = (px - mx) / 2.0;
     let cy = (py - my) / 2.0;
-    let sin = (cx.x * cy.y - cx.y * cy.x) / (cx.norm() * cy.norm());
+    // Finite readings near f64::MAX overflow here: refused, not a NaN matrix.
+    if !(cx.iter().chain(cy.iter()).all(|v| v.is_finite()) && cx.norm().is_finite() && cy.norm().is_finite())
+    {
+        return Err(CalibrationError::TooLarge(r.id));
+    }
+    // Of the unit vectors, so that huge (finite) responses do not overflow.
+    let (ux, uy) = (cx / cx.norm(), cy / cy.norm());
+    let sin = ux.x * uy.y - ux.y * uy.x;
     if sin.abs() < 0.2 {
         let angle_deg = sin.asin().to_degrees().abs();
         return Err(CalibrationError::Singular { id: r.id, angle_deg });
@@ -256,6 +269,9 @@ pub fn derive(r: &WhiskerReadings) -> Result<WhiskerCal, CalibrationError> {
         id: r.id,
         angle_deg: 0.0,
     })?;
+    if !matrix.iter().all(|v| v.is_finite()) {
+        return Err(CalibrationError::TooLarge(r.id));
+    }
     Ok(WhiskerCal {
         id: r.id,
         offset: zero,
@@ -340,8 +356,13 @@ impl Calibration {
             path: p.clone(),
             source,
         })?;
-        let file: CalibrationFile = toml::from_str(&text).map_err(|e| CalibrationError::Parse {
-            path: p,
+        Self::parse(&text, &p, geometry)
+    }
+
+    /// Parse and derive calibration TOML; `path` names it in errors.
+    pub fn parse(text: &str, path: &str, geometry: &Geometry) -> Result<Self, CalibrationError> {
+        let file: CalibrationFile = toml::from_str(text).map_err(|e| CalibrationError::Parse {
+            path: path.to_string(),
             message: e.to_string(),
         })?;
         Self::from_file(&file, geometry)
@@ -479,6 +500,17 @@ mod tests {
         let e = derive(&readings(3, [0.0; 3], a)).unwrap_err();
         assert!(matches!(e, CalibrationError::Singular { id: 3, .. }), "{e}");
         assert!(e.to_string().contains("whisker 3"), "{e}");
+    }
+
+    /// Found with the fuzz harness's check (fuzz/regressions/toml_inputs):
+    /// finite readings whose differences overflow gave a NaN matrix.
+    #[test]
+    fn readings_too_large_to_calibrate_are_an_error() {
+        let e = derive(&readings(2, [0.0; 3], Matrix2::identity() * 1.7e308)).unwrap_err();
+        assert!(matches!(e, CalibrationError::TooLarge(2)), "{e}");
+        // Large but workable responses still calibrate.
+        let c = derive(&readings(2, [0.0; 3], Matrix2::identity() * 1e100)).unwrap();
+        assert!(c.matrix.iter().all(|v| v.is_finite()), "{c:?}");
     }
 
     #[test]

@@ -181,7 +181,9 @@ impl<R: BufRead> ArrayReader<R> {
         let mut seen = vec![[false; 3]; geometry.len()];
         for name in &names[1..] {
             let parsed = name.strip_prefix('b').filter(|r| r.len() >= 2).and_then(|r| {
-                let (id, axis) = r.split_at(r.len() - 1);
+                // Not `split_at`: a name ending in a multi-byte character
+                // is a bad column, not a panic.
+                let (id, axis) = r.split_at_checked(r.len() - 1)?;
                 let axis = match axis {
                     "x" => 0,
                     "y" => 1,
@@ -703,6 +705,10 @@ mod tests {
         );
         let e = reader("time_us,foo\n", false).err().unwrap();
         assert!(e.to_string().contains("\"foo\""), "{e}");
+        // Found by fuzzing (fuzz/regressions/csv_inputs): a name ending in
+        // a multi-byte character panicked.
+        let e = reader("time_us,bb\u{2cd}\n", false).err().unwrap();
+        assert!(e.to_string().contains("is not time_us or b<id>"), "{e}");
         let e = reader("", false).err().unwrap();
         assert_eq!(e.to_string(), "rec.csv: header: the file is empty");
         let r = reader("time_us,b1x,b1y,b1z,b2x,b2y,b2z\n", false).unwrap();
