@@ -759,3 +759,72 @@ async fn udpin_answers_the_autopilot_not_a_second_sender() {
     let toward = w.east.atan2(w.north).to_degrees();
     assert!((toward - 90.0).abs() < 10.0, "wind toward {toward:.1} deg");
 }
+
+/// The UDP autopilot silent for 10 s, then back: no wind claimed from
+/// telemetry that old, our heartbeats go on, and the triangle is back
+/// within 3 s of the telemetry.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_udp_autopilot_silent_for_10_s() {
+    let mut s = start(
+        [3.0, 3.0],
+        VehicleConfig {
+            legs: legs(),
+            ..Default::default()
+        },
+    )
+    .await;
+    let snap = s.running.snapshot.clone();
+    let t0 = tokio::time::Instant::now();
+    let mut covs = vec![];
+    let mut heartbeats = 0u32;
+    let pump = |v: &mut VehicleHandle, covs: &mut Vec<(f64, Vector2<f64>, u8, u8)>, hb: &mut u32| {
+        while let Ok((_, raw)) = v.received.try_recv() {
+            match codec::decode(&raw) {
+                Incoming::WindCov(w) => covs.push((
+                    t0.elapsed().as_secs_f64(),
+                    Vector2::new(w.wind_x as f64, w.wind_y as f64),
+                    raw.system_id() as u8,
+                    raw.component_id(),
+                )),
+                _ if raw.message_id() == 0 && raw.component_id() == 191 => *hb += 1,
+                _ => {}
+            }
+        }
+    };
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    pump(&mut s.vehicle, &mut covs, &mut heartbeats);
+    assert_eq!(snap.borrow().in_use, Some(InUse::Triangle));
+    s.vehicle.control.send_modify(|c| c.silent = true);
+    let hb_before = heartbeats;
+    for _ in 0..100 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        pump(&mut s.vehicle, &mut covs, &mut heartbeats);
+    }
+    let silent_hb = heartbeats - hb_before;
+    // Held through the first BRIDGE_MAX_S at most, then nothing claimed.
+    let late = covs
+        .iter()
+        .filter(|c| {
+            (3.0 + flowshadow::service::core::BRIDGE_MAX_S + 1.5..13.0).contains(&c.0) && c.1.x.is_finite()
+        })
+        .count();
+    s.vehicle.control.send_modify(|c| c.silent = false);
+    let back = tokio::time::Instant::now();
+    while snap.borrow().in_use != Some(InUse::Triangle) && back.elapsed() < Duration::from_secs(5) {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let back_s = back.elapsed().as_secs_f64();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    pump(&mut s.vehicle, &mut covs, &mut heartbeats);
+    let after = covs
+        .iter()
+        .filter(|c| c.0 > 13.0 + back_s && c.1.x.is_finite())
+        .count();
+    s.shutdown.cancel();
+    s.running.join().await;
+    eprintln!("silent 10 s: {silent_hb} heartbeats of ours meanwhile, {late} winds claimed from old telemetry, triangle back {back_s:.2} s after the telemetry, {after} winds in the next 2 s");
+    assert!(silent_hb >= 9, "{silent_hb} heartbeats in 10 s of silence");
+    assert_eq!(late, 0, "winds claimed from telemetry over 3.5 s old");
+    assert!(back_s < 3.0, "the triangle took {back_s:.2} s to come back");
+    assert!(after >= 7, "{after} winds in 2 s after the telemetry came back");
+}
