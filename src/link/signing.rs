@@ -76,13 +76,6 @@ pub struct Signing {
 /// MAVLink 2's incompatibility flag "signed".
 const IFLAG_SIGNED: u8 = 0x01;
 
-/// CRC-16/MCRF4XX (X.25), as MAVLink computes it.
-fn crc_accumulate(crc: u16, b: u8) -> u16 {
-    let mut t = b ^ (crc & 0xff) as u8;
-    t ^= t << 4;
-    (crc >> 8) ^ ((t as u16) << 8) ^ ((t as u16) << 3) ^ ((t as u16) >> 4)
-}
-
 impl Signing {
     /// With `key`; `require_signed` drops unsigned frames too.
     pub fn new(key: [u8; 32], link_id: u8, require_signed: bool) -> Self {
@@ -128,10 +121,7 @@ impl Signing {
         bytes[2] |= IFLAG_SIGNED;
         let n = bytes.len();
         let extra = <Msg as mavlink::Message>::extra_crc(m.message_id());
-        let crc = bytes[1..n - 2]
-            .iter()
-            .chain(std::iter::once(&extra))
-            .fold(0xffff, |c, &b| crc_accumulate(c, b));
+        let crc = mavlink::calculate_crc(&bytes[1..n - 2], extra);
         bytes[n - 2..].copy_from_slice(&crc.to_le_bytes());
         bytes.extend([0u8; 13]);
         match parse_frames(&bytes).0.into_iter().next() {

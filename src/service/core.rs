@@ -160,8 +160,6 @@ pub struct WindEstimate {
     /// The accuracy floor of the method for this estimate, m/s (for the
     /// fits: the 1-sigma from the covariance).
     pub floor_mps: f64,
-    /// Whether `floor_mps` came from a fit's covariance.
-    pub from_cov: bool,
     /// The fastest local flow the estimate's flows put at any whisker
     /// through the forward model, m/s (`None` without speeds).
     pub airflow_mps: Option<f64>,
@@ -407,8 +405,8 @@ impl Core {
     /// After that it serves again once fresh: stale comes later than
     /// `stale_s`, fresh at `stale_s` (the band between is the hysteresis).
     fn usable_telemetry(&mut self, t: u64) -> Option<(VehicleState, f64)> {
+        let fresh = self.telemetry.is_fresh(t, self.stale_us);
         let age_us = self.telemetry.newest_us().map(|n| t.saturating_sub(n));
-        let fresh = age_us.is_some_and(|a| a <= self.stale_us);
         let state = self.telemetry.at(t);
         let age_s = age_us.map_or(f64::INFINITY, |a| a as f64 / 1e6);
         let (dv, dyaw) = self.telemetry.drift_bound(age_s);
@@ -929,7 +927,6 @@ impl Core {
             phi1_deg: e.phi1_deg,
             phi2_deg: Some(phi2),
             floor_mps: Self::fit_sigma(e),
-            from_cov: true,
             airflow_mps: self.airflow(e),
         })
     }
@@ -965,7 +962,6 @@ impl Core {
                 phi1_deg: e.phi1_deg,
                 phi2_deg: e.phi2_deg,
                 floor_mps: Self::fit_sigma(&e),
-                from_cov: true,
                 airflow_mps: self
                     .airflow(&e)
                     .map(|a| held_airflow(&e, self.fit2.two_flow_bound(), a)),
@@ -1082,7 +1078,6 @@ impl Core {
             phi1_deg: Some(phi),
             phi2_deg: None,
             floor_mps: 0.3 + 0.1 * speed,
-            from_cov: false,
             airflow_mps: self.airflow(e),
         })
     }
@@ -1100,7 +1095,6 @@ impl Core {
             phi1_deg: e.phi1_deg,
             phi2_deg: Some(phi2),
             floor_mps: 0.3 * v2,
-            from_cov: false,
             airflow_mps: self.airflow(&e),
         })
     }
@@ -1126,7 +1120,6 @@ impl Core {
             phi1_deg: e.phi1_deg,
             phi2_deg: Some(phi2),
             floor_mps: v2.max(1.0),
-            from_cov: false,
             airflow_mps: self.airflow(&e),
         })
     }
