@@ -42,6 +42,8 @@ pub struct UdpTransport {
     /// `[link] target_system`, `target_component` (0 = any).
     target: (u8, u8),
     state: Mutex<State>,
+    /// The receive buffer, made once (only the reading task locks it).
+    rx_buf: tokio::sync::Mutex<Vec<u8>>,
     dropped: AtomicU64,
     relock_after: Duration,
 }
@@ -62,6 +64,7 @@ impl UdpTransport {
             peer: None,
             target,
             state: Mutex::new(State::default()),
+            rx_buf: tokio::sync::Mutex::new(vec![0u8; 65_536]),
             dropped: AtomicU64::new(0),
             relock_after: RELOCK_AFTER,
         })
@@ -85,6 +88,7 @@ impl UdpTransport {
             peer: Some(peer),
             target: (0, 0),
             state: Mutex::new(State::default()),
+            rx_buf: tokio::sync::Mutex::new(vec![0u8; 65_536]),
             dropped: AtomicU64::new(0),
             relock_after: RELOCK_AFTER,
         })
@@ -172,14 +176,14 @@ impl UdpTransport {
 
 impl Transport for UdpTransport {
     async fn recv(&self) -> Result<Raw, LinkError> {
-        let mut buf = vec![0u8; 65_536];
+        let mut buf = self.rx_buf.lock().await;
         loop {
             if let Some(raw) = self.lock().pending.pop_front() {
                 return Ok(raw);
             }
             let (n, from) = self
                 .socket
-                .recv_from(&mut buf)
+                .recv_from(&mut buf[..])
                 .await
                 .map_err(|e| LinkError::Recv(e.to_string()))?;
             if self.peer.is_some_and(|p| p != from) {
