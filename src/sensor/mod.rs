@@ -31,6 +31,7 @@ pub mod array;
 pub mod fake;
 pub mod mux;
 pub mod serial;
+pub mod stuck;
 pub mod tle493d;
 
 use serde::{Deserialize, Serialize};
@@ -306,18 +307,37 @@ impl Default for SerialSourceConfig {
 }
 
 /// `[sensor]`: hardware details. Which source runs is `[source] kind`.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensorConfig {
+    /// Seconds a whisker's reading must stay exactly the same before it is
+    /// taken for stuck and sits out ([`stuck`]); 0 turns the check off.
+    pub stuck_after_s: f64,
     /// `[sensor.i2c]`.
     pub i2c: I2cSourceConfig,
     /// `[sensor.serial]`.
     pub serial: SerialSourceConfig,
 }
 
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self {
+            stuck_after_s: stuck::DEFAULT_AFTER_US as f64 / 1e6,
+            i2c: I2cSourceConfig::default(),
+            serial: SerialSourceConfig::default(),
+        }
+    }
+}
+
 impl SensorConfig {
     /// Check the values; the message names the key.
     pub fn validate(&self) -> Result<(), String> {
+        if !(self.stuck_after_s.is_finite() && (0.0..=60.0).contains(&self.stuck_after_s)) {
+            return Err(format!(
+                "[sensor] stuck_after_s must be in [0, 60] (0: off), got {}",
+                self.stuck_after_s
+            ));
+        }
         self.i2c.validate()?;
         if self.serial.baud == 0 {
             return Err("[sensor.serial] baud must be positive".into());

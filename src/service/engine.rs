@@ -6,6 +6,7 @@ use crate::config::Config;
 use crate::link::codec::{self, AutopilotKind, Incoming, WindOut};
 use crate::link::{dialect::MavSeverity, Msg, Raw};
 use crate::pipeline::Frame;
+use crate::sensor::stuck::{StuckChange, StuckWatch};
 use crate::telemetry::VehicleState;
 use mavlink::MavHeader;
 use std::collections::HashSet;
@@ -42,6 +43,10 @@ pub struct Snapshot {
     pub commands_answered: u64,
     /// Telemetry dropped for a non-finite or impossible field.
     pub telemetry_rejected: u64,
+    /// The ids of the whiskers sitting out now because their reading has
+    /// not changed for `[sensor] stuck_after_s` (see
+    /// [`crate::sensor::stuck`]).
+    pub whiskers_stuck: Vec<u32>,
     /// STATUSTEXTs sent.
     pub statustexts: Vec<String>,
     /// Latency of each WIND_COV from the acquisition of the frame it
@@ -123,6 +128,11 @@ pub struct Engine {
     /// with `[link] system_id = 0`): sent once it is, the oldest dropped
     /// past [`HELD_BACK`].
     held_back: std::collections::VecDeque<Msg>,
+    /// Whiskers stuck at one reading sit out of the frames.
+    stuck: StuckWatch,
+    stuck_changes: Vec<StuckChange>,
+    frame_buf: Frame,
+    whisker_ids: Vec<u32>,
 }
 
 /// No array frame for this long, us: the array is down (HEARTBEAT
@@ -198,6 +208,10 @@ impl Engine {
             last_frame_us: None,
             array_down: false,
             last_boot_ms: None,
+            stuck: StuckWatch::new((config.file.sensor.stuck_after_s * 1e6).round() as u64),
+            stuck_changes: vec![],
+            frame_buf: Frame::new(config.geometry.len()),
+            whisker_ids: config.geometry.whiskers().iter().map(|w| w.id).collect(),
         };
         (e, snap_rx, state_rx)
     }
@@ -443,13 +457,23 @@ impl Engine {
 
     /// An array frame from the source.
     pub fn on_frame(&mut self, frame: &Frame) {
-        self.last_frame_us = Some(self.clock.now_us());
-        if self.array_down {
+        // A frame in which no whisker gave a sample (every one dead) is no
+        // reading of the array: the array stays down.
+        let live = frame.samples.iter().any(Option::is_some);
+        if live {
+            self.last_frame_us = Some(self.clock.now_us());
+        }
+        if live && self.array_down {
             self.array_down = false;
             self.snapshot.send_modify(|s| s.array_down = false);
             self.statustext(MavSeverity::MAV_SEVERITY_INFO, "flowshadow: array frames back");
         }
-        let est = self.core.on_frame(frame);
+        let mut f = std::mem::replace(&mut self.frame_buf, Frame::new(0));
+        f.clone_from(frame);
+        self.stuck.observe(&mut f, &mut self.stuck_changes);
+        let est = self.core.on_frame(&f);
+        self.frame_buf = f;
+        self.say_stuck();
         for ev in self.core.take_events() {
             match ev {
                 CoreEvent::Method { to, reason } => {
@@ -658,6 +682,38 @@ impl Engine {
             }
             None => {}
         }
+    }
+
+    /// Say each whisker that went stuck or came back, once.
+    fn say_stuck(&mut self) {
+        if self.stuck_changes.is_empty() {
+            return;
+        }
+        let changes = std::mem::take(&mut self.stuck_changes);
+        for c in &changes {
+            let (i, sev, text) = match *c {
+                StuckChange::Stuck(i) => (
+                    i,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "stuck at one reading, left out",
+                ),
+                StuckChange::Back(i) => (i, MavSeverity::MAV_SEVERITY_INFO, "reading again, back in"),
+            };
+            let id = self.whisker_ids.get(i).copied().unwrap_or(i as u32 + 1);
+            let text = format!("flowshadow: whisker {id} {text}");
+            match c {
+                StuckChange::Stuck(_) => tracing::warn!("{text}"),
+                StuckChange::Back(_) => tracing::info!("{text}"),
+            }
+            self.statustext(sev, &text);
+        }
+        let stuck: Vec<u32> = (0..self.whisker_ids.len())
+            .filter(|&i| self.stuck.is_stuck(i))
+            .map(|i| self.whisker_ids[i])
+            .collect();
+        self.snapshot.send_modify(|s| s.whiskers_stuck = stuck);
+        self.stuck_changes = changes;
+        self.stuck_changes.clear();
     }
 
     /// A message from the source (a dead whisker, a source error).

@@ -18,6 +18,7 @@
 
 pub mod core;
 pub mod engine;
+pub mod hardware;
 pub mod link_task;
 pub mod source;
 
@@ -172,6 +173,45 @@ where
     F: FnMut() -> Fut + Send + 'static,
     Fut: Future<Output = Result<T, LinkError>> + Send + 'static,
 {
+    let cfg = config.clone();
+    spawn_with_source(config, clock, shutdown, record, connect, move |s| {
+        spawn_source(&cfg, clock, s.frames, s.events, s.vehicle, s.shutdown, s.tasks)
+    })
+}
+
+/// What a source is started with ([`spawn_with_source`]).
+pub struct SourceStart<'a> {
+    /// Where its frames go.
+    pub frames: mpsc::Sender<crate::pipeline::Frame>,
+    /// Its messages, each sent as a STATUSTEXT.
+    pub events: mpsc::Sender<String>,
+    /// The engine's view of the vehicle (the sim source follows it).
+    pub vehicle: watch::Receiver<Option<crate::telemetry::VehicleState>>,
+    /// The service's shutdown.
+    pub shutdown: &'a CancellationToken,
+    /// Where its tasks go, to be supervised.
+    pub tasks: &'a mut Vec<tokio::task::JoinHandle<()>>,
+}
+
+/// Start the service on any transport with any array source: `source`
+/// starts it, and returns the calibration of its whiskers when it knows
+/// it (the sim); otherwise `[service] calibration` is loaded. Tests run
+/// the I2C source over a mocked bus this way
+/// ([`hardware::spawn_i2c_with`]).
+pub fn spawn_with_source<T, F, Fut, S>(
+    config: &Config,
+    clock: Clock,
+    shutdown: CancellationToken,
+    record: Option<Tap>,
+    connect: F,
+    source: S,
+) -> Result<Running, ServiceError>
+where
+    T: Transport + 'static,
+    F: FnMut() -> Fut + Send + 'static,
+    Fut: Future<Output = Result<T, LinkError>> + Send + 'static,
+    S: FnOnce(SourceStart<'_>) -> Result<Option<Calibration>, ServiceError>,
+{
     let l = &config.file.link;
     let signing = match &l.signing_key_file {
         Some(path) => {
@@ -199,7 +239,14 @@ where
     let (ev_tx, ev_rx) = mpsc::channel::<String>(64);
     let (state_tx, state_rx) = watch::channel(None);
     let mut tasks = vec![];
-    let calibration = match spawn_source(config, clock, frames_tx, ev_tx, state_rx, &shutdown, &mut tasks)? {
+    let started = source(SourceStart {
+        frames: frames_tx,
+        events: ev_tx,
+        vehicle: state_rx,
+        shutdown: &shutdown,
+        tasks: &mut tasks,
+    })?;
+    let calibration = match started {
         Some(c) => c,
         None => {
             let path = config.file.service.calibration.as_ref().ok_or_else(|| {
@@ -264,85 +311,10 @@ pub fn spawn_source(
             let src = source::ReplaySource::new(&p, config, clock);
             tasks.push(tokio::spawn(src.run(frames_tx, ev_tx, shutdown.clone())));
         }
-        SourceKind::I2c => spawn_i2c(config, clock, frames_tx, ev_tx, shutdown, tasks)?,
-        SourceKind::Serial => spawn_serial(config, clock, frames_tx, ev_tx, shutdown, tasks)?,
+        SourceKind::I2c => hardware::spawn_i2c(config, clock, frames_tx, ev_tx, shutdown, tasks)?,
+        SourceKind::Serial => hardware::spawn_serial(config, clock, frames_tx, ev_tx, shutdown, tasks)?,
     }
     Ok(None)
-}
-
-fn spawn_serial(
-    config: &Config,
-    clock: Clock,
-    frames: mpsc::Sender<crate::pipeline::Frame>,
-    events: mpsc::Sender<String>,
-    shutdown: &CancellationToken,
-    tasks: &mut Vec<tokio::task::JoinHandle<()>>,
-) -> Result<(), ServiceError> {
-    let s = config.file.sensor.serial.clone();
-    // The first open must work: a wrong path is a config error at start-up.
-    let first = crate::sensor::serial::open(&s.port, s.baud)
-        .map_err(|e| ServiceError::Config(format!("[sensor.serial] {}: {e}", s.port)))?;
-    let (tx, mut rx) = mpsc::channel(64);
-    let geometry = config.geometry.clone();
-    let sd = shutdown.clone();
-    let said = events.clone();
-    tasks.push(tokio::spawn(async move {
-        // Unplugged, reset or re-enumerated: reopened with backoff (0.25 s
-        // doubling to 5 s) for as long as the service runs. The engine's
-        // HEARTBEAT says MAV_STATE_CRITICAL while no frames come.
-        let mut port = Some(first);
-        let mut backoff = std::time::Duration::from_millis(250);
-        let mut lost_said = false;
-        loop {
-            if let Some(p) = port.take() {
-                let clk = crate::sensor::MonotonicClock::new(clock.origin());
-                let reader =
-                    crate::sensor::serial::SerialReader::new(geometry.clone(), clk).with_events(tx.clone());
-                let counters = reader.counters();
-                let end = tokio::select! {
-                    _ = sd.cancelled() => return,
-                    end = reader.run(p, frames.clone()) => end,
-                };
-                if matches!(end, crate::sensor::serial::SerialEnd::FramesClosed) {
-                    return;
-                }
-                if counters.snapshot().frames > 0 {
-                    backoff = std::time::Duration::from_millis(250);
-                    lost_said = false;
-                }
-                tracing::warn!("serial source {}: {end:?}; reopening", s.port);
-                if !lost_said {
-                    lost_said = true;
-                    let _ = said
-                        .send(format!("flowshadow: array serial lost, reopening {}", s.port))
-                        .await;
-                }
-            }
-            tokio::select! {
-                _ = sd.cancelled() => return,
-                _ = tokio::time::sleep(backoff) => {}
-            }
-            backoff = (backoff * 2).min(std::time::Duration::from_secs(5));
-            match crate::sensor::serial::open(&s.port, s.baud) {
-                Ok(p) => {
-                    tracing::info!("serial source {}: reopened", s.port);
-                    port = Some(p);
-                }
-                Err(e) => tracing::debug!("serial source {}: {e}", s.port),
-            }
-        }
-    }));
-    tasks.push(tokio::spawn(async move {
-        while let Some(e) = rx.recv().await {
-            match e.status_text() {
-                Some(text) => {
-                    let _ = events.send(text).await;
-                }
-                None => tracing::debug!("serial: {e:?}"),
-            }
-        }
-    }));
-    Ok(())
 }
 
 async fn forward_state<T: Clone + Send + Sync + 'static>(
@@ -362,50 +334,4 @@ async fn forward_state<T: Clone + Send + Sync + 'static>(
             }
         }
     }
-}
-
-#[cfg(target_os = "linux")]
-fn spawn_i2c(
-    config: &Config,
-    clock: Clock,
-    frames: mpsc::Sender<crate::pipeline::Frame>,
-    events: mpsc::Sender<String>,
-    shutdown: &CancellationToken,
-    tasks: &mut Vec<tokio::task::JoinHandle<()>>,
-) -> Result<(), ServiceError> {
-    let i2c = &config.file.sensor.i2c;
-    let clk = crate::sensor::MonotonicClock::new(clock.origin());
-    let reader = crate::sensor::array::open_linux(&i2c.bus, &config.geometry, i2c.reader_config(), clk)
-        .map_err(|e| ServiceError::Config(format!("[sensor.i2c] {}: {e}", i2c.bus)))?;
-    let (tx, mut rx) = mpsc::channel(64);
-    let thread = crate::sensor::array::spawn_i2c_thread(reader, frames, tx)
-        .map_err(|e| ServiceError::Config(format!("starting the I2C thread: {e}")))?;
-    let stop = thread.stop_flag();
-    let sd = shutdown.clone();
-    tasks.push(tokio::spawn(async move {
-        sd.cancelled().await;
-        stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    }));
-    tasks.push(tokio::spawn(async move {
-        while let Some(e) = rx.recv().await {
-            let text = e.status_text();
-            tracing::warn!("{text}");
-            if events.send(text).await.is_err() {
-                return;
-            }
-        }
-    }));
-    Ok(())
-}
-
-#[cfg(not(target_os = "linux"))]
-fn spawn_i2c(
-    _config: &Config,
-    _clock: Clock,
-    _frames: mpsc::Sender<crate::pipeline::Frame>,
-    _events: mpsc::Sender<String>,
-    _shutdown: &CancellationToken,
-    _tasks: &mut Vec<tokio::task::JoinHandle<()>>,
-) -> Result<(), ServiceError> {
-    Err(ServiceError::Config("[source] kind = \"i2c\" needs Linux".into()))
 }
