@@ -2,8 +2,9 @@
 // sensors behind a TCA9548A I2C mux and stream the flowshadow serial line
 // protocol, version 1 (see src/sensor/serial.rs in flowshadow).
 //
-// UNTESTED on hardware here: it compiles in the author's head only. See
-// ../README.md.
+// Not yet run on hardware. It builds with `make -C firmware` (Debian's
+// arduino-mk), and tests/firmware.rs runs it on the host against the
+// simulated sensors of the flowshadow tests. See ../README.md.
 //
 // Wiring: SDA/SCL of the board to the TCA9548A (address 0x70, A0..A2 low);
 // each whisker's sensor on its own mux channel (CHANNEL[] below); 3.3 V
