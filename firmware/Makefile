@@ -36,7 +36,7 @@ MONITOR_BAUDRATE = 250000
 #   function-local statics (loop()'s schedule) call __cxa_guard_acquire and
 #   __cxa_guard_release, which the AVR toolchain does not provide, and the
 #   link fails (one thread on an AVR: no guard is needed). Without -flto the
-#   build also works, 804 bytes larger in flash.
+#   build also works, 794 bytes larger in flash.
 CPPFLAGS += -DDECIMAL_DIG=17
 CXXFLAGS_STD = -std=gnu++11 -fno-threadsafe-statics -flto
 

@@ -274,6 +274,59 @@ fn channel(id: u32) -> u8 {
 
 const PERIOD_US: u64 = 5_000; // the sketch's 200 frames/s
 
+/// The sketch's STATUS_REPEAT_MS, in frames: a status about one whisker (or
+/// the device) comes again, with the same text, no sooner than this.
+const REPEAT_FRAMES: usize = 200;
+
+/// A start at which millis() and micros() both wrap 4 s in (1000 * 2^32 us
+/// is a whole number of micros() wraps).
+const WRAPS_4S_IN: u64 = 1000 * (1 << 32) - 4_000_000;
+
+/// The status lines about whisker `id` (`None`: the device), each with the
+/// frame it was said in: the frame whose line follows it (setup()'s: 0).
+fn said(lines: &[(String, Line)], id: Option<u32>) -> Vec<(usize, &str)> {
+    let mut frame = 0;
+    let mut v = Vec::new();
+    for (_, l) in lines {
+        match l {
+            Line::Frame(_) => frame += 1,
+            Line::Status(s) if s.id == id => v.push((frame, s.text.as_str())),
+            _ => {}
+        }
+    }
+    v
+}
+
+/// `said` (of [`said`]) for a message: its first few and how many.
+fn brief(said: &[(usize, &str)]) -> String {
+    let head = &said[..said.len().min(6)];
+    format!("{} status lines, first {head:?}", said.len())
+}
+
+/// `said` (of [`said`]) repeats each text once a second: the same text
+/// again [`REPEAT_FRAMES`] frames on at the soonest, and at the latest
+/// `slack` frames after that (the sketch's next try).
+fn once_a_second(said: &[(usize, &str)], slack: usize, what: &str) {
+    for w in said.windows(2) {
+        let ((a, text), (b, next)) = (w[0], w[1]);
+        if text == next {
+            assert!(
+                (REPEAT_FRAMES..=REPEAT_FRAMES + slack).contains(&(b - a)),
+                "{what}: {text:?} in frames {a} and {b}; {}",
+                brief(said)
+            );
+        }
+    }
+}
+
+/// The bytes a second `r` wrote in `frames` frames.
+fn bytes_per_s(r: &Run, frames: u64) -> f64 {
+    r.serial.len() as f64 / (frames * PERIOD_US) as f64 * 1e6
+}
+
+/// What 8N1 at the protocol's baud carries: ten bits a byte.
+const LINE_BYTES_PER_S: f64 = serial::DEFAULT_BAUD as f64 / 10.0;
+
 /// The raw field a sensor converts after its read in frame `k`: first
 /// values worth printing (zero, both signs, each digit count, both ends of
 /// the 12-bit range), then spread over the range.
@@ -381,8 +434,8 @@ fn the_sketch_streams_what_the_bus_served() {
     assert_eq!(hellos, [0, frames[2_000].0 + 1]);
     assert_eq!(lines[0].1, lines[hellos[1]].1);
 
-    // Status: why whisker 2 has no sample, and whisker 3's hang-up, once,
-    // in the frame that gave up on it.
+    // Status: why whisker 2 has no sample, at start-up and then once a
+    // second, and whisker 3's hang-up, once, in the frame that gave up on it.
     let status: Vec<(usize, &Status)> = (0..lines.len())
         .filter_map(|i| match &lines[i].1 {
             Line::Status(s) => Some((i, s)),
@@ -398,13 +451,15 @@ fn the_sketch_streams_what_the_bus_served() {
     assert!(frames[601].0 < hang[0] && hang[0] < frames[602].0);
     assert_eq!(about(1).count() + about(4).count(), 0);
     assert!(status.iter().all(|(_, s)| s.id.is_some()));
+    once_a_second(&said(&lines, Some(2)), 0, "whisker 2");
+    assert_eq!(about(2).count(), 1 + FRAMES as usize / REPEAT_FRAMES);
     eprintln!(
         "{} lines ({} status), {} bytes in {:.1} s: {:.0} bytes/s at {} baud",
         lines.len(),
         status.len(),
         r.serial.len(),
         (FRAMES * PERIOD_US) as f64 / 1e6,
-        r.serial.len() as f64 / (FRAMES * PERIOD_US) as f64 * 1e6,
+        bytes_per_s(&r, FRAMES),
         serial::DEFAULT_BAUD
     );
 
@@ -419,15 +474,17 @@ fn the_sketch_streams_what_the_bus_served() {
 }
 
 /// No mux on the bus: the device says so at start-up (status about the
-/// device, `-`) and every whisker is `<id>:-`.
+/// device, `-`), once, and again once a second (2.5 s here), and every
+/// whisker is `<id>:-`.
 #[test]
 fn without_the_mux_every_whisker_is_dashed() {
     let Some(exe) = host_build() else { return };
+    const FRAMES: usize = 500;
     let mut bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
     bus.mux_nack = true;
-    let r = run(exe, &mut bus, (0, PERIOD_US, 20), |_, _| {});
+    let r = run(exe, &mut bus, (0, PERIOD_US, FRAMES as u64), |_, _| {});
     let lines = lines(&r.serial);
-    assert_eq!(lines.len(), 1 + 4 + 20);
+    assert_eq!(lines.len(), 1 + 3 + FRAMES);
     assert_eq!(
         lines[0].1,
         Line::Hello(Hello {
@@ -436,23 +493,215 @@ fn without_the_mux_every_whisker_is_dashed() {
             whiskers: 4
         })
     );
-    for (l, parsed) in &lines[1..5] {
-        assert_eq!(l, "$FSS,-,no ACK from the mux at 0x70*76");
-        assert_eq!(
-            parsed,
-            &Line::Status(Status {
-                id: None,
-                text: "no ACK from the mux at 0x70".into()
-            })
-        );
-    }
+    assert_eq!(lines[1].0, "$FSS,-,no ACK from the mux at 0x70*76");
+    assert_eq!(
+        lines[1].1,
+        Line::Status(Status {
+            id: None,
+            text: "no ACK from the mux at 0x70".into()
+        })
+    );
+    let device = said(&lines, None);
+    assert_eq!(
+        device.iter().map(|d| d.0).collect::<Vec<_>>(),
+        [0, REPEAT_FRAMES, 2 * REPEAT_FRAMES]
+    );
+    assert!(device.iter().all(|&(_, t)| t == "no ACK from the mux at 0x70"));
     let frames = frames(&lines);
-    assert_eq!(frames.len(), 20);
+    assert_eq!(frames.len(), FRAMES);
     for (k, (_, f)) in frames.iter().enumerate() {
         assert_eq!((f.seq as usize, f.device_time_us), (k, PERIOD_US * k as u64));
         assert_eq!(f.whiskers, [(1, None), (2, None), (3, None), (4, None)]);
     }
     assert!(r.samples.is_empty());
     let stats = read_through(&r.serial, &frames);
-    assert_eq!((stats.frames, stats.bad_lines, stats.status_lines), (20, 0, 4));
+    assert_eq!(
+        (stats.frames, stats.bad_lines, stats.status_lines),
+        (FRAMES as u64, 0, 3)
+    );
+}
+
+/// With no whisker, one and two missing from the start (10.5 s, fields over
+/// the whole range, millis() wrapping 4 s in): a missing whisker is `<id>:-`
+/// in every frame, its `no ACK at 0x35` said at start-up and then once a
+/// second, not every frame; so whiskers missing make the stream no bigger,
+/// and it fits 250000 baud.
+#[test]
+fn a_missing_whisker_is_said_once_a_second() {
+    let Some(exe) = host_build() else { return };
+    const FRAMES: u64 = 2_100;
+    // The channels without a sensor: whiskers 2 and 3.
+    let runs: Vec<(Vec<u8>, Run)> = [vec![], vec![1], vec![1, 2]]
+        .into_iter()
+        .map(|missing: Vec<u8>| {
+            let present: Vec<u8> = (0..4).filter(|ch| !missing.contains(ch)).collect();
+            let mut bus = FakeBus::with_sensors(&present);
+            let r = run(exe, &mut bus, (WRAPS_4S_IN, 1_000, FRAMES * 5), |now, bus| {
+                let k = (now - WRAPS_4S_IN) / PERIOD_US;
+                for &ch in &present {
+                    bus.sensor_mut(ch).unwrap().field_raw = field(k, ch);
+                }
+            });
+            (missing, r)
+        })
+        .collect();
+    for (missing, r) in &runs {
+        eprintln!(
+            "{} whiskers missing: {} bytes in {:.1} s, {:.0} bytes/s ({:.0} at {} baud)",
+            missing.len(),
+            r.serial.len(),
+            (FRAMES * PERIOD_US) as f64 / 1e6,
+            bytes_per_s(r, FRAMES),
+            LINE_BYTES_PER_S,
+            serial::DEFAULT_BAUD
+        );
+    }
+    for (missing, r) in &runs {
+        let lines = lines(&r.serial);
+        let frames = frames(&lines);
+        assert_eq!(frames.len() as u64, FRAMES);
+        for (k, &(_, f)) in frames.iter().enumerate() {
+            assert_eq!(f.seq as usize, k);
+            for &(id, b) in &f.whiskers {
+                let dashed = missing.contains(&channel(id));
+                assert_eq!(b.is_none(), dashed, "frame {k}, whisker {id}");
+            }
+        }
+        for id in 1..=4 {
+            let said = said(&lines, Some(id));
+            if !missing.contains(&channel(id)) {
+                assert_eq!(said, [], "whisker {id}");
+                continue;
+            }
+            let what = format!("{} missing, whisker {id}", missing.len());
+            assert!(said.iter().all(|&(_, t)| t == "no ACK at 0x35"), "{what}");
+            // At once (setup()), then every second while it is missing.
+            assert_eq!(said.first().map(|s| s.0), Some(0), "{what}");
+            once_a_second(&said, 0, &what);
+            assert_eq!(said.len(), 1 + FRAMES as usize / REPEAT_FRAMES, "{what}");
+        }
+        assert_eq!(said(&lines, None), []);
+        let stats = read_through(&r.serial, &frames);
+        assert_eq!(
+            (stats.frames, stats.bad_lines, stats.missed_frames),
+            (FRAMES, 0, 0)
+        );
+        assert!(
+            bytes_per_s(r, FRAMES) < LINE_BYTES_PER_S,
+            "{} missing: {:.0} bytes/s",
+            missing.len(),
+            bytes_per_s(r, FRAMES)
+        );
+    }
+    for w in runs.windows(2) {
+        assert!(
+            w[1].1.serial.len() <= w[0].1.serial.len(),
+            "{} bytes with {} whiskers missing, {} with {}",
+            w[1].1.serial.len(),
+            w[1].0.len(),
+            w[0].1.serial.len(),
+            w[0].0.len()
+        );
+    }
+}
+
+/// A failure mid-run is said at once, then once a second while its text
+/// stays, and at once again when the text changes: whisker 1's ADC hangs
+/// for good at 1.5 s (`ADC hang-up`, which the sketch meets every third
+/// frame), its sensor is unplugged at 6 s (`no ACK at 0x35`), the mux
+/// at 8 s (the device's `no ACK from the mux at 0x70`); millis() wraps at
+/// 4 s. The frames carry `1:-` from the hang on, and every whisker's from
+/// the mux's end.
+#[test]
+fn a_failure_is_said_at_once_then_once_a_second() {
+    let Some(exe) = host_build() else { return };
+    const FRAMES: u64 = 2_100;
+    const HANG: u64 = 300;
+    const UNPLUG: u64 = 1_200;
+    const NO_MUX: u64 = 1_600;
+    let mut bus = FakeBus::with_sensors(&[0, 1, 2, 3]);
+    let r = run(exe, &mut bus, (WRAPS_4S_IN, 1_000, FRAMES * 5), |now, bus| {
+        let k = (now - WRAPS_4S_IN) / PERIOD_US;
+        for ch in 0..4 {
+            bus.sensor_mut(ch).unwrap().field_raw = field(k, ch);
+        }
+        let s = bus.sensor_mut(0).unwrap();
+        s.fault = match k {
+            _ if k >= UNPLUG => Fault::Nack,
+            _ if k >= HANG => Fault::HangForever,
+            _ => Fault::None,
+        };
+        bus.mux_nack = k >= NO_MUX;
+    });
+    let lines = lines(&r.serial);
+    let frames = frames(&lines);
+    assert_eq!(frames.len() as u64, FRAMES);
+    let dashed = |id: u32| -> Vec<usize> {
+        (0..frames.len())
+            .filter(|&k| frames[k].1.whiskers[id as usize - 1] == (id, None))
+            .collect()
+    };
+    let first_dash = dashed(1)[0];
+    assert!(
+        (HANG as usize..HANG as usize + 2).contains(&first_dash),
+        "{first_dash}"
+    );
+    assert_eq!(dashed(1), (first_dash..FRAMES as usize).collect::<Vec<_>>());
+    for id in 2..=4 {
+        assert_eq!(dashed(id), (NO_MUX as usize..FRAMES as usize).collect::<Vec<_>>());
+    }
+
+    let about_1 = said(&lines, Some(1));
+    let hung = "ADC hang-up: configuring again";
+    let (hang, unplugged): (Vec<_>, Vec<_>) = about_1.iter().partition(|&&(_, t)| t == hung);
+    assert!(
+        unplugged.iter().all(|&(_, t)| t == "no ACK at 0x35"),
+        "{}",
+        brief(&about_1)
+    );
+    // The hang-up in the frame the sketch gives up (STUCK_LIMIT 2), then
+    // once a second (the sketch meets it every third frame), across the
+    // millis() wrap, until the unplugging.
+    assert_eq!(hang[0].0, first_dash + 1, "{}", brief(&about_1));
+    once_a_second(&hang, 3, "whisker 1 hung");
+    let (last_hang, u) = (hang.last().unwrap().0, unplugged[0].0);
+    assert!(
+        last_hang + REPEAT_FRAMES + 3 > UNPLUG as usize,
+        "{}",
+        brief(&about_1)
+    );
+    // The new text at once, under a second after the last hang-up, in the
+    // frame of the unplugging or the next (a read fails first, then the
+    // configuration meets no ACK); then once a second, until the mux goes:
+    // with it gone nothing is said of the whiskers behind it.
+    assert!(
+        last_hang < u && u - last_hang < REPEAT_FRAMES,
+        "{}",
+        brief(&about_1)
+    );
+    assert!((UNPLUG..=UNPLUG + 1).contains(&(u as u64)), "{}", brief(&about_1));
+    once_a_second(&unplugged, 0, "whisker 1 unplugged");
+    assert!(
+        unplugged.last().unwrap().0 + REPEAT_FRAMES >= NO_MUX as usize
+            && unplugged.last().unwrap().0 < NO_MUX as usize,
+        "{}",
+        brief(&about_1)
+    );
+    for id in 2..=4 {
+        assert_eq!(said(&lines, Some(id)), [], "whisker {id}");
+    }
+    let device = said(&lines, None);
+    assert!(device.iter().all(|&(_, t)| t == "no ACK from the mux at 0x70"));
+    let no_mux = NO_MUX as usize;
+    assert_eq!(
+        device.iter().map(|d| d.0).collect::<Vec<_>>(),
+        [no_mux, no_mux + REPEAT_FRAMES, no_mux + 2 * REPEAT_FRAMES]
+    );
+
+    let stats = read_through(&r.serial, &frames);
+    assert_eq!(
+        (stats.frames, stats.bad_lines, stats.missed_frames),
+        (FRAMES, 0, 0)
+    );
+    assert_eq!(stats.status_lines as usize, about_1.len() + device.len());
 }

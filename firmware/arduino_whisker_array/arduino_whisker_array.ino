@@ -29,6 +29,14 @@ static const uint8_t SENSOR_ADDR = 0x35;
 static const long UT_PER_LSB = 130;       // full range: 0.13 mT/LSB
 static const uint8_t REINIT_AFTER = 3;     // consecutive failures
 static const uint8_t STUCK_LIMIT = 2;      // unchanged frame counters
+// A status line ($FSS) about a whisker, or the device, is said when its text
+// is not the last one said about it, and otherwise again only once this long
+// has passed since. A whisker that keeps failing tries again every frame:
+// said every frame, its status alone would be over 5,000 bytes/s, and two
+// such whiskers overrun 250000 baud. The frames still carry <id>:- every
+// frame (so a whisker that comes back and fails the same way again within
+// the second is seen there, not in a status line).
+static const uint32_t STATUS_REPEAT_MS = 1000;
 static const char FIRMWARE[] = "arduino_whisker_array 0.1.0";
 
 // ---- registers (TLE493D-W2B6 user manual, "Register map") -------------------
@@ -55,6 +63,14 @@ struct Whisker {
   bool ok;
 };
 static Whisker whiskers[N_WHISKERS];
+
+// The last status said about each whisker, and about the device (the last
+// slot): its text (NULL: none yet) and millis() then.
+struct Said {
+  const char *text;
+  uint32_t atMs;
+};
+static Said said[N_WHISKERS + 1];
 static uint32_t seq = 0;
 
 // ---- line output -------------------------------------------------------------
@@ -112,7 +128,14 @@ static void hello() {
   finish();
 }
 
+// A status line about whisker `index` (-1: the device), unless the same
+// text was said about it less than STATUS_REPEAT_MS ago.
 static void status(int8_t index, const char *text) {
+  Said &last = said[index < 0 ? N_WHISKERS : index];
+  uint32_t now = millis();
+  if (last.text && strcmp(last.text, text) == 0 && now - last.atMs < STATUS_REPEAT_MS) return;
+  last.text = text;
+  last.atMs = now;
   begin();
   putStr("FSS,");
   if (index < 0) put('-');
@@ -215,7 +238,10 @@ static int16_t b12(uint8_t msb, uint8_t nibble) {
 // One checked sample of whisker i into whiskers[i].b; false if none.
 static bool readWhisker(uint8_t i) {
   Whisker &w = whiskers[i];
-  if (!muxSelect(CHANNEL[i])) return false;
+  if (!muxSelect(CHANNEL[i])) {
+    status(-1, "no ACK from the mux at 0x70");
+    return false;
+  }
   if (!w.configured && !configure(i)) return false;
   uint8_t s[SAMPLE_LEN];
   if (!readBytes(s, SAMPLE_LEN)) {
