@@ -30,6 +30,7 @@
 pub mod array;
 pub mod fake;
 pub mod mux;
+pub mod probe;
 pub mod serial;
 pub mod stuck;
 pub mod tle493d;
