@@ -10,6 +10,20 @@ use crate::config::Config;
 use crate::estimator::{self, ArrayModel, Estimate, EstimateError, Estimator, Flow1, Method, Reading};
 use crate::signal::{MovingAverage, SpeedLaw};
 
+/// What a reading (mT) with axes at full scale (`saturated`, per axis)
+/// still gives: `None` when Bx or By is (the in-plane reading, and with
+/// it the whisker's heading and speed, is unknown: the whisker sits out
+/// the frame, as if it gave no sample); Bz NaN when only Bz is (the fits
+/// and the range guard then do without this whisker's z); else the
+/// reading as it was.
+pub fn unsaturated(b_mt: [f64; 3], saturated: [bool; 3]) -> Option<[f64; 3]> {
+    match saturated {
+        [false, false, false] => Some(b_mt),
+        [false, false, true] => Some([b_mt[0], b_mt[1], f64::NAN]),
+        _ => None,
+    }
+}
+
 /// One reading of every whisker.
 #[derive(Debug, Clone)]
 pub struct Frame {
@@ -20,7 +34,7 @@ pub struct Frame {
     pub samples: Vec<Option<[f64; 3]>>,
     /// Per whisker, the sample as read when an axis of it was at the
     /// sensor's full scale (`samples` then holds what is left of it:
-    /// [`crate::sensor::unsaturated`]). `None`, or a whisker past the end
+    /// [`unsaturated`]). `None`, or a whisker past the end
     /// (an empty vector: the source does not know), when none was. The
     /// service's range guard reads it; recordings do not keep it.
     pub full_scale: Vec<Option<FullScale>>,
@@ -48,10 +62,10 @@ impl Frame {
     /// Set whisker `i`'s sample from a raw reading `raw_mt` with `axes` at
     /// full scale, as the I2C and serial readers and the simulator do
     /// (recordings and `synth` set `samples` alone): what is usable of it
-    /// ([`crate::sensor::unsaturated`]) in `samples`, and the reading as
+    /// ([`unsaturated`]) in `samples`, and the reading as
     /// read in `full_scale` when an axis was at full scale.
     pub fn set_sample(&mut self, i: usize, raw_mt: [f64; 3], axes: [bool; 3]) {
-        self.samples[i] = crate::sensor::unsaturated(raw_mt, axes);
+        self.samples[i] = unsaturated(raw_mt, axes);
         if self.full_scale.len() < self.samples.len() {
             self.full_scale.resize(self.samples.len(), None);
         }

@@ -44,19 +44,7 @@ pub fn at_full_scale(raw: i16) -> bool {
     raw >= 2047 || raw <= -2048
 }
 
-/// What a reading (mT) with axes at full scale (`saturated`, per axis)
-/// still gives: `None` when Bx or By is (the in-plane reading, and with
-/// it the whisker's heading and speed, is unknown: the whisker sits out
-/// the frame, as if it gave no sample); Bz NaN when only Bz is (the fits
-/// and the range guard then do without this whisker's z); else the
-/// reading as it was.
-pub fn unsaturated(b_mt: [f64; 3], saturated: [bool; 3]) -> Option<[f64; 3]> {
-    match saturated {
-        [false, false, false] => Some(b_mt),
-        [false, false, true] => Some([b_mt[0], b_mt[1], f64::NAN]),
-        _ => None,
-    }
-}
+pub use crate::pipeline::unsaturated;
 
 /// How long a whisker must read within range, microseconds, before a
 /// saturation episode ends ([`Saturation`]): 10 s.
