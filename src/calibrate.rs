@@ -597,10 +597,10 @@ mod tests {
                 }
             }
             for (i, b) in sum.iter().enumerate() {
-                let mut r = [crate::estimator::Reading::xy(i, *b / 1000.0)];
-                raw_err += crate::angle::diff_deg(crate::angle::heading_deg(&r[0].b), h).powi(2);
-                t.apply(&mut r);
-                cor_err += crate::angle::diff_deg(crate::angle::heading_deg(&r[0].b), h).powi(2);
+                let b = *b / 1000.0;
+                raw_err += crate::angle::diff_deg(crate::angle::heading_deg(&b), h).powi(2);
+                let b = t.apply(i, b);
+                cor_err += crate::angle::diff_deg(crate::angle::heading_deg(&b), h).powi(2);
                 n += 1;
             }
         }

@@ -24,9 +24,14 @@
 //! turns the reading to it; its magnitude is left alone. The model fits use it (their
 //! forward model assumes readings along the local flow); the paper's
 //! methods are left as the paper has them.
+//!
+//! It works on a whisker's index and vector alone, not on the estimators'
+//! `Reading`, so that it depends on nothing in the crate but
+//! [`crate::angle`]: the calibration (which holds a [`Turntable`]) and the
+//! fit estimators (which apply one) both sit above it, and it imports
+//! neither.
 
 use crate::angle::unit;
-use crate::estimator::Reading;
 use nalgebra::{DMatrix, DVector, Vector2};
 use serde::{Deserialize, Serialize};
 
@@ -158,14 +163,15 @@ impl Turntable {
         h
     }
 
-    /// Turn each reading by its whisker's correction.
-    pub fn apply(&self, rs: &mut [Reading]) {
-        for r in rs {
-            let m = r.b.norm();
-            if m > 0.0 {
-                let psi = r.b.y.atan2(r.b.x);
-                r.b = unit(self.true_angle(r.index, psi)) * m;
-            }
+    /// Whisker `i`'s calibrated vector `b` turned by its correction, its
+    /// magnitude kept (a zero vector stays zero).
+    pub fn apply(&self, i: usize, b: Vector2<f64>) -> Vector2<f64> {
+        let m = b.norm();
+        if m > 0.0 {
+            let psi = b.y.atan2(b.x);
+            unit(self.true_angle(i, psi)) * m
+        } else {
+            b
         }
     }
 
@@ -213,15 +219,14 @@ mod tests {
         assert!(rms[1] < 1e-6, "{rms:?}");
         for k in 0..50 {
             let h = -3.0 + 0.12 * k as f64;
-            let mut rs = [Reading::xy(0, unit(h + bias(h)) * 0.7)];
-            t.apply(&mut rs);
-            let got = rs[0].b.y.atan2(rs[0].b.x);
+            let b = t.apply(0, unit(h + bias(h)) * 0.7);
+            let got = b.y.atan2(b.x);
             assert!(
                 wrap_rad(got - h).abs().to_degrees() < 0.01,
                 "{h}: {}",
                 wrap_rad(got - h).to_degrees()
             );
-            assert!((rs[0].b.norm() - 0.7).abs() < 1e-12);
+            assert!((b.norm() - 0.7).abs() < 1e-12);
         }
     }
 }

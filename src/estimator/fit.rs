@@ -575,7 +575,7 @@ impl Fit {
         for r in readings {
             let mut r = *r;
             if let Some(t) = &self.turntable {
-                t.apply(std::slice::from_mut(&mut r));
+                r.b = t.apply(r.index, r.b);
             }
             let w = self.model.velocity_of(&r.b);
             self.obs.push(r.b.x);
