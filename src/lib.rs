@@ -19,10 +19,10 @@
 //! - [`recording`]: the CSV formats (array recordings, phi1, estimates).
 //! - [`config`]: the TOML config.
 //! - [`synth`]: recordings generated from the paper's own model.
-//!   I2C array reader thread and probe, the serial bridge.
-//!   skips and counts what it cannot check, a writer, and a merge.
 //! - [`sensor`]: the hardware sources: TLE493D driver, TCA9548A mux, the
+//!   I2C array reader thread and probe, the serial bridge.
 //! - [`tlog`]: MAVLink telemetry logs (`.tlog`): a streaming reader that
+//!   skips and counts what it cannot check, a writer, and a merge.
 //! - [`cli`]: the command line (the binary is a thin wrapper).
 //! - [`rng`]: the seeded generator every simulation uses.
 
