@@ -1,0 +1,185 @@
+//! The service and its company: `flowshadow run`, `monitor` and `demo`.
+
+use super::{create, load_config, runtime, signals, CliError, DemoArgs, MonitorArgs, RunArgs};
+use crate::config::{Config, ConfigError};
+use crate::service::core::InUse;
+use std::path::Path;
+
+/// `flowshadow run`.
+pub fn run_service(a: RunArgs) -> Result<(), CliError> {
+    let mut config = load_config(Some(&a.config))?;
+    if let Some(c) = a.connect {
+        crate::config::check_connect(&c).map_err(|m| {
+            CliError::Config(ConfigError::Value {
+                path: "--connect".into(),
+                message: m,
+            })
+        })?;
+        config.file.link.connect = c;
+    }
+    if let Some(w) = a.sim_wind_ned {
+        config.file.sim.wind_ned = w;
+    }
+    runtime()?.block_on(async {
+        let shutdown = signals();
+        let clock = crate::service::Clock::start();
+        let tap = match &a.record_tlog {
+            Some(p) => Some(tlog_tap(p)?),
+            None => None,
+        };
+        let running = crate::service::spawn(&config, clock, shutdown.clone(), tap.clone())?;
+        tracing::info!(
+            "flowshadow run: link {}, method {}, source {:?}, wind at {} Hz ([output] wind_messages = {})",
+            config.file.link.connect,
+            config.file.service.method.name(),
+            config.file.source.kind,
+            config.file.service.wind_cov_hz,
+            config.file.output.wind_messages.name()
+        );
+        let supervised = running.supervise(shutdown.clone()).await;
+        if let Some(t) = tap {
+            if let Ok(mut f) = t.lock() {
+                // An empty frame is the recorder's cue to flush.
+                f(0, &[]);
+            }
+        }
+        supervised?;
+        Ok(())
+    })
+}
+
+/// A tap that writes every frame to a tlog, flushing at least every 0.5 s
+/// (and on an empty frame).
+fn tlog_tap(path: &Path) -> Result<crate::service::link_task::Tap, CliError> {
+    let mut w = crate::tlog::TlogWriter::new(create(path)?);
+    let mut last = std::time::Instant::now();
+    let p = path.display().to_string();
+    let mut failed = false;
+    Ok(std::sync::Arc::new(std::sync::Mutex::new(
+        move |t: u64, bytes: &[u8]| {
+            let r = if bytes.is_empty() {
+                w.flush()
+            } else {
+                w.write_frame(t, bytes).and_then(|_| {
+                    if last.elapsed() >= std::time::Duration::from_millis(500) {
+                        last = std::time::Instant::now();
+                        w.flush()
+                    } else {
+                        Ok(())
+                    }
+                })
+            };
+            if let Err(e) = r {
+                if !failed {
+                    tracing::error!("recording {p}: {e}");
+                    failed = true;
+                }
+            }
+        },
+    )))
+}
+
+/// `flowshadow monitor`.
+pub fn monitor(a: MonitorArgs) -> Result<(), CliError> {
+    runtime()?.block_on(async {
+        let shutdown = signals();
+        let link = crate::link::MavlinkTransport::connect(&a.connect).await?;
+        eprintln!("flowshadow monitor: listening on {}", a.connect);
+        crate::monitor::run(link, shutdown, |line| println!("{line}")).await?;
+        Ok(())
+    })
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// `flowshadow demo`.
+pub fn demo(a: DemoArgs) -> Result<(), CliError> {
+    use crate::link::codec::Incoming;
+    runtime()?.block_on(async {
+        let shutdown = signals();
+        let vcfg = crate::vehicle::VehicleConfig {
+            wind_ned: a.wind_ned,
+            ..Default::default()
+        };
+        let io = |source| CliError::Io {
+            path: "127.0.0.1:0".into(),
+            source,
+        };
+        let mut vehicle = crate::vehicle::spawn("127.0.0.1:0", vcfg, shutdown.clone()).await.map_err(io)?;
+        let mut config = Config::default_config();
+        config.file.link.connect = format!("udpout:{}", vehicle.addr);
+        config.file.sim.wind_ned = a.wind_ned;
+        config.file.sim.seed = a.seed;
+        let clock = crate::service::Clock::start();
+        let running = crate::service::spawn(&config, clock, shutdown.clone(), None)?;
+        let w = nalgebra::Vector2::new(a.wind_ned[0], a.wind_ned[1]);
+        println!(
+            "flowshadow demo: simulated vehicle on udp {}, wind {:.1} m/s from {:.0} deg, array seed {}, {} s",
+            vehicle.addr,
+            w.norm(),
+            crate::frames::from_deg(&w),
+            a.seed,
+            a.seconds
+        );
+        println!("   t  vehicle            true wind          estimated (monitor)         method");
+        let (mut dir_err, mut spd_err) = (vec![], vec![]);
+        let (mut covs, mut method) = (0u64, f32::NAN);
+        let mut latest: Option<nalgebra::Vector2<f64>> = None;
+        let mut acc = f32::NAN;
+        let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+        tick.tick().await;
+        for s in 1..=a.seconds {
+            tokio::select! {
+                _ = shutdown.cancelled() => break,
+                _ = tick.tick() => {}
+            }
+            while let Ok((_, raw)) = vehicle.received.try_recv() {
+                match crate::link::codec::decode(&raw) {
+                    Incoming::WindCov(c) => {
+                        covs += 1;
+                        let e = nalgebra::Vector2::new(c.wind_x as f64, c.wind_y as f64);
+                        latest = Some(e);
+                        acc = c.horiz_accuracy;
+                        if s > 8 {
+                            let d = crate::angle::diff_deg(crate::frames::from_deg(&e), crate::frames::from_deg(&w));
+                            dir_err.push(d.abs());
+                            spd_err.push((e.norm() - w.norm()).abs());
+                        }
+                    }
+                    Incoming::NamedValue { name, value } if name == "FS_METHOD" => method = value,
+                    _ => {}
+                }
+            }
+            let t = *vehicle.truth.borrow();
+            let course = t.v_ned.y.atan2(t.v_ned.x).to_degrees().rem_euclid(360.0);
+            let est = match latest {
+                Some(e) => format!("{:4.1} m/s from {:3.0} (+-{:.1})", e.norm(), crate::frames::from_deg(&e), acc),
+                None => "      (none yet)       ".into(),
+            };
+            let m = InUse::from_code(method).map_or("-", |m| m.name());
+            println!(
+                "{s:4}  {:3.1} m/s to {:3.0}   {:4.1} m/s from {:3.0}   {est}   {m}",
+                t.v_ned.norm(), course, w.norm(), crate::frames::from_deg(&w)
+            );
+        }
+        shutdown.cancel();
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(1), running.join()).await;
+        let n = dir_err.len();
+        println!();
+        println!(
+            "summary: {covs} WIND_COV received ({:.1} Hz); after 8 s, {n} scored: direction error median {:.1} deg, p90 {:.1} deg; speed error median {:.2} m/s, p90 {:.2} m/s",
+            covs as f64 / a.seconds.max(1) as f64,
+            percentile(&mut dir_err.clone(), 0.5),
+            percentile(&mut dir_err, 0.9),
+            percentile(&mut spd_err.clone(), 0.5),
+            percentile(&mut spd_err, 0.9)
+        );
+        Ok(())
+    })
+}
