@@ -8,7 +8,6 @@ use flowshadow::calibration::Calibration;
 use flowshadow::config::Config;
 use flowshadow::estimator::{self, Flow1, ForwardModel, Method, Reading};
 use flowshadow::geometry::Geometry;
-use flowshadow::pipeline::Pipeline;
 use flowshadow::recording::{ArrayReader, ArrayWriter, EstimateWriter, Phi1Track};
 use flowshadow::synth::{Segment, Synth};
 use std::hint::black_box;
@@ -16,7 +15,7 @@ use std::hint::black_box;
 fn one_estimate(c: &mut Criterion) {
     let config = Config::default_config();
     let cal = Calibration::identity(&config.geometry, 5.5);
-    let model = Pipeline::model(&config, &cal);
+    let model = config.model(&cal);
     let a = |v: f64| model.speed_law.magnitude(v);
     let resp = model
         .shadow
@@ -102,7 +101,7 @@ fn throughput(c: &mut Criterion) {
         g.bench_function(name, |b| {
             b.iter(|| {
                 let mut reader = ArrayReader::new(&csv[..], "bench", &geometry, false).unwrap();
-                let mut pipeline = Pipeline::new(&config, cal.clone(), method);
+                let mut pipeline = config.pipeline(cal.clone(), method);
                 let mut phi1 = Phi1Track::from_rows(rows.clone());
                 let track = (method == Method::Auto).then_some(&mut phi1);
                 let mut out = EstimateWriter::new(std::io::sink(), false).unwrap();

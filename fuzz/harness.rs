@@ -16,7 +16,7 @@ use flowshadow::estimator::Method;
 use flowshadow::geometry::Geometry;
 use flowshadow::link::codec;
 use flowshadow::link::{dialect, parse_frames, raw_bytes, Msg, Raw};
-use flowshadow::pipeline::{Frame, FullScale, Pipeline};
+use flowshadow::pipeline::{Frame, FullScale};
 use flowshadow::recording::{ArrayReader, EstimateWriter, Phi1Track};
 use flowshadow::sensor::tle493d::{self, reg, Range, Tle493d, Tle493dConfig};
 use flowshadow::service::core::Core;
@@ -735,7 +735,7 @@ pub fn csv_inputs(data: &[u8]) {
         let Ok(mut reader) = ArrayReader::new(r, "array.csv", g, true) else {
             break;
         };
-        let mut pipeline = Pipeline::new(&config, Calibration::identity(g, 5.5), method);
+        let mut pipeline = config.pipeline(Calibration::identity(g, 5.5), method);
         let mut writer = EstimateWriter::new(std::io::sink(), true).expect("a sink");
         let mut t = track.clone().filter(|_| with_phi1);
         let _ = flowshadow::offline::estimate(&mut reader, &mut pipeline, t.as_mut(), &mut writer, g);
@@ -791,7 +791,7 @@ pub fn toml_inputs(data: &[u8]) {
             frame.time_us = k * 10_000;
             let _ = core.on_frame(&frame);
         }
-        let mut pipeline = Pipeline::new(&config, cal, config.file.estimator.method);
+        let mut pipeline = config.pipeline(cal, config.file.estimator.method);
         let _ = pipeline.push(&frame, None);
     }
     check_calibration(&text, &Geometry::default_2x2());
@@ -1099,13 +1099,14 @@ pub fn tle493d_decode(data: &[u8]) {
 
     // The probe, over the same script.
     let mut clock = flowshadow::sensor::SteppingClock::new(0, 250);
-    let pc = array::ProbeConfig {
+    let pc = flowshadow::sensor::probe::ProbeConfig {
         sensor,
         channels: vec![0, 3, 7],
         rate_duration_us: 5_000,
         max_reads: 16,
-        ..array::ProbeConfig::default()
+        ..flowshadow::sensor::probe::ProbeConfig::default()
     };
-    let report = array::probe(&mut bus(script), &mut clock, Some(&Geometry::default_2x2()), &pc);
+    let report =
+        flowshadow::sensor::probe::probe(&mut bus(script), &mut clock, Some(&Geometry::default_2x2()), &pc);
     let _ = report.ok();
 }

@@ -36,9 +36,12 @@
 //! Every table and key is optional; the defaults are the values above.
 //! Unknown keys are errors.
 
-use crate::estimator::{Method, MethodOptions};
+use crate::calibration::Calibration;
+use crate::estimator::{ArrayModel, Method, MethodOptions};
 use crate::geometry::{Geometry, GeometryError, WhiskerPos};
+use crate::pipeline::Pipeline;
 use crate::shadow::ShadowModel;
+use crate::signal::SpeedLaw;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -686,6 +689,35 @@ impl Config {
             source,
         })?;
         Self::parse(&text, &p)
+    }
+
+    /// The array model the estimators use for this config and calibration.
+    pub fn model(&self, calibration: &Calibration) -> ArrayModel {
+        ArrayModel {
+            geometry: self.geometry.clone(),
+            shadow: self.file.shadow,
+            speed_law: SpeedLaw {
+                exponent: self.file.signal.speed_exponent,
+                speed_mps: calibration.speed_mps,
+            },
+            wake: self.file.model,
+            fit: self.file.fit,
+            turntable: calibration.turntable.clone(),
+        }
+    }
+
+    /// The pure core's pipeline for this config, a calibration and the
+    /// method to run (which may differ from the config's, e.g. from the
+    /// command line).
+    pub fn pipeline(&self, calibration: Calibration, method: Method) -> Pipeline {
+        let model = self.model(&calibration);
+        Pipeline::new(
+            model,
+            self.file.estimator.options(),
+            calibration,
+            self.file.signal.window,
+            method,
+        )
     }
 
     /// The default config: the paper's 2x2 and the paper's constants.

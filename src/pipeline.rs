@@ -6,9 +6,10 @@
 //! one implementation.
 
 use crate::calibration::Calibration;
-use crate::config::Config;
-use crate::estimator::{self, ArrayModel, Estimate, EstimateError, Estimator, Flow1, Method, Reading};
-use crate::signal::{MovingAverage, SpeedLaw};
+use crate::estimator::{
+    self, ArrayModel, Estimate, EstimateError, Estimator, Flow1, Method, MethodOptions, Reading,
+};
+use crate::signal::MovingAverage;
 
 /// What a reading (mT) with axes at full scale (`saturated`, per axis)
 /// still gives: `None` when Bx or By is (the in-plane reading, and with
@@ -167,28 +168,19 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// Build from a config, a calibration and the method to run (which may
-    /// differ from the config's, e.g. from the command line).
-    pub fn new(config: &Config, calibration: Calibration, method: Method) -> Self {
-        let model = Self::model(config, &calibration);
+    /// Build from the array model, the estimators' options, a calibration,
+    /// the moving-average window and the method to run (`config` builds
+    /// these from the TOML: [`crate::config::Config::pipeline`]).
+    pub fn new(
+        model: ArrayModel,
+        options: MethodOptions,
+        calibration: Calibration,
+        window: usize,
+        method: Method,
+    ) -> Self {
         Self {
-            estimator: estimator::build(method, model, config.file.estimator.options()),
-            front: Front::new(calibration, config.file.signal.window),
-        }
-    }
-
-    /// The array model the estimators use for this config and calibration.
-    pub fn model(config: &Config, calibration: &Calibration) -> ArrayModel {
-        ArrayModel {
-            geometry: config.geometry.clone(),
-            shadow: config.file.shadow,
-            speed_law: SpeedLaw {
-                exponent: config.file.signal.speed_exponent,
-                speed_mps: calibration.speed_mps,
-            },
-            wake: config.file.model,
-            fit: config.file.fit,
-            turntable: calibration.turntable.clone(),
+            estimator: estimator::build(method, model, options),
+            front: Front::new(calibration, window),
         }
     }
 

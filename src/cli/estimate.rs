@@ -3,7 +3,6 @@
 use super::{create, load_config, open, CliError, EstimateArgs};
 use crate::calibration::Calibration;
 use crate::offline::{self, OfflineError};
-use crate::pipeline::Pipeline;
 use crate::recording::{ArrayReader, EstimateWriter, Phi1Track, Skipped};
 use std::io::{BufWriter, Write};
 use std::path::Path;
@@ -63,7 +62,7 @@ pub fn estimate(a: EstimateArgs) -> Result<(), CliError> {
         None => Box::new(BufWriter::new(std::io::stdout().lock())),
     };
     let mut writer = EstimateWriter::new(out, a.with_whiskers).map_err(OfflineError::Write)?;
-    let mut pipeline = Pipeline::new(&config, calibration, method);
+    let mut pipeline = config.pipeline(calibration, method);
     let summary = offline::estimate(
         &mut reader,
         &mut pipeline,

@@ -10,12 +10,12 @@ pub fn probe(a: ProbeArgs) -> Result<(), CliError> {
     let i2c = &config.file.sensor.i2c;
     #[cfg(target_os = "linux")]
     {
-        let pc = crate::sensor::array::ProbeConfig {
+        let pc = crate::sensor::probe::ProbeConfig {
             mux_address: i2c.mux_address,
             sensor: i2c.reader_config().sensor,
             ..Default::default()
         };
-        let report = crate::sensor::array::probe_linux(&i2c.bus, Some(&config.geometry), &pc)
+        let report = crate::sensor::probe::probe_linux(&i2c.bus, Some(&config.geometry), &pc)
             .map_err(|e| CliError::Usage(format!("{}: {e}", i2c.bus)))?;
         print!("{report}");
         if !report.ok() {

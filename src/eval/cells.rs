@@ -11,7 +11,7 @@ use crate::estimator::fit::fisher;
 use crate::estimator::{
     Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, ModelParams, Reading,
 };
-use crate::pipeline::{Frame, Front, Pipeline};
+use crate::pipeline::{Frame, Front};
 use crate::sim::{ArraySim, Flow};
 use nalgebra::Vector2;
 
@@ -31,7 +31,7 @@ pub(super) struct Engines {
 
 impl Engines {
     pub(super) fn new(config: &Config, cal: &Calibration, wake: ModelParams) -> Self {
-        let mut model = Pipeline::model(config, cal);
+        let mut model = config.model(cal);
         model.wake = wake;
         let forward = ForwardModel::new(model.geometry.clone(), wake, model.speed_law);
         let opts = config.file.estimator.options();

@@ -17,7 +17,7 @@
 //!   dedicated OS thread and hands frames to tokio with
 //!   [`mpsc::Sender::blocking_send`]; it never runs on, or blocks, the
 //!   runtime.
-//! - [`probe`] scans the mux channels and says what it found.
+//! - [`super::probe`] scans the mux channels and says what it found.
 
 use std::fmt;
 use std::sync::atomic::{AtomicBool, Ordering};

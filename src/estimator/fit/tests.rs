@@ -10,7 +10,7 @@ fn simulated_2x2(seed: u64) -> (crate::sim::ArraySim, crate::calibration::Calibr
     let config = crate::config::Config::default_config();
     let mut sim = crate::sim::ArraySim::new(config.geometry.clone(), crate::sim::SimParams::default(), seed);
     let cal = crate::calibration::Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
-    let model = crate::pipeline::Pipeline::model(&config, &cal);
+    let model = config.model(&cal);
     (sim, cal, model)
 }
 

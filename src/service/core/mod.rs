@@ -57,7 +57,7 @@ use crate::config::{Config, ServiceMethod};
 use crate::estimator::{Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, Reading};
 use crate::frames::{flow1_array, wind_ned, Attitude};
 use crate::link::codec::{Incoming, WindOut};
-use crate::pipeline::{Frame, Front, Pipeline};
+use crate::pipeline::{Frame, Front};
 use crate::telemetry::{Telemetry, VehicleState, VelocitySource};
 use nalgebra::{Vector2, Vector3};
 use std::collections::VecDeque;
@@ -275,7 +275,7 @@ pub struct Core {
 impl Core {
     /// A core for this config and calibration.
     pub fn new(config: &Config, calibration: Calibration) -> Self {
-        let model = Pipeline::model(config, &calibration);
+        let model = config.model(&calibration);
         let forward = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
         let opts = config.file.estimator.options();
         let s = &config.file.service;

@@ -8,7 +8,7 @@ use crate::sim::{ArraySim, Flow, SimParams};
 #[test]
 fn a_fit2_flow_held_at_its_bound_reaches_the_guard() {
     let config = Config::default_config();
-    let mut model = Pipeline::model(&config, &Calibration::identity(&config.geometry, 5.5));
+    let mut model = config.model(&Calibration::identity(&config.geometry, 5.5));
     let fm = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
     let rs: Vec<Reading> = fm
         .response(&[(0.0, 5.0), (90f64.to_radians(), 8.0)])
@@ -113,7 +113,7 @@ fn method1_in_velocity_units_reduces_to_the_triangle() {
     let config = Config::default_config();
     let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 8);
     let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
-    let model = Pipeline::model(&config, &cal);
+    let model = config.model(&cal);
     let att = Attitude::deg(0.0, 0.0, 30.0);
     let rot = att.r_na(0.0);
     let (wind, v) = (Vector3::new(-3.0, 4.0, 0.0), Vector3::new(3.0, 1.0, 0.0));
