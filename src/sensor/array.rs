@@ -579,13 +579,10 @@ pub fn open_linux<C: Clock>(
     ArrayReader::from_geometry(open_linux_bus(path)?, geometry, config, clock)
 }
 
-#[cfg(target_os = "linux")]
-pub use super::probe::probe_linux;
-pub use super::probe::{probe, ProbeConfig, ProbeReport, SensorProbe};
-
 #[cfg(test)]
 mod tests {
     use super::super::fake::{FakeBus, Fault};
+    use super::super::probe::{probe, ProbeConfig};
     use super::super::SteppingClock;
     use super::*;
 
