@@ -4,12 +4,12 @@
 //! `cargo bench --bench estimators`
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use flowshadow::calibration::Calibration;
-use flowshadow::config::Config;
-use flowshadow::estimator::{self, Flow1, ForwardModel, Method, Reading};
-use flowshadow::geometry::Geometry;
-use flowshadow::recording::{ArrayReader, ArrayWriter, EstimateWriter, Phi1Track};
-use flowshadow::synth::{Segment, Synth};
+use flowshadow::core::calibration::Calibration;
+use flowshadow::core::estimator::{self, Flow1, ForwardModel, Method, Reading};
+use flowshadow::core::geometry::Geometry;
+use flowshadow::io::config::Config;
+use flowshadow::io::recording::{ArrayReader, ArrayWriter, EstimateWriter, Phi1Track};
+use flowshadow::sim::synth::{Segment, Synth};
 use std::hint::black_box;
 
 fn one_estimate(c: &mut Criterion) {
@@ -105,8 +105,9 @@ fn throughput(c: &mut Criterion) {
                 let mut phi1 = Phi1Track::from_rows(rows.clone());
                 let track = (method == Method::Auto).then_some(&mut phi1);
                 let mut out = EstimateWriter::new(std::io::sink(), false).unwrap();
-                let s = flowshadow::offline::estimate(&mut reader, &mut pipeline, track, &mut out, &geometry)
-                    .unwrap();
+                let s =
+                    flowshadow::io::offline::estimate(&mut reader, &mut pipeline, track, &mut out, &geometry)
+                        .unwrap();
                 assert_eq!(s.frames, frames);
                 s
             })

@@ -1,7 +1,7 @@
 //! Writes the sample recording shipped in `samples/paper-model/`:
 //! `cargo run --example make_sample -- samples/paper-model [--seed S]`.
 //!
-//! The responses follow the paper's own model (see `flowshadow::synth`), so
+//! The responses follow the paper's own model (see `flowshadow::sim::synth`), so
 //! the right answers are known: `truth.csv` lists them.
 
 fn main() -> anyhow::Result<()> {
@@ -14,7 +14,7 @@ fn main() -> anyhow::Result<()> {
             .parse()?,
         None => 1,
     };
-    flowshadow::synth::write_sample(&dir, seed)?;
+    flowshadow::sim::synth::write_sample(&dir, seed)?;
     eprintln!("wrote {} (seed {seed})", dir.display());
     Ok(())
 }

@@ -10,19 +10,19 @@
 //! say which promise); a broken promise is a crash like any other.
 
 use arbitrary::{Arbitrary, Unstructured};
-use flowshadow::calibration::{Calibration, CalibrationFile, MIN_Z_MT};
-use flowshadow::config::{Config, ConfigFile, ServiceMethod, WindMessages};
-use flowshadow::estimator::Method;
-use flowshadow::geometry::Geometry;
+use flowshadow::core::calibration::{Calibration, CalibrationFile, MIN_Z_MT};
+use flowshadow::core::estimator::Method;
+use flowshadow::core::geometry::Geometry;
+use flowshadow::core::pipeline::{Frame, FullScale};
+use flowshadow::io::config::{Config, ConfigFile, ServiceMethod, WindMessages};
+use flowshadow::io::recording::{ArrayReader, EstimateWriter, Phi1Track};
+use flowshadow::io::tlog::{self, TlogReader, TlogRecord, TlogStats};
 use flowshadow::link::codec;
 use flowshadow::link::{dialect, parse_frames, raw_bytes, Msg, Raw};
-use flowshadow::pipeline::{Frame, FullScale};
-use flowshadow::recording::{ArrayReader, EstimateWriter, Phi1Track};
 use flowshadow::sensor::tle493d::{self, reg, Range, Tle493d, Tle493dConfig};
 use flowshadow::service::core::Core;
 use flowshadow::service::engine::Engine;
 use flowshadow::service::Clock;
-use flowshadow::tlog::{self, TlogReader, TlogRecord, TlogStats};
 use mavlink::{MavHeader, Message};
 use num_traits::FromPrimitive;
 use std::io::Read;
@@ -738,7 +738,7 @@ pub fn csv_inputs(data: &[u8]) {
         let mut pipeline = config.pipeline(Calibration::identity(g, 5.5), method);
         let mut writer = EstimateWriter::new(std::io::sink(), true).expect("a sink");
         let mut t = track.clone().filter(|_| with_phi1);
-        let _ = flowshadow::offline::estimate(&mut reader, &mut pipeline, t.as_mut(), &mut writer, g);
+        let _ = flowshadow::io::offline::estimate(&mut reader, &mut pipeline, t.as_mut(), &mut writer, g);
     }
 }
 

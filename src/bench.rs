@@ -9,9 +9,9 @@
 //!    streaming telemetry at 50 Hz; CPU from `/proc/PID/stat` (utime+stime)
 //!    over the run, peak RSS from `/proc/PID/status` (VmHWM).
 
-use crate::config::{Config, SimMode};
+use crate::io::config::{Config, SimMode};
 use crate::service::{self, CancellationToken, Clock};
-use crate::vehicle::{self, VehicleConfig};
+use crate::sim::vehicle::{self, VehicleConfig};
 use std::time::Duration;
 
 /// What was measured.

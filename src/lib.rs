@@ -6,56 +6,45 @@
 //! asymmetry tells apart two flows from different headings, e.g. the drone's
 //! own motion (flow 1) and the wind (flow 2).
 //!
-//! ## Layout
-//! - [`angle`]: heading conventions (array frame = FRD body frame; headings
-//!   toward, clockwise from +x, degrees in (-180, 180]).
-//! - [`geometry`]: whisker positions; [`shadow`]: occlusion and the
-//!   `1 - k*occ` response model.
-//! - [`calibration`]: raw Hall readings to whisker units.
-//! - [`signal`]: moving average, theta, magnitude, speed law.
-//! - [`estimator`]: `single`, `method1`, `method2` behind one trait.
-//! - [`pipeline`]: the pure core (calibration, filter, estimator), fed frames.
-//! - [`offline`]: file-driven runs of the pipeline.
-//! - [`recording`]: the CSV formats (array recordings, phi1, estimates).
-//! - [`config`]: the TOML config.
-//! - [`synth`]: recordings generated from the paper's own model.
-//! - [`sensor`]: the hardware sources: TLE493D driver, TCA9548A mux, the
-//!   I2C array reader thread and probe, the serial bridge.
-//! - [`tlog`]: MAVLink telemetry logs (`.tlog`): a streaming reader that
-//!   skips and counts what it cannot check, a writer, and a merge.
+//! ## Layout, in data-path order
+//! From the array to WIND_COV: a source ([`sensor`], [`sim`] or a
+//! recording in [`io`]) makes [`core::pipeline::Frame`]s; the
+//! [`service`]'s engine feeds them and the autopilot's telemetry to its
+//! core ([`service::core`]), which runs the [`core`] estimators and the
+//! wind triangle ([`core::frames`]); the wind goes out over [`link`].
+//! Imports go only downward in this list, and no module imports a sibling
+//! that imports it back.
+//! - [`core`]: the pure core (geometry, calibration, signal chain,
+//!   shadow/response, estimators, the pipeline and its `Frame`, the frame
+//!   math); nothing of files, sensors, simulators, MAVLink or tokio.
+//! - [`io`]: the TOML config (it builds the core's options), the CSV
+//!   recordings, `.tlog` files, plots, file-driven runs of the core.
+//! - [`sensor`]: the hardware: the TLE493D driver and TCA9548A mux over
+//!   embedded-hal 1.0, the I2C reader thread and probe, the serial bridge,
+//!   the stuck-reading watch, the bench calibration procedure.
+//! - [`sim`]: the simulated array (seeded), its scenarios, synthetic
+//!   recordings, the simulated vehicle, the seeded generator.
+//! - [`link`]: MAVLink: the transport trait, UDP/TCP/serial, the pure
+//!   codec, signing.
+//! - [`service`]: `flowshadow run`: the link task, the array sources under
+//!   supervision, the engine (HEARTBEAT, WIND_COV, STATUSTEXT), the
+//!   service's core (method choice, range guard, wind out), telemetry.
+//! - [`replay`]: recorded flights (`.tlog`) through the same service.
+//! - [`eval`]: the evaluation experiments on the simulated array.
+//! - [`bench`](mod@bench): the `bench` subcommand's figures (latency, CPU, RSS, soak).
 //! - [`cli`]: the command line (the binary is a thin wrapper).
-//! - [`rng`]: the seeded generator every simulation uses.
 
 #![deny(missing_docs)]
 // `!(x > 0.0)` is used on purpose: it is also true for NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-pub mod angle;
 pub mod bench;
-pub mod calibrate;
-pub mod calibration;
 pub mod cli;
-pub mod config;
-pub mod estimator;
+pub mod core;
 pub mod eval;
-pub mod frames;
-pub mod geometry;
+pub mod io;
 pub mod link;
-pub mod monitor;
-pub mod offline;
-pub mod pipeline;
-pub mod plot;
-pub mod recording;
 pub mod replay;
-pub mod rng;
-pub mod scenario;
 pub mod sensor;
 pub mod service;
-pub mod shadow;
-pub mod signal;
 pub mod sim;
-pub mod synth;
-pub mod telemetry;
-pub mod tlog;
-pub mod turntable;
-pub mod vehicle;

@@ -21,10 +21,10 @@
 //! - `--serve` plays the vehicle live instead, at the recorded pace, as if it
 //!   were the autopilot.
 
-use crate::config::{Config, SourceKind};
+use crate::io::config::{Config, SourceKind};
+use crate::io::tlog::{TlogReader, TlogRecord, TlogStats};
 use crate::link::{dialect, parse_frames, raw_bytes, LinkError, MemTransport, Msg, Raw, Transport};
 use crate::service::{self, CancellationToken, Clock};
-use crate::tlog::{TlogReader, TlogRecord, TlogStats};
 use nalgebra::Vector2;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -34,7 +34,7 @@ use std::time::Duration;
 pub enum ReplayError {
     /// The tlog.
     #[error(transparent)]
-    Tlog(#[from] crate::tlog::TlogError),
+    Tlog(#[from] crate::io::tlog::TlogError),
     /// Nothing to replay.
     #[error("{0}")]
     Empty(String),
@@ -102,7 +102,7 @@ impl Flight {
                 }
             }
         }
-        Some(crate::frames::wind_from(spd?, dir?))
+        Some(crate::core::frames::wind_from(spd?, dir?))
     }
 
     /// The autopilot's own wind estimates: (time us, toward N/E), and whose.
@@ -113,7 +113,7 @@ impl Flight {
             match &r.message {
                 Some(Msg::WIND(w)) => ardu.push((
                     r.time_us,
-                    crate::frames::wind_from(w.speed as f64, w.direction as f64),
+                    crate::core::frames::wind_from(w.speed as f64, w.direction as f64),
                 )),
                 Some(Msg::WIND_COV(w)) if w.wind_x.is_finite() => {
                     px4.push((r.time_us, Vector2::new(w.wind_x as f64, w.wind_y as f64)))
@@ -200,7 +200,11 @@ pub fn score(est: &[(u64, Vector2<f64>)], truth: Vector2<f64>, t0: u64, t1: u64)
         .iter()
         .map(|(t, w)| {
             let d = if truth.norm() > 0.5 {
-                crate::angle::diff_deg(crate::frames::toward_deg(w), crate::frames::toward_deg(&truth)).abs()
+                crate::core::angle::diff_deg(
+                    crate::core::frames::toward_deg(w),
+                    crate::core::frames::toward_deg(&truth),
+                )
+                .abs()
             } else {
                 0.0
             };

@@ -3,7 +3,7 @@
 //! winds only with a fresh attitude. The link is in memory and the clock
 //! paused, so each case runs in a fraction of a second, deterministically.
 
-use flowshadow::config::Config;
+use flowshadow::io::config::Config;
 use flowshadow::link::codec::{self, Incoming};
 use flowshadow::link::dialect::{self, MavMessage as Msg};
 use flowshadow::link::{MemTransport, Transport};
@@ -301,7 +301,7 @@ async fn no_blind_wind_rotated_with_an_old_attitude() {
         ..VEHICLE
     };
     let Flown { sent, .. } = fly(&[v], 8.0, |c| {
-        c.file.service.method = flowshadow::config::ServiceMethod::Method2
+        c.file.service.method = flowshadow::io::config::ServiceMethod::Method2
     })
     .await;
     assert!(!winds(&sent, 1.5).is_empty(), "no wind while telemetry was fresh");

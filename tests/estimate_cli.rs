@@ -330,7 +330,7 @@ fn usage_and_file_errors_are_clear() {
 #[test]
 fn shipped_sample_is_reproducible() {
     let dir = tempfile::tempdir().unwrap();
-    flowshadow::synth::write_sample(dir.path(), 1).unwrap();
+    flowshadow::sim::synth::write_sample(dir.path(), 1).unwrap();
     for f in ["array.csv", "calibration.toml", "phi1.csv", "truth.csv"] {
         let a = std::fs::read(dir.path().join(f)).unwrap();
         let b = std::fs::read(sample(f)).unwrap();

@@ -3,11 +3,11 @@
 //! path), and an estimator that cannot keep up with the frames. Real time,
 //! loopback UDP on port 0, the simulated vehicle.
 
-use flowshadow::config::{Config, SourceKind};
+use flowshadow::io::config::{Config, SourceKind};
 use flowshadow::link::dialect::{self, MavMessage as Msg};
 use flowshadow::service::{self, CancellationToken, Clock};
+use flowshadow::sim::vehicle::{self, VehicleConfig, VehicleHandle};
 use flowshadow::sim::{ArraySim, Flow, SimParams};
-use flowshadow::vehicle::{self, VehicleConfig, VehicleHandle};
 use std::time::Duration;
 use tokio::io::AsyncWriteExt;
 
@@ -29,7 +29,7 @@ fn drain(v: &mut VehicleHandle, statuses: &mut Vec<dialect::MavState>, texts: &m
 }
 
 /// One frame as the bridge sends it (integer microtesla, NMEA checksum).
-fn line(seq: u32, f: &flowshadow::pipeline::Frame, ids: &[u32]) -> String {
+fn line(seq: u32, f: &flowshadow::core::pipeline::Frame, ids: &[u32]) -> String {
     let mut body = format!("FSF,{seq},{}", seq * 10_000);
     for (id, s) in ids.iter().zip(&f.samples) {
         match s {
@@ -175,7 +175,7 @@ async fn heartbeats_go_on_when_frames_come_faster_than_the_estimator() {
     // Frames queued faster than the engine can estimate (a flood, always
     // ready): its select once polled frames before its timers, so the
     // heartbeat and the housekeeping never ran.
-    use flowshadow::calibration::Calibration;
+    use flowshadow::core::calibration::Calibration;
     use flowshadow::service::core::Core;
     use flowshadow::service::engine::Engine;
     let mut config = Config::default_config();

@@ -23,7 +23,7 @@ use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 
 use embedded_hal::i2c::{ErrorKind, I2c, NoAcknowledgeSource};
-use flowshadow::geometry::Geometry;
+use flowshadow::core::geometry::Geometry;
 use flowshadow::sensor::fake::{FakeBus, Fault};
 use flowshadow::sensor::serial::{self, DeviceFrame, Hello, Line, SerialReader, Status};
 use flowshadow::sensor::tle493d::{self, reg};

@@ -75,7 +75,7 @@ fn record_writes_a_recording_estimate_reads() {
 
 #[test]
 fn calibrate_against_the_sim_source_reproduces_its_calibration() {
-    use flowshadow::calibration::Calibration;
+    use flowshadow::core::calibration::Calibration;
     let dir = tempfile::tempdir().unwrap();
     let cal = dir.path().join("cal.toml");
     let o = on_sim("calibrate", &cal, "10", &[]);
@@ -85,7 +85,7 @@ fn calibrate_against_the_sim_source_reproduces_its_calibration() {
         err.contains("Zero: done") && err.contains("MinusY: done"),
         "{err}"
     );
-    let config = flowshadow::config::Config::load(&sim_config()).unwrap();
+    let config = flowshadow::io::config::Config::load(&sim_config()).unwrap();
     let g = &config.geometry;
     let got = Calibration::load(&cal, g).unwrap();
     // The simulator's own calibration of the same whiskers (same seed).
@@ -103,7 +103,7 @@ fn calibrate_against_the_sim_source_reproduces_its_calibration() {
 
 #[test]
 fn calibrate_with_the_turntable_writes_the_heading_correction() {
-    use flowshadow::calibration::Calibration;
+    use flowshadow::core::calibration::Calibration;
     let dir = tempfile::tempdir().unwrap();
     let cal = dir.path().join("cal.toml");
     let run = |n: &str| on_sim("calibrate", &cal, "2", &["--turntable", n]);
@@ -120,7 +120,7 @@ fn calibrate_with_the_turntable_writes_the_heading_correction() {
     assert!(err.contains("heading correction RMS"), "{err}");
     let text = std::fs::read_to_string(&cal).unwrap();
     assert_eq!(text.matches("turntable = [").count(), 4, "{text}");
-    let config = flowshadow::config::Config::load(&sim_config()).unwrap();
+    let config = flowshadow::io::config::Config::load(&sim_config()).unwrap();
     let got = Calibration::load(&cal, &config.geometry).unwrap();
     let t = got.turntable.expect("a turntable correction");
     assert!(

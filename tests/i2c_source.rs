@@ -9,14 +9,14 @@
 //! UDP on port 0, the simulated vehicle.
 
 use embedded_hal::i2c::{ErrorType, I2c, Operation};
-use flowshadow::config::{Config, SourceKind};
+use flowshadow::io::config::{Config, SourceKind};
 use flowshadow::link::dialect::{self, MavMessage as Msg};
 use flowshadow::sensor::array::{ArrayReader, ReaderConfig};
 use flowshadow::sensor::fake::{FakeBus, Fault};
 use flowshadow::sensor::MonotonicClock;
 use flowshadow::service::{self, hardware, CancellationToken, Clock};
+use flowshadow::sim::vehicle::{self, VehicleConfig, VehicleHandle};
 use flowshadow::sim::{ArraySim, Flow, SimParams};
-use flowshadow::vehicle::{self, VehicleConfig, VehicleHandle};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 

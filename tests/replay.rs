@@ -3,7 +3,7 @@
 
 mod common;
 
-use flowshadow::tlog::TlogReader;
+use flowshadow::io::tlog::TlogReader;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -159,7 +159,7 @@ fn px4_fixture_with_a_given_wind() {
 fn corrupted_copies_replay_without_a_panic_and_count_what_they_skip() {
     let bytes = std::fs::read(fixture(PX4)).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let mut rng = flowshadow::rng::Rng::new(3);
+    let mut rng = flowshadow::sim::rng::Rng::new(3);
     let mut flipped = bytes.clone();
     for _ in 0..200 {
         let i = (rng.next_u64() as usize) % flipped.len();
@@ -363,7 +363,7 @@ fn telemetry_in_bursts_is_bridged_in_replay() {
     let dir = tempfile::tempdir().unwrap();
     let bursty = dir.path().join("bursty.tlog");
     let mut r = TlogReader::open(&fixture(ARDU)).unwrap();
-    let mut w = flowshadow::tlog::TlogWriter::new(std::fs::File::create(&bursty).unwrap());
+    let mut w = flowshadow::io::tlog::TlogWriter::new(std::fs::File::create(&bursty).unwrap());
     let (mut t0, mut held) = (None, 0u64);
     while let Some(mut rec) = r.next_record().unwrap() {
         let start = *t0.get_or_insert(rec.time_us);

@@ -175,10 +175,11 @@ fn kill_9_loses_under_a_second_and_the_rest_parses() {
     std::thread::sleep(Duration::from_millis(2600));
     let killed_at = t0.elapsed().as_secs_f64();
     kill9(&mut child);
-    let config = flowshadow::config::Config::load(&cfg).unwrap();
+    let config = flowshadow::io::config::Config::load(&cfg).unwrap();
     let file = std::io::BufReader::new(std::fs::File::open(&rec).unwrap());
-    let mut r = flowshadow::recording::ArrayReader::new(file, "rec.csv", &config.geometry, false).unwrap();
-    let mut f = flowshadow::pipeline::Frame::new(config.geometry.len());
+    let mut r =
+        flowshadow::io::recording::ArrayReader::new(file, "rec.csv", &config.geometry, false).unwrap();
+    let mut f = flowshadow::core::pipeline::Frame::new(config.geometry.len());
     let mut last_us = 0;
     let mut n = 0;
     while r.next_frame(&mut f).unwrap() {
@@ -215,7 +216,7 @@ fn kill_9_loses_under_a_second_and_the_rest_parses() {
     let sent_at = std::time::SystemTime::now();
     std::thread::sleep(Duration::from_millis(700));
     kill9(&mut child);
-    let mut r = flowshadow::tlog::TlogReader::open(&tlog).unwrap();
+    let mut r = flowshadow::io::tlog::TlogReader::open(&tlog).unwrap();
     let mut last = 0u64;
     let mut n = 0;
     while let Some(rec) = r.next_record().unwrap() {

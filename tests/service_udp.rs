@@ -1,10 +1,10 @@
 //! The service against the simulated vehicle over loopback UDP (port 0).
 
-use flowshadow::config::Config;
+use flowshadow::io::config::Config;
 use flowshadow::link::codec::{self, Incoming};
 use flowshadow::service::core::InUse;
 use flowshadow::service::{self, CancellationToken, Clock};
-use flowshadow::vehicle::{self, Leg, VehicleConfig, VehicleHandle};
+use flowshadow::sim::vehicle::{self, Leg, VehicleConfig, VehicleHandle};
 use nalgebra::Vector2;
 use std::time::Duration;
 
@@ -104,9 +104,9 @@ async fn fly_and_score(wind: [f64; 2]) -> (f64, f64, f64) {
         scored
             .iter()
             .map(|c| {
-                flowshadow::angle::diff_deg(
-                    flowshadow::frames::toward_deg(&c.1),
-                    flowshadow::frames::toward_deg(&truth),
+                flowshadow::core::angle::diff_deg(
+                    flowshadow::core::frames::toward_deg(&c.1),
+                    flowshadow::core::frames::toward_deg(&truth),
                 )
                 .abs()
             })
@@ -224,7 +224,7 @@ async fn survives_a_vehicle_restart_and_garbage_on_the_link() {
     let mut bad_crc = flowshadow::link::raw_bytes(&good).to_vec();
     let n = bad_crc.len();
     bad_crc[n - 1] ^= 0xFF;
-    let mut rng = flowshadow::rng::Rng::new(9);
+    let mut rng = flowshadow::sim::rng::Rng::new(9);
     let before = snap.borrow().frames_in;
     for k in 0..200 {
         let garbage: Vec<u8> = (0..(k % 300 + 1)).map(|_| rng.next_u64() as u8).collect();
@@ -419,7 +419,7 @@ async fn monitor_prints_toward_and_from() {
     let shutdown = CancellationToken::new();
     let mut lines = vec![];
     let sd = shutdown.clone();
-    let run = flowshadow::monitor::run(a, sd, |l| {
+    let run = flowshadow::service::monitor::run(a, sd, |l| {
         lines.push(l.to_string());
         if lines.len() == 2 {
             shutdown.cancel();
@@ -501,7 +501,7 @@ async fn auto_takes_two_sources_for_two_sources() {
         shutdown,
         ..
     } = start_with(wind, vcfg, |c| {
-        c.file.sim.mode = flowshadow::config::SimMode::TwoSources
+        c.file.sim.mode = flowshadow::io::config::SimMode::TwoSources
     })
     .await;
     let snap = running.snapshot.clone();

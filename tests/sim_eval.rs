@@ -402,13 +402,13 @@ fn fit2_is_limited_by_the_wake_turbulence() {
 /// (`cargo test --test sim_eval fit2_turbulence -- --nocapture`).
 #[test]
 fn fit2_turbulence_is_noise_not_bias() {
-    use flowshadow::calibration::Calibration;
-    use flowshadow::estimator::fit::{Fit, FitKind, FitOptions};
-    use flowshadow::estimator::forward::{ForwardModel, ModelParams};
-    use flowshadow::estimator::{Estimator, Reading};
-    use flowshadow::geometry::Geometry;
-    use flowshadow::pipeline::{Frame, Front};
-    use flowshadow::signal::SpeedLaw;
+    use flowshadow::core::calibration::Calibration;
+    use flowshadow::core::estimator::fit::{Fit, FitKind, FitOptions};
+    use flowshadow::core::estimator::forward::{ForwardModel, ModelParams};
+    use flowshadow::core::estimator::{Estimator, Reading};
+    use flowshadow::core::geometry::Geometry;
+    use flowshadow::core::pipeline::{Frame, Front};
+    use flowshadow::core::signal::SpeedLaw;
     use flowshadow::sim::{ArraySim, Flow, SimParams};
     use nalgebra::Vector2;
 

@@ -69,7 +69,7 @@ fn start_flowshadow(dir: &Scratch, config: &str, connect: &str, wind: [f64; 2], 
 /// it sent that claims a wind.
 fn first_valid_in_tlog(dir: &Scratch) -> f64 {
     use mavlink::dialects::ardupilotmega::MavMessage as M;
-    let mut r = flowshadow::tlog::TlogReader::open(&dir.join("flowshadow.tlog")).expect("our tlog");
+    let mut r = flowshadow::io::tlog::TlogReader::open(&dir.join("flowshadow.tlog")).expect("our tlog");
     let (mut tel, mut valid) = (None, None);
     while let Ok(Some(rec)) = r.next_record() {
         match &rec.message {
@@ -167,7 +167,7 @@ fn replay_own_tlog(dir: &Scratch, g: &Gcs, config: &str, from: f64, to: f64, tru
 }
 
 fn wind_cov_hz(config: &str) -> f64 {
-    flowshadow::config::Config::load(&repo(config))
+    flowshadow::io::config::Config::load(&repo(config))
         .unwrap()
         .file
         .service

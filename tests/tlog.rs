@@ -12,8 +12,8 @@
 //! frames pass) and decoded. So neither fixture has an unknown id for us;
 //! unknown ids are tested by inserting made-up frames.
 
-use flowshadow::rng::Rng;
-use flowshadow::tlog::{self, TlogReader, TlogRecord, TlogStats, TlogWriter};
+use flowshadow::io::tlog::{self, TlogReader, TlogRecord, TlogStats, TlogWriter};
+use flowshadow::sim::rng::Rng;
 use mavlink::dialects::ardupilotmega::{MavMessage, WIND_COV_DATA};
 use mavlink::{MavHeader, MavlinkVersion, Message};
 use std::collections::BTreeMap;

@@ -12,8 +12,8 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
         return soak(secs, a.every, a.json, exe);
     }
     let mode = match a.mode.as_str() {
-        "two_sources" => crate::config::SimMode::TwoSources,
-        _ => crate::config::SimMode::Flight,
+        "two_sources" => crate::io::config::SimMode::TwoSources,
+        _ => crate::io::config::SimMode::Flight,
     };
     let r = runtime()?
         .block_on(crate::bench::run(a.seconds, exe, mode))

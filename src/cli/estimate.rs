@@ -1,9 +1,9 @@
 //! `flowshadow estimate`: a recording of the array to flow-heading estimates.
 
 use super::{create, load_config, open, CliError, EstimateArgs};
-use crate::calibration::Calibration;
-use crate::offline::{self, OfflineError};
-use crate::recording::{ArrayReader, EstimateWriter, Phi1Track, Skipped};
+use crate::core::calibration::Calibration;
+use crate::io::offline::{self, OfflineError};
+use crate::io::recording::{ArrayReader, EstimateWriter, Phi1Track, Skipped};
 use std::io::{BufWriter, Write};
 use std::path::Path;
 

@@ -5,12 +5,12 @@ use super::{load_config, CliError, EvalArgs, SimulateArgs};
 
 /// `flowshadow simulate`.
 pub fn simulate(a: SimulateArgs) -> Result<(), CliError> {
-    let scenario = crate::scenario::Scenario::load(&a.scenario)?;
+    let scenario = crate::sim::scenario::Scenario::load(&a.scenario)?;
     let io = |source| CliError::Io {
         path: a.out.display().to_string(),
         source,
     };
-    let s = crate::scenario::simulate(&scenario, a.seed, &a.out).map_err(io)?;
+    let s = crate::sim::scenario::simulate(&scenario, a.seed, &a.out).map_err(io)?;
     eprintln!(
         "flowshadow: simulated {} ({} segments, {} frames) with seed {} into {}",
         scenario.name,
@@ -28,7 +28,7 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
         return Err(CliError::Usage("--trials must be at least 1".into()));
     }
     let mut config = load_config(a.config.as_deref())?;
-    config.geometry = crate::geometry::Geometry::default_2x2();
+    config.geometry = crate::core::geometry::Geometry::default_2x2();
     let opts = crate::eval::EvalOptions {
         trials: a.trials,
         seed: a.seed,
@@ -64,7 +64,7 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
         print!("{}", crate::eval::text(&report));
     }
     if let Some(dir) = &a.plot {
-        let files = crate::plot::eval_figures(&report, dir)?;
+        let files = crate::io::plot::eval_figures(&report, dir)?;
         for f in files {
             eprintln!("flowshadow: wrote {}", f.display());
         }

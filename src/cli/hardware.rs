@@ -1,8 +1,8 @@
 //! The hardware commands: `flowshadow probe`, `record` and `calibrate`.
 
 use super::{create, load_config, runtime, signals, CalibrateArgs, CliError, ProbeArgs, RecordArgs};
-use crate::calibration::Calibration;
-use crate::offline::OfflineError;
+use crate::core::calibration::Calibration;
+use crate::io::offline::OfflineError;
 
 /// `flowshadow probe`.
 pub fn probe(a: ProbeArgs) -> Result<(), CliError> {
@@ -35,8 +35,8 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
             return Err(CliError::Usage("--seconds must be positive".into()));
         }
     }
-    let mut w =
-        crate::recording::ArrayWriter::new(create(&a.out)?, &config.geometry).map_err(OfflineError::Write)?;
+    let mut w = crate::io::recording::ArrayWriter::new(create(&a.out)?, &config.geometry)
+        .map_err(OfflineError::Write)?;
     w.comment(&format!(
         "flowshadow record, source {:?}",
         config.file.source.kind
@@ -89,12 +89,12 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
 /// Hardware (or replay) steps: the user sets the flow and presses Enter.
 struct PromptSteps {
     rt: tokio::runtime::Runtime,
-    rx: tokio::sync::mpsc::Receiver<crate::pipeline::Frame>,
+    rx: tokio::sync::mpsc::Receiver<crate::core::pipeline::Frame>,
     _shutdown: crate::service::CancellationToken,
 }
 
-impl crate::calibrate::StepSource for PromptSteps {
-    fn prepare(&mut self, step: crate::calibrate::Step, speed: f64) -> Result<(), String> {
+impl crate::sensor::calibrate::StepSource for PromptSteps {
+    fn prepare(&mut self, step: crate::sensor::calibrate::Step, speed: f64) -> Result<(), String> {
         eprintln!(
             "\nNext: {}. Press Enter when it is steady.",
             step.instruction(speed)
@@ -115,7 +115,7 @@ impl crate::calibrate::StepSource for PromptSteps {
         &mut self,
         n: usize,
         progress: &mut dyn FnMut(usize),
-    ) -> Result<Vec<crate::pipeline::Frame>, String> {
+    ) -> Result<Vec<crate::core::pipeline::Frame>, String> {
         let mut out = Vec::with_capacity(n);
         while out.len() < n {
             match self.rt.block_on(self.rx.recv()) {
@@ -132,12 +132,12 @@ impl crate::calibrate::StepSource for PromptSteps {
 
 /// `flowshadow calibrate`.
 pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
-    use crate::config::SourceKind;
+    use crate::io::config::SourceKind;
     let config = load_config(Some(&a.config))?;
     if !(a.seconds.is_finite() && a.seconds > 0.0 && a.speed.is_finite() && a.speed > 0.0) {
         return Err(CliError::Usage("--seconds and --speed must be positive".into()));
     }
-    let min_tt = 4 * crate::turntable::HARMONICS;
+    let min_tt = 4 * crate::core::turntable::HARMONICS;
     if a.turntable != 0 && a.turntable < min_tt {
         return Err(CliError::Usage(format!(
             "--turntable needs at least {min_tt} steps (or 0 for none), got {}",
@@ -150,55 +150,59 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
             .expect("template")
             .progress_chars("=> "),
     );
-    let mut on_progress = |step: crate::calibrate::Step, k: usize, n: usize| {
+    let mut on_progress = |step: crate::sensor::calibrate::Step, k: usize, n: usize| {
         bar.set_length(n as u64);
         bar.set_message(format!("{step:?}"));
         bar.set_position(k as u64);
     };
     let report = |l: &str| eprintln!("flowshadow calibrate: {l}");
-    let (mut source, rate): (Box<dyn crate::calibrate::StepSource>, f64) = match config.file.source.kind {
-        SourceKind::Sim => {
-            let s = &config.file.sim;
-            eprintln!(
-                "flowshadow calibrate: simulated array (seed {}): each step's flow is set automatically",
-                s.seed
-            );
-            let sim = crate::sim::ArraySim::new(config.geometry.clone(), s.params, s.seed);
-            (Box::new(crate::calibrate::SimSteps::new(sim)), s.params.rate_hz)
-        }
-        kind => {
-            let rt = runtime()?;
-            let shutdown = crate::service::CancellationToken::new();
-            let (tx, rx) = tokio::sync::mpsc::channel(4096);
-            let (ev_tx, _ev_rx) = tokio::sync::mpsc::channel::<String>(64);
-            let (_state_tx, state_rx) = tokio::sync::watch::channel(None);
-            let mut tasks = vec![];
-            let _guard = rt.enter();
-            crate::service::spawn_source(
-                &config,
-                crate::service::Clock::start(),
-                tx,
-                ev_tx,
-                state_rx,
-                &shutdown,
-                &mut tasks,
-            )?;
-            let rate = match kind {
-                SourceKind::I2c => config.file.sensor.i2c.rate_hz,
-                _ => config.file.source.rate_hz,
-            };
-            drop(_guard);
-            (
-                Box::new(PromptSteps {
-                    rt,
-                    rx,
-                    _shutdown: shutdown,
-                }),
-                rate,
-            )
-        }
-    };
-    let mut file = crate::calibrate::run(
+    let (mut source, rate): (Box<dyn crate::sensor::calibrate::StepSource>, f64) =
+        match config.file.source.kind {
+            SourceKind::Sim => {
+                let s = &config.file.sim;
+                eprintln!(
+                    "flowshadow calibrate: simulated array (seed {}): each step's flow is set automatically",
+                    s.seed
+                );
+                let sim = crate::sim::ArraySim::new(config.geometry.clone(), s.params, s.seed);
+                (
+                    Box::new(crate::sensor::calibrate::SimSteps::new(sim)),
+                    s.params.rate_hz,
+                )
+            }
+            kind => {
+                let rt = runtime()?;
+                let shutdown = crate::service::CancellationToken::new();
+                let (tx, rx) = tokio::sync::mpsc::channel(4096);
+                let (ev_tx, _ev_rx) = tokio::sync::mpsc::channel::<String>(64);
+                let (_state_tx, state_rx) = tokio::sync::watch::channel(None);
+                let mut tasks = vec![];
+                let _guard = rt.enter();
+                crate::service::spawn_source(
+                    &config,
+                    crate::service::Clock::start(),
+                    tx,
+                    ev_tx,
+                    state_rx,
+                    &shutdown,
+                    &mut tasks,
+                )?;
+                let rate = match kind {
+                    SourceKind::I2c => config.file.sensor.i2c.rate_hz,
+                    _ => config.file.source.rate_hz,
+                };
+                drop(_guard);
+                (
+                    Box::new(PromptSteps {
+                        rt,
+                        rx,
+                        _shutdown: shutdown,
+                    }),
+                    rate,
+                )
+            }
+        };
+    let mut file = crate::sensor::calibrate::run(
         source.as_mut(),
         &config.geometry,
         a.speed,
@@ -211,7 +215,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
     if let Ok(c) = Calibration::from_file(&file, &config.geometry) {
         report(&c.z_summary());
     }
-    let write = |file: &crate::calibration::CalibrationFile| {
+    let write = |file: &crate::core::calibration::CalibrationFile| {
         std::fs::write(&a.out, file.to_toml()).map_err(|source| CliError::Io {
             path: a.out.display().to_string(),
             source,
@@ -224,7 +228,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
             "flowshadow calibrate: wrote the paper's calibration to {}; now the turntable",
             a.out.display()
         );
-        crate::calibrate::run_turntable(
+        crate::sensor::calibrate::run_turntable(
             source.as_mut(),
             &config.geometry,
             &mut file,

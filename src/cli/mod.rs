@@ -7,11 +7,11 @@
 //! `monitor`, `demo`), `bench.rs`, `hardware.rs` (`probe`, `record`,
 //! `calibrate`) and `replay.rs`.
 
-use crate::calibration::CalibrationError;
-use crate::config::{Config, ConfigError};
-use crate::estimator::Method;
-use crate::offline::OfflineError;
-use crate::recording::RecordingError;
+use crate::core::calibration::CalibrationError;
+use crate::core::estimator::Method;
+use crate::io::config::{Config, ConfigError};
+use crate::io::offline::OfflineError;
+use crate::io::recording::RecordingError;
 use clap::{Args, Parser, Subcommand};
 use std::fs::File;
 use std::io::{BufReader, BufWriter};
@@ -340,10 +340,10 @@ pub enum CliError {
     },
     /// A figure.
     #[error(transparent)]
-    Plot(#[from] crate::plot::PlotError),
+    Plot(#[from] crate::io::plot::PlotError),
     /// Scenario.
     #[error(transparent)]
-    Scenario(#[from] crate::scenario::ScenarioError),
+    Scenario(#[from] crate::sim::scenario::ScenarioError),
     /// The service.
     #[error(transparent)]
     Service(#[from] crate::service::ServiceError),

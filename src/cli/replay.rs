@@ -86,7 +86,7 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         Some((w, src)) => println!(
             "truth: {:.2} m/s from {:.1} deg ({src}); the array {}",
             w.norm(),
-            crate::frames::from_deg(&w),
+            crate::core::frames::from_deg(&w),
             if a.array.is_some() {
                 "from the recording"
             } else {
@@ -145,7 +145,7 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
                 e.wind_ne.x,
                 e.wind_ne.y,
                 e.wind_ne.norm(),
-                crate::frames::from_deg(&e.wind_ne),
+                crate::core::frames::from_deg(&e.wind_ne),
                 e.accuracy
             )
             .map_err(io)?;
@@ -156,8 +156,8 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     if let Some(p) = &a.out {
         let log = open(&a.tlog)?;
         let frames = report.ours.iter().map(|e| (e.time_us, e.frame.clone()));
-        let m =
-            crate::tlog::insert_frames(log, frames, create(p)?).map_err(crate::replay::ReplayError::from)?;
+        let m = crate::io::tlog::insert_frames(log, frames, create(p)?)
+            .map_err(crate::replay::ReplayError::from)?;
         println!(
             "wrote {}: {} records copied, {} WIND_COV inserted",
             p.display(),
@@ -170,7 +170,8 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         let rel = |t: u64| t.saturating_sub(t0) as f64 / 1e6;
         let ours: Vec<_> = report.ours.iter().map(|e| (rel(e.time_us), e.wind_ne)).collect();
         let theirs: Vec<_> = report.theirs.0.iter().map(|(t, w)| (rel(*t), *w)).collect();
-        for f in crate::plot::replay_figures(dir, report.truth.map(|t| t.0), &ours, &theirs, report.theirs.1)?
+        for f in
+            crate::io::plot::replay_figures(dir, report.truth.map(|t| t.0), &ours, &theirs, report.theirs.1)?
         {
             println!("wrote {}", f.display());
         }

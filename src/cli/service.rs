@@ -1,7 +1,7 @@
 //! The service and its company: `flowshadow run`, `monitor` and `demo`.
 
 use super::{create, load_config, runtime, signals, CliError, DemoArgs, MonitorArgs, RunArgs};
-use crate::config::{Config, ConfigError};
+use crate::io::config::{Config, ConfigError};
 use crate::service::core::InUse;
 use std::path::Path;
 
@@ -9,7 +9,7 @@ use std::path::Path;
 pub fn run_service(a: RunArgs) -> Result<(), CliError> {
     let mut config = load_config(Some(&a.config))?;
     if let Some(c) = a.connect {
-        crate::config::check_connect(&c).map_err(|m| {
+        crate::io::config::check_connect(&c).map_err(|m| {
             CliError::Config(ConfigError::Value {
                 path: "--connect".into(),
                 message: m,
@@ -51,7 +51,7 @@ pub fn run_service(a: RunArgs) -> Result<(), CliError> {
 /// A tap that writes every frame to a tlog, flushing at least every 0.5 s
 /// (and on an empty frame).
 fn tlog_tap(path: &Path) -> Result<crate::service::link_task::Tap, CliError> {
-    let mut w = crate::tlog::TlogWriter::new(create(path)?);
+    let mut w = crate::io::tlog::TlogWriter::new(create(path)?);
     let mut last = std::time::Instant::now();
     let p = path.display().to_string();
     let mut failed = false;
@@ -85,7 +85,7 @@ pub fn monitor(a: MonitorArgs) -> Result<(), CliError> {
         let shutdown = signals();
         let link = crate::link::MavlinkTransport::connect(&a.connect).await?;
         eprintln!("flowshadow monitor: listening on {}", a.connect);
-        crate::monitor::run(link, shutdown, |line| println!("{line}")).await?;
+        crate::service::monitor::run(link, shutdown, |line| println!("{line}")).await?;
         Ok(())
     })
 }
@@ -103,7 +103,7 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
     use crate::link::codec::Incoming;
     runtime()?.block_on(async {
         let shutdown = signals();
-        let vcfg = crate::vehicle::VehicleConfig {
+        let vcfg = crate::sim::vehicle::VehicleConfig {
             wind_ned: a.wind_ned,
             ..Default::default()
         };
@@ -111,7 +111,7 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
             path: "127.0.0.1:0".into(),
             source,
         };
-        let mut vehicle = crate::vehicle::spawn("127.0.0.1:0", vcfg, shutdown.clone()).await.map_err(io)?;
+        let mut vehicle = crate::sim::vehicle::spawn("127.0.0.1:0", vcfg, shutdown.clone()).await.map_err(io)?;
         let mut config = Config::default_config();
         config.file.link.connect = format!("udpout:{}", vehicle.addr);
         config.file.sim.wind_ned = a.wind_ned;
@@ -123,7 +123,7 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
             "flowshadow demo: simulated vehicle on udp {}, wind {:.1} m/s from {:.0} deg, array seed {}, {} s",
             vehicle.addr,
             w.norm(),
-            crate::frames::from_deg(&w),
+            crate::core::frames::from_deg(&w),
             a.seed,
             a.seconds
         );
@@ -147,7 +147,7 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
                         latest = Some(e);
                         acc = c.horiz_accuracy;
                         if s > 8 {
-                            let d = crate::angle::diff_deg(crate::frames::from_deg(&e), crate::frames::from_deg(&w));
+                            let d = crate::core::angle::diff_deg(crate::core::frames::from_deg(&e), crate::core::frames::from_deg(&w));
                             dir_err.push(d.abs());
                             spd_err.push((e.norm() - w.norm()).abs());
                         }
@@ -159,13 +159,13 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
             let t = *vehicle.truth.borrow();
             let course = t.v_ned.y.atan2(t.v_ned.x).to_degrees().rem_euclid(360.0);
             let est = match latest {
-                Some(e) => format!("{:4.1} m/s from {:3.0} (+-{:.1})", e.norm(), crate::frames::from_deg(&e), acc),
+                Some(e) => format!("{:4.1} m/s from {:3.0} (+-{:.1})", e.norm(), crate::core::frames::from_deg(&e), acc),
                 None => "      (none yet)       ".into(),
             };
             let m = InUse::from_code(method).map_or("-", |m| m.name());
             println!(
                 "{s:4}  {:3.1} m/s to {:3.0}   {:4.1} m/s from {:3.0}   {est}   {m}",
-                t.v_ned.norm(), course, w.norm(), crate::frames::from_deg(&w)
+                t.v_ned.norm(), course, w.norm(), crate::core::frames::from_deg(&w)
             );
         }
         shutdown.cancel();

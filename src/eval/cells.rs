@@ -4,14 +4,14 @@
 //! blew, coverage, cost and the Cramer-Rao bounds.
 
 use super::SAMPLES;
-use crate::angle::{diff_deg, heading_deg};
-use crate::calibration::Calibration;
-use crate::config::Config;
-use crate::estimator::fit::fisher;
-use crate::estimator::{
+use crate::core::angle::{diff_deg, heading_deg};
+use crate::core::calibration::Calibration;
+use crate::core::estimator::fit::fisher;
+use crate::core::estimator::{
     Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, ModelParams, Reading,
 };
-use crate::pipeline::{Frame, Front};
+use crate::core::pipeline::{Frame, Front};
+use crate::io::config::Config;
 use crate::sim::{ArraySim, Flow};
 use nalgebra::Vector2;
 
@@ -26,7 +26,7 @@ pub(super) struct Engines {
     pub(super) forward: ForwardModel,
     pub(super) fits: bool,
     /// The turntable correction the fits' readings get, for the report.
-    pub(super) turntable: Option<crate::turntable::Turntable>,
+    pub(super) turntable: Option<crate::core::turntable::Turntable>,
 }
 
 impl Engines {
@@ -48,7 +48,7 @@ impl Engines {
     }
 
     /// The fits correct their readings by `t`.
-    pub(super) fn set_turntable(&mut self, t: crate::turntable::Turntable) {
+    pub(super) fn set_turntable(&mut self, t: crate::core::turntable::Turntable) {
         self.fit1.set_turntable(Some(t.clone()));
         self.fit2.set_turntable(Some(t.clone()));
         if let Some(f) = self.fit2_avg.as_mut() {
@@ -140,14 +140,14 @@ pub(super) fn turntable_sweep(
     seed: u64,
     cal: &Calibration,
     window: usize,
-) -> crate::turntable::Turntable {
+) -> crate::core::turntable::Turntable {
     let mut sim = array.clone();
     sim.reseed(seed);
     let n = sim.geometry().len();
     let mut steps = vec![];
     let mut frame = Frame::new(n);
     for k in 0..72 {
-        let h = crate::angle::wrap_deg(5.0 * k as f64);
+        let h = crate::core::angle::wrap_deg(5.0 * k as f64);
         let flows = [Flow::deg(h, 6.5)];
         sim.settle(&flows);
         let mut front = Front::new(cal.clone(), window);
@@ -161,14 +161,14 @@ pub(super) fn turntable_sweep(
             }
         }
         for (i, s) in sum.iter().enumerate() {
-            steps.push(crate::turntable::Step {
+            steps.push(crate::core::turntable::Step {
                 index: i,
                 heading_rad: h.to_radians(),
                 mean: *s / TURNTABLE_SAMPLES as f64,
             });
         }
     }
-    crate::turntable::Turntable::fit(&steps, n)
+    crate::core::turntable::Turntable::fit(&steps, n)
 }
 
 /// Run `trials` settled trials of one cell, scoring every `stride`-th
@@ -296,7 +296,7 @@ fn window_flows(frames: &[Vec<Flow>]) -> Cell {
     let mean = |f: usize| {
         let (mut u, mut v) = (nalgebra::Vector2::zeros(), 0.0);
         for fl in frames {
-            u += crate::angle::unit(fl[f].heading_rad);
+            u += crate::core::angle::unit(fl[f].heading_rad);
             v += fl[f].speed_mps;
         }
         (heading_deg(&u), v / frames.len().max(1) as f64)

@@ -4,9 +4,9 @@
 
 use super::cells::{run_cell, turntable_sweep, Acc, Cell, CostAcc, Engines};
 use super::{calibrated, rms, EvalOptions};
-use crate::estimator::ModelParams;
-use crate::geometry::Geometry;
-use crate::rng::Rng;
+use crate::core::estimator::ModelParams;
+use crate::core::geometry::Geometry;
+use crate::sim::rng::Rng;
 use serde::Serialize;
 
 /// One geometry at one |alpha| in the comparison.
@@ -80,7 +80,7 @@ pub(super) fn run(
             for phi1 in [0.0, 15.0] {
                 for sign in [1.0, -1.0] {
                     for (v1, v2) in [(5.2, 8.3), (6.5, 7.3)] {
-                        let phi2 = crate::angle::wrap_deg(phi1 + sign * alpha);
+                        let phi2 = crate::core::angle::wrap_deg(phi1 + sign * alpha);
                         let cell = Cell { phi1, phi2, v1, v2 };
                         run_cell(
                             &mut sim, &cal, window, &mut eng, cell, trials, 5, false, &mut acc, &mut cost,

@@ -39,13 +39,13 @@ pub use table1::{paper_table1, ratio_group, AsBlown, CellRow, Cost, Coverage, Fi
 pub use text::text;
 pub use wake::{wake_points, WakeFit, BENCH_SPEED, SWEEP_SPEEDS};
 
-use crate::calibration::Calibration;
-use crate::config::Config;
-use crate::geometry::Geometry;
-use crate::pipeline::Frame;
-use crate::rng::Rng;
-use crate::scenario::CALIBRATION_SAMPLES;
-use crate::signal::MovingAverage;
+use crate::core::calibration::Calibration;
+use crate::core::geometry::Geometry;
+use crate::core::pipeline::Frame;
+use crate::core::signal::MovingAverage;
+use crate::io::config::Config;
+use crate::sim::rng::Rng;
+use crate::sim::scenario::CALIBRATION_SAMPLES;
 use crate::sim::{ArraySim, Flow, SimParams};
 use serde::Serialize;
 

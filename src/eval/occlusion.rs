@@ -5,10 +5,10 @@
 //! line (paper: slope 0.8).
 
 use super::{calibrated, trial, EvalOptions};
-use crate::estimator::WakePoint;
-use crate::rng::Rng;
-use crate::scenario::pair_geometry;
-use crate::shadow::pair_occlusion;
+use crate::core::estimator::WakePoint;
+use crate::core::shadow::pair_occlusion;
+use crate::sim::rng::Rng;
+use crate::sim::scenario::pair_geometry;
 use crate::sim::Flow;
 use serde::Serialize;
 

@@ -4,9 +4,9 @@
 //! `theta` (paper: 5.22 deg); the RMSE of the trial means is reported too.
 
 use super::{calibrated, rms, trial, EvalOptions};
-use crate::angle::{diff_deg, heading_deg};
-use crate::rng::Rng;
-use crate::scenario::sensor_geometry;
+use crate::core::angle::{diff_deg, heading_deg};
+use crate::sim::rng::Rng;
+use crate::sim::scenario::sensor_geometry;
 use crate::sim::Flow;
 use serde::Serialize;
 
@@ -32,7 +32,7 @@ pub(super) fn run(opts: &EvalOptions, rng: &mut Rng) -> SensorResult {
     let (mut sim, cal) = calibrated(sensor_geometry(), opts.sim, rng);
     let (mut errs, mut mean_errs, mut points) = (vec![], vec![], vec![]);
     for k in 0..36 {
-        let truth = crate::angle::wrap_deg(10.0 * k as f64);
+        let truth = crate::core::angle::wrap_deg(10.0 * k as f64);
         for _ in 0..2 {
             let mut sums = [nalgebra::Vector2::zeros(); 2];
             trial(&mut sim, &cal, &[Flow::deg(truth, 6.5)], 5, |avg| {

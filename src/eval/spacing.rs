@@ -1,8 +1,8 @@
 //! Experiment 3, spacing: pairs at 30..50 mm, fully occluded, 6.5 m/s.
 
 use super::{calibrated, trial, EvalOptions};
-use crate::rng::Rng;
-use crate::scenario::{spacing_geometry, SPACINGS};
+use crate::sim::rng::Rng;
+use crate::sim::scenario::{spacing_geometry, SPACINGS};
 use crate::sim::Flow;
 use serde::Serialize;
 

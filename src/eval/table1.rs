@@ -7,9 +7,9 @@
 
 use super::cells::{run_cell, turntable_sweep, Acc, Cell, CostAcc, Engines};
 use super::{calibrated, rms, EvalOptions, PlotPoint};
-use crate::estimator::{Fit, FitKind, ModelParams};
-use crate::rng::Rng;
-use crate::scenario::table1_cells;
+use crate::core::estimator::{Fit, FitKind, ModelParams};
+use crate::sim::rng::Rng;
+use crate::sim::scenario::table1_cells;
 use serde::Serialize;
 
 /// One row of Table I.
@@ -238,7 +238,7 @@ pub(super) fn run(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams) -> Table
     let mut cells = vec![];
     let mut cost = CostAcc::default();
     for (phi1, alpha, v1, v2) in table1_cells() {
-        let phi2 = crate::angle::wrap_deg(phi1 + alpha);
+        let phi2 = crate::core::angle::wrap_deg(phi1 + alpha);
         let key = (alpha.abs(), ratio_group(v1, v2));
         let idx = match groups.iter().position(|g| g.0 == key) {
             Some(i) => i,

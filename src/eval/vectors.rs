@@ -2,8 +2,8 @@
 //! `--plot`'s `array_vectors.svg`.
 
 use super::{calibrated, trial, EvalOptions, WhiskerVector, SAMPLES};
-use crate::geometry::Geometry;
-use crate::rng::Rng;
+use crate::core::geometry::Geometry;
+use crate::sim::rng::Rng;
 use crate::sim::Flow;
 
 /// Run the experiment.

@@ -5,9 +5,9 @@
 use super::occlusion::OcclusionResult;
 use super::spacing::SpacingPoint;
 use super::{calibrated, trial, EvalOptions};
-use crate::estimator::{ModelParams, SpeedPoint, WakePoint};
-use crate::rng::Rng;
-use crate::scenario::sensor_geometry;
+use crate::core::estimator::{ModelParams, SpeedPoint, WakePoint};
+use crate::sim::rng::Rng;
+use crate::sim::scenario::sensor_geometry;
 use crate::sim::Flow;
 use serde::Serialize;
 
@@ -75,7 +75,7 @@ pub(super) fn calibrate(
 ) -> WakeFit {
     let pts = wake_points(occlusion, spacing);
     let d = opts.config.geometry.diameter_mm();
-    let law = crate::signal::SpeedLaw {
+    let law = crate::core::signal::SpeedLaw {
         exponent: opts.config.file.signal.speed_exponent,
         speed_mps: opts.sim.calibration_speed_mps,
     };

@@ -20,7 +20,7 @@
 //! an ACK for a command our dialect does not know is still read.
 
 use super::{dialect, Msg, Raw};
-use crate::frames::Attitude;
+use crate::core::frames::Attitude;
 use dialect::{MavAutopilot, MavCmd, MavModeFlag, MavSeverity, MavState, MavType};
 use mavlink::{MavHeader, MessageData};
 use nalgebra::Vector3;
@@ -119,7 +119,7 @@ pub fn wind_cov(w: &WindOut) -> Msg {
 pub fn ardupilot_wind(w: &WindOut) -> Msg {
     let ne = nalgebra::Vector2::new(w.north, w.east);
     Msg::WIND(dialect::WIND_DATA {
-        direction: crate::frames::from_deg(&ne) as f32,
+        direction: crate::core::frames::from_deg(&ne) as f32,
         speed: ne.norm() as f32,
         speed_z: f32::NAN,
     })

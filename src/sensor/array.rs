@@ -31,8 +31,8 @@ use tokio::sync::mpsc;
 use super::mux::{MuxError, Tca9548a, CHANNELS};
 use super::tle493d::{Sample, Tle493d, Tle493dConfig, Tle493dError};
 use super::Clock;
-use crate::geometry::{Geometry, WhiskerPos};
-use crate::pipeline::Frame;
+use crate::core::geometry::{Geometry, WhiskerPos};
+use crate::core::pipeline::Frame;
 
 /// Reader settings.
 #[derive(Debug, Clone, Copy, PartialEq)]

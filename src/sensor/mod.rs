@@ -1,4 +1,4 @@
-//! Hardware sources of [`Frame`](crate::pipeline::Frame)s: the whisker
+//! Hardware sources of [`Frame`](crate::core::pipeline::Frame)s: the whisker
 //! array's Hall sensors, read directly over I2C or through a microcontroller
 //! that streams readings over a serial line.
 //!
@@ -24,10 +24,11 @@
 //!
 //! ## Config
 //! [`SensorConfig`] is the `[sensor]` table of the config
-//! ([`ConfigFile::sensor`](crate::config::ConfigFile)); which source runs is
+//! ([`ConfigFile::sensor`](crate::io::config::ConfigFile)); which source runs is
 //! `[source] kind`. docs/hardware.md lists the keys.
 
 pub mod array;
+pub mod calibrate;
 pub mod fake;
 pub mod mux;
 pub mod probe;
@@ -44,7 +45,7 @@ pub fn at_full_scale(raw: i16) -> bool {
     raw >= 2047 || raw <= -2048
 }
 
-pub use crate::pipeline::unsaturated;
+pub use crate::core::pipeline::unsaturated;
 
 /// How long a whisker must read within range, microseconds, before a
 /// saturation episode ends ([`Saturation`]): 10 s.

@@ -11,7 +11,7 @@ use super::array::{open_linux_bus, ArrayError};
 use super::mux::{Tca9548a, CHANNELS};
 use super::tle493d::{Sample, SensorInfo, Tle493d, Tle493dConfig, Tle493dError};
 use super::Clock;
-use crate::geometry::{Geometry, WhiskerPos};
+use crate::core::geometry::{Geometry, WhiskerPos};
 
 /// [`probe`] over `/dev/i2c-N`, timed by the monotonic clock.
 #[cfg(target_os = "linux")]

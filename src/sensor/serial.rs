@@ -46,8 +46,8 @@ use tokio::io::{AsyncBufRead, AsyncBufReadExt, AsyncRead, BufReader};
 use tokio::sync::mpsc;
 
 use super::Clock;
-use crate::geometry::Geometry;
-use crate::pipeline::Frame;
+use crate::core::geometry::Geometry;
+use crate::core::pipeline::Frame;
 
 /// The protocol version this parser speaks.
 pub const PROTOCOL_VERSION: u32 = 1;

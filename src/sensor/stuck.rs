@@ -16,7 +16,7 @@
 //! and at least [`MIN_SAMPLES`] samples, so a slow array does not call a
 //! coincidence a fault.
 
-use crate::pipeline::Frame;
+use crate::core::pipeline::Frame;
 
 /// Samples a reading must repeat before it can be stuck, however long they
 /// took: at 12 bits and 0.1 mT of noise, ten identical three-axis readings
@@ -167,7 +167,7 @@ mod tests {
         }
         // The simulator's noise and quantisation: never stuck in 60 s.
         let mut sim = crate::sim::ArraySim::new(
-            crate::geometry::Geometry::default_2x2(),
+            crate::core::geometry::Geometry::default_2x2(),
             crate::sim::SimParams::default(),
             7,
         );

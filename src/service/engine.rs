@@ -2,12 +2,12 @@
 
 use super::core::{Core, CoreEvent, InUse, WindEstimate};
 use super::{CancellationToken, Clock};
-use crate::config::Config;
+use crate::core::pipeline::Frame;
+use crate::io::config::Config;
 use crate::link::codec::{self, AutopilotKind, Incoming, WindOut};
 use crate::link::{dialect::MavSeverity, Msg, Raw};
-use crate::pipeline::Frame;
 use crate::sensor::stuck::{StuckChange, StuckWatch};
-use crate::telemetry::VehicleState;
+use crate::service::telemetry::VehicleState;
 use mavlink::MavHeader;
 use std::collections::HashSet;
 use tokio::sync::{mpsc, watch};
@@ -105,7 +105,7 @@ pub struct Engine {
     wind_period_us: u64,
     last_wind_us: Option<u64>,
     named_values: bool,
-    wind_messages: crate::config::WindMessages,
+    wind_messages: crate::io::config::WindMessages,
     external_wind: bool,
     external_period_us: u64,
     last_external_us: Option<u64>,
@@ -548,7 +548,7 @@ impl Engine {
             let ne = nalgebra::Vector2::new(w.north, w.east);
             self.send(&codec::named_value(
                 "FS_WDIR",
-                crate::frames::from_deg(&ne) as f32,
+                crate::core::frames::from_deg(&ne) as f32,
                 ms,
             ));
             self.send(&codec::named_value("FS_WSPD", ne.norm() as f32, ms));
@@ -629,7 +629,7 @@ impl Engine {
         }
         let Some(w) = self.core.wind_out(now) else { return };
         let speed = w.north.hypot(w.east);
-        let from = crate::frames::from_deg(&nalgebra::Vector2::new(w.north, w.east));
+        let from = crate::core::frames::from_deg(&nalgebra::Vector2::new(w.north, w.east));
         let dir_acc = w.horiz_accuracy.atan2(speed.max(1e-6)).to_degrees().min(180.0);
         let h = self.header();
         let raw = codec::external_wind_estimate(

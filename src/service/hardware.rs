@@ -4,8 +4,8 @@
 //! MAV_STATE_CRITICAL ([`super::engine::ARRAY_SILENT_US`]).
 
 use super::{CancellationToken, Clock, ServiceError};
-use crate::config::Config;
-use crate::pipeline::Frame;
+use crate::core::pipeline::Frame;
+use crate::io::config::Config;
 use crate::sensor::array::{spawn_i2c_thread, ArrayError, ArrayEvent, ArrayReader};
 use embedded_hal::i2c::I2c;
 use std::time::Duration;
@@ -23,7 +23,7 @@ pub const ALL_DEAD_REOPEN: Duration = Duration::from_secs(5);
 pub(super) fn spawn_serial(
     config: &Config,
     clock: Clock,
-    frames: mpsc::Sender<crate::pipeline::Frame>,
+    frames: mpsc::Sender<crate::core::pipeline::Frame>,
     events: mpsc::Sender<String>,
     shutdown: &CancellationToken,
     tasks: &mut Vec<tokio::task::JoinHandle<()>>,

@@ -20,7 +20,9 @@ pub mod core;
 pub mod engine;
 pub mod hardware;
 pub mod link_task;
+pub mod monitor;
 pub mod source;
+pub mod telemetry;
 
 pub use tokio_util::sync::CancellationToken;
 
@@ -55,8 +57,8 @@ impl Default for Clock {
     }
 }
 
-use crate::calibration::{Calibration, CalibrationError};
-use crate::config::{Config, SourceKind};
+use crate::core::calibration::{Calibration, CalibrationError};
+use crate::io::config::{Config, SourceKind};
 use crate::link::{Link, LinkError, Raw, Transport};
 use engine::{Engine, Snapshot};
 use link_task::Tap;
@@ -84,7 +86,7 @@ pub struct Running {
     pub snapshot: watch::Receiver<Snapshot>,
     /// The engine's view of the vehicle (the held autopilot's telemetry,
     /// interpolated), as the sim source follows it.
-    pub vehicle: watch::Receiver<Option<crate::telemetry::VehicleState>>,
+    pub vehicle: watch::Receiver<Option<crate::service::telemetry::VehicleState>>,
     /// MAVLink 2 signing, when a key is configured (its count of frames
     /// dropped).
     pub signing: Option<std::sync::Arc<crate::link::signing::Signing>>,
@@ -182,11 +184,11 @@ where
 /// What a source is started with ([`spawn_with_source`]).
 pub struct SourceStart<'a> {
     /// Where its frames go.
-    pub frames: mpsc::Sender<crate::pipeline::Frame>,
+    pub frames: mpsc::Sender<crate::core::pipeline::Frame>,
     /// Its messages, each sent as a STATUSTEXT.
     pub events: mpsc::Sender<String>,
     /// The engine's view of the vehicle (the sim source follows it).
-    pub vehicle: watch::Receiver<Option<crate::telemetry::VehicleState>>,
+    pub vehicle: watch::Receiver<Option<crate::service::telemetry::VehicleState>>,
     /// The service's shutdown.
     pub shutdown: &'a CancellationToken,
     /// Where its tasks go, to be supervised.
@@ -292,9 +294,9 @@ where
 pub fn spawn_source(
     config: &Config,
     clock: Clock,
-    frames_tx: mpsc::Sender<crate::pipeline::Frame>,
+    frames_tx: mpsc::Sender<crate::core::pipeline::Frame>,
     ev_tx: mpsc::Sender<String>,
-    state_rx: watch::Receiver<Option<crate::telemetry::VehicleState>>,
+    state_rx: watch::Receiver<Option<crate::service::telemetry::VehicleState>>,
     shutdown: &CancellationToken,
     tasks: &mut Vec<tokio::task::JoinHandle<()>>,
 ) -> Result<Option<Calibration>, ServiceError> {

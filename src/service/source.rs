@@ -11,13 +11,13 @@
 //! Frames are stamped with the service clock when they are acquired.
 
 use super::{CancellationToken, Clock};
-use crate::calibration::Calibration;
-use crate::config::{Config, SimMode};
-use crate::frames::relative_array;
-use crate::pipeline::Frame;
-use crate::recording::ArrayReader;
+use crate::core::calibration::Calibration;
+use crate::core::frames::relative_array;
+use crate::core::pipeline::Frame;
+use crate::io::config::{Config, SimMode};
+use crate::io::recording::ArrayReader;
+use crate::service::telemetry::VehicleState;
 use crate::sim::{ArraySim, Flow};
-use crate::telemetry::VehicleState;
 use nalgebra::{Vector2, Vector3};
 use std::future::Future;
 use tokio::sync::{mpsc, watch};
@@ -44,7 +44,7 @@ pub fn sim_flows(
         Some(s) => (s.attitude.r_na(mount_yaw), s.v_ned),
         // No telemetry yet: level, nose north, at rest.
         None => (
-            crate::frames::Attitude::default().r_na(mount_yaw),
+            crate::core::frames::Attitude::default().r_na(mount_yaw),
             Vector3::zeros(),
         ),
     };
@@ -55,7 +55,7 @@ pub fn sim_flows(
     match mode {
         SimMode::Flight => vec![flow(relative_array(&r, wind_ned, &v))],
         SimMode::TwoSources => vec![
-            flow(crate::frames::flow1_array(&r, &v)),
+            flow(crate::core::frames::flow1_array(&r, &v)),
             flow(relative_array(&r, wind_ned, &Vector3::zeros())),
         ],
     }
@@ -79,7 +79,7 @@ impl SimSource {
         config: &Config,
         clock: Clock,
         state: watch::Receiver<Option<VehicleState>>,
-    ) -> Result<(Self, Calibration), crate::calibration::CalibrationError> {
+    ) -> Result<(Self, Calibration), crate::core::calibration::CalibrationError> {
         let s = &config.file.sim;
         // The simulator steps at the source's rate.
         let params = crate::sim::SimParams {
@@ -88,7 +88,7 @@ impl SimSource {
         };
         let mut sim = ArraySim::new(config.geometry.clone(), params, s.seed);
         let cal = Calibration::from_file(
-            &sim.calibrate(crate::scenario::CALIBRATION_SAMPLES),
+            &sim.calibrate(crate::sim::scenario::CALIBRATION_SAMPLES),
             &config.geometry,
         )?;
         tracing::info!(

@@ -38,7 +38,7 @@ impl Core {
     /// The wind of a fit1 estimate: flow 2, rotated to NED.
     pub(super) fn fit1_wind(&mut self, t: u64, e: &Estimate, att: &Attitude) -> Option<WindEstimate> {
         let (phi2, v2) = (e.phi2_deg?, e.v2_mps?);
-        let w_a = crate::angle::unit(phi2.to_radians()) * v2;
+        let w_a = crate::core::angle::unit(phi2.to_radians()) * v2;
         let w = self.rotate(att, &w_a, &Vector3::zeros())?;
         Some(WindEstimate {
             time_us: t,
@@ -69,7 +69,7 @@ impl Core {
             self.telemetry.attitude_within(t, self.stale_us),
         ) {
             (Some(phi2), Some(v2), Some(att)) => {
-                let w_a = crate::angle::unit(phi2.to_radians()) * v2;
+                let w_a = crate::core::angle::unit(phi2.to_radians()) * v2;
                 self.rotate(&att, &w_a, &Vector3::zeros())
             }
             _ => None,
@@ -101,7 +101,7 @@ impl Core {
                 self.tilted = false;
                 Some(w)
             }
-            Err(crate::frames::TriangleError::Tilt) => {
+            Err(crate::core::frames::TriangleError::Tilt) => {
                 if !self.tilted {
                     self.events.push(CoreEvent::Tilt);
                 }
@@ -163,7 +163,7 @@ impl Core {
                 let keep_near = match (&near, &full) {
                     (Some(Ok(n)), Ok(f)) => match (n.uncertainty, f.uncertainty) {
                         (Some(nu), Some(fu)) if apart(n, f) => {
-                            let s2 = crate::estimator::fit::shared_scale(&[&nu, &fu]);
+                            let s2 = crate::core::estimator::fit::shared_scale(&[&nu, &fu]);
                             num(nu.rank(s2)) < num(fu.rank(s2))
                         }
                         (Some(nu), Some(fu)) => num(nu.rss) < num(fu.rss),
@@ -200,7 +200,7 @@ impl Core {
         v: &Vector3<f64>,
     ) -> Option<WindEstimate> {
         let (phi, speed) = (e.phi1_deg?, e.v1_mps?);
-        let r_a = crate::angle::unit(phi.to_radians()) * speed;
+        let r_a = crate::core::angle::unit(phi.to_radians()) * speed;
         let w = self.rotate(att, &r_a, v)?;
         Some(WindEstimate {
             time_us: t,
@@ -223,7 +223,7 @@ impl Core {
         let hint = Self::hint(att, v, self.mount_yaw);
         let e = self.m1.estimate(rs, Some(hint)).ok()?;
         let (phi2, v2) = (e.phi2_deg?, e.v2_mps?);
-        let w_a = crate::angle::unit(phi2.to_radians()) * v2;
+        let w_a = crate::core::angle::unit(phi2.to_radians()) * v2;
         let w = self.rotate(att, &w_a, &Vector3::zeros())?;
         Some(WindEstimate {
             time_us: t,
@@ -245,7 +245,7 @@ impl Core {
         // old yaw would turn the wind and nothing would say so.
         let wind_ne = match self.telemetry.attitude_within(t, self.stale_us) {
             Some(att) => {
-                let w_a = crate::angle::unit(phi2.to_radians()) * v2;
+                let w_a = crate::core::angle::unit(phi2.to_radians()) * v2;
                 self.rotate(&att, &w_a, &Vector3::zeros())
             }
             None => None,

@@ -26,7 +26,7 @@
 //!   relative airflow `r = w - v_ground`, estimated by the one-flow model
 //!   fit (`fit0`: heading and speed, the wakes and the sensor's compression
 //!   modelled); the wind is `w = R r + v_ground` (see
-//!   [`crate::frames::wind_ned`]). No estimate while telemetry is stale.
+//!   [`crate::core::frames::wind_ned`]). No estimate while telemetry is stale.
 //! - **Method 1** (`method1`, fresh telemetry): the paper's Method 1 for two
 //!   distinct sources, phi1 and v1 from `-R^T v_ground`; the wind is flow 2.
 //! - **Method 2** (stale telemetry under `method1`, or always under
@@ -52,13 +52,15 @@
 //! RMS of it over the window, and `horiz_accuracy` combines it with the
 //! spread in quadrature.
 
-use crate::calibration::Calibration;
-use crate::config::{Config, ServiceMethod};
-use crate::estimator::{Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, Reading};
-use crate::frames::{flow1_array, wind_ned, Attitude};
+use crate::core::calibration::Calibration;
+use crate::core::estimator::{
+    Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, Reading,
+};
+use crate::core::frames::{flow1_array, wind_ned, Attitude};
+use crate::core::pipeline::{Frame, Front};
+use crate::io::config::{Config, ServiceMethod};
 use crate::link::codec::{Incoming, WindOut};
-use crate::pipeline::{Frame, Front};
-use crate::telemetry::{Telemetry, VehicleState, VelocitySource};
+use crate::service::telemetry::{Telemetry, VehicleState, VelocitySource};
 use nalgebra::{Vector2, Vector3};
 use std::collections::VecDeque;
 
@@ -404,7 +406,7 @@ impl Core {
     /// than [`BRIDGE_MPS`]: the ground velocity by the largest acceleration
     /// measured over the last 3 s times the gap, the airflow's rotation by
     /// the largest yaw rate times the gap (each with a floor,
-    /// [`crate::telemetry::ACCEL_FLOOR`]), and never past [`BRIDGE_MAX_S`].
+    /// [`crate::service::telemetry::ACCEL_FLOOR`]), and never past [`BRIDGE_MAX_S`].
     /// After that it serves again once fresh: stale comes later than
     /// `stale_s`, fresh at `stale_s` (the band between is the hysteresis).
     fn usable_telemetry(&mut self, t: u64) -> Option<(VehicleState, f64)> {
@@ -705,14 +707,14 @@ fn motion_first(e: &mut Estimate, motion: &Flow1) {
     let (Some(p1), Some(p2), Some(v1), Some(v2)) = (e.phi1_deg, e.phi2_deg, e.v1_mps, e.v2_mps) else {
         return;
     };
-    let m = crate::angle::unit(motion.phi1_rad) * motion.v1_mps.unwrap_or(0.0);
-    let at = |p: f64, v: f64| (crate::angle::unit(p.to_radians()) * v - m).norm();
+    let m = crate::core::angle::unit(motion.phi1_rad) * motion.v1_mps.unwrap_or(0.0);
+    let at = |p: f64, v: f64| (crate::core::angle::unit(p.to_radians()) * v - m).norm();
     if at(p2, v2) >= at(p1, v1) {
         return;
     }
     (e.phi1_deg, e.phi2_deg, e.v1_mps, e.v2_mps) = (Some(p2), Some(p1), Some(v2), Some(v1));
     if let Some(u) = e.uncertainty.as_mut() {
-        u.cov = crate::estimator::fit::swap_flows(&u.cov);
+        u.cov = crate::core::estimator::fit::swap_flows(&u.cov);
     }
 }
 

@@ -118,7 +118,7 @@ impl Core {
         self.rail_seen.retain(|(at, _, _)| *at >= from && *at <= t);
         let z_on = self.fit0.options().z_sigma != 0.0;
         let cal = self.front.calibration();
-        let plane = |raw: &[f64; 3], w: &crate::calibration::WhiskerCal| {
+        let plane = |raw: &[f64; 3], w: &crate::core::calibration::WhiskerCal| {
             Some(w.apply(raw).norm())
                 .filter(|m| *m > self.big_reading)
                 .map(|m| self.forward.reversed_speed(m))

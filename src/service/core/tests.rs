@@ -1,5 +1,5 @@
 use super::*;
-use crate::estimator::Single;
+use crate::core::estimator::Single;
 use crate::sim::{ArraySim, Flow, SimParams};
 
 /// A fit2 flow held at its speed bound reads to the range guard as at
@@ -30,7 +30,7 @@ fn a_fit2_flow_held_at_its_bound_reaches_the_guard() {
     let mut one = e;
     one.uncertainty = one
         .uncertainty
-        .map(|u| crate::estimator::Uncertainty { flows: 1, ..u });
+        .map(|u| crate::core::estimator::Uncertainty { flows: 1, ..u });
     one.v2_mps = Some(20.0);
     assert_eq!(held_airflow(&one, free.two_flow_bound(), 4.0), 4.0);
 }
@@ -42,7 +42,7 @@ fn run(method: ServiceMethod, att: Attitude, v: Vector3<f64>, wind: Vector3<f64>
     let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 4);
     let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
     let mut core = Core::new(&config, cal);
-    let r = crate::frames::relative_array(&att.r_na(0.0), &wind, &v);
+    let r = crate::core::frames::relative_array(&att.r_na(0.0), &wind, &v);
     let flows = [Flow {
         heading_rad: r.y.atan2(r.x),
         speed_mps: r.norm(),
@@ -117,7 +117,7 @@ fn method1_in_velocity_units_reduces_to_the_triangle() {
     let att = Attitude::deg(0.0, 0.0, 30.0);
     let rot = att.r_na(0.0);
     let (wind, v) = (Vector3::new(-3.0, 4.0, 0.0), Vector3::new(3.0, 1.0, 0.0));
-    let r = crate::frames::relative_array(&rot, &wind, &v);
+    let r = crate::core::frames::relative_array(&rot, &wind, &v);
     let flows = [Flow {
         heading_rad: r.y.atan2(r.x),
         speed_mps: r.norm(),
@@ -135,7 +135,7 @@ fn method1_in_velocity_units_reduces_to_the_triangle() {
             continue;
         };
         let e = single.estimate(&rs, None).unwrap();
-        let r_a = crate::angle::unit(e.phi1_deg.unwrap().to_radians()) * e.v1_mps.unwrap();
+        let r_a = crate::core::angle::unit(e.phi1_deg.unwrap().to_radians()) * e.v1_mps.unwrap();
         // The triangle.
         let w_tri = wind_ned(&rot, &r_a, &v).unwrap();
         // Method 1 in velocity units.
@@ -152,7 +152,7 @@ fn method1_in_velocity_units_reduces_to_the_triangle() {
             v1_mps: Some(f1.norm()),
         };
         let p = m1.estimate(&rs, Some(hint)).unwrap();
-        let w2 = crate::angle::unit(p.phi2_deg.unwrap().to_radians()) * p.v2_mps.unwrap();
+        let w2 = crate::core::angle::unit(p.phi2_deg.unwrap().to_radians()) * p.v2_mps.unwrap();
         let w2 = rot * Vector3::new(w2.x, w2.y, 0.0);
         m1_err += (Vector2::new(w2.x, w2.y) - Vector2::new(wind.x, wind.y)).norm();
         n += 1;
@@ -251,7 +251,7 @@ fn with_whiskers_out(method: ServiceMethod, out: &[usize]) -> (f64, f64, f64, us
         let c = course.to_radians();
         let v = Vector3::new(5.0 * c.cos(), 5.0 * c.sin(), 0.0);
         let wind = Vector3::new(0.0, 4.0, 0.0);
-        let r = crate::frames::relative_array(&att.r_na(0.0), &wind, &v);
+        let r = crate::core::frames::relative_array(&att.r_na(0.0), &wind, &v);
         let flows = [flow_of(r.xy())];
         sim.settle(&flows);
         for k in 0..400u64 {
@@ -398,7 +398,7 @@ fn fit_rule_tells_one_air_mass_from_two_sources() {
         );
         let truth = Vector2::new(wind.x, wind.y);
         let v = Vector3::new(speed, 0.0, 0.0);
-        let flight = [flow_of(crate::frames::relative_array(&r, &wind, &v))];
+        let flight = [flow_of(crate::core::frames::relative_array(&r, &wind, &v))];
         let mut core = run_flows(ServiceMethod::Auto, att, v, &flight, seed);
         let (two, stat) = core.rule();
         one_stat = one_stat.max(stat);
@@ -412,8 +412,8 @@ fn fit_rule_tells_one_air_mass_from_two_sources() {
             );
         }
         let sources = [
-            flow_of(crate::frames::flow1_array(&r, &v)),
-            flow_of(crate::frames::relative_array(&r, &wind, &Vector3::zeros())),
+            flow_of(crate::core::frames::flow1_array(&r, &v)),
+            flow_of(crate::core::frames::relative_array(&r, &wind, &Vector3::zeros())),
         ];
         let mut core = run_flows(ServiceMethod::Auto, att, v, &sources, seed);
         let (two, stat2) = core.rule();
@@ -446,8 +446,9 @@ fn no_wind_past_the_arrays_range() {
     let config = Config::default_config();
     let att = Attitude::deg(0.0, 0.0, 0.0);
     let r = att.r_na(0.0);
-    let leg =
-        |v: Vector3<f64>, wind: Vector3<f64>| (v, [flow_of(crate::frames::relative_array(&r, &wind, &v))]);
+    let leg = |v: Vector3<f64>, wind: Vector3<f64>| {
+        (v, [flow_of(crate::core::frames::relative_array(&r, &wind, &v))])
+    };
     let run = |legs: &[(Vector3<f64>, [Flow; 1])]| {
         let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 41);
         let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
@@ -579,7 +580,7 @@ fn no_wind_far_past_the_range() {
     for (v, w) in [(0.0, 19.0), (0.0, 23.0), (0.0, 25.0), (0.0, 40.0), (25.0, 0.0)] {
         for seed in [41u64, 42] {
             let vel = Vector3::new(v, 0.0, 0.0);
-            let flows = [flow_of(crate::frames::relative_array(
+            let flows = [flow_of(crate::core::frames::relative_array(
                 &r,
                 &Vector3::new(-w, 0.0, 0.0),
                 &vel,
@@ -635,7 +636,7 @@ fn full_scale_and_impossible_samples_bound_the_airflow() {
     let mut cal = Calibration::identity(&config.geometry, 5.5);
     for w in &mut cal.whiskers {
         // Bz falls with the tilt: z = (bz - 30) / -1.5.
-        w.z = Some(crate::calibration::ZCal {
+        w.z = Some(crate::core::calibration::ZCal {
             offset_mt: 30.0,
             gain_mt: -1.5,
         });
@@ -704,7 +705,7 @@ fn full_scale_and_impossible_samples_bound_the_airflow() {
     // 9.9) bounds the airflow under the limit: the guard takes nothing.
     let mut slow = cal.clone();
     for w in &mut slow.whiskers {
-        w.z = Some(crate::calibration::ZCal {
+        w.z = Some(crate::core::calibration::ZCal {
             offset_mt: 30.0,
             gain_mt: -30.0,
         });
@@ -869,7 +870,11 @@ fn the_triangle_past_the_response_peak() {
     // 14.6 m/s, for seconds at a time, and the z readings say so.)
     let att = Attitude::deg(0.0, 0.0, 0.0);
     let (v, wind) = (Vector3::new(10.0, 0.0, 0.0), Vector3::new(-3.5, 0.0, 0.0));
-    let flight = [flow_of(crate::frames::relative_array(&att.r_na(0.0), &wind, &v))];
+    let flight = [flow_of(crate::core::frames::relative_array(
+        &att.r_na(0.0),
+        &wind,
+        &v,
+    ))];
     let mut core = run_flows(ServiceMethod::Auto, att, v, &flight, 31);
     assert_eq!(core.in_use(), Some(InUse::Triangle), "{:?}", core.rule());
     let w = core.wind_out(2_990_000).unwrap();
@@ -878,7 +883,11 @@ fn the_triangle_past_the_response_peak() {
     assert!(err < 1.5, "{w:?}");
     // At 14 m/s, printed only: how much the gusts put past the range.
     let wind = Vector3::new(-4.0, 0.0, 0.0);
-    let flight = [flow_of(crate::frames::relative_array(&att.r_na(0.0), &wind, &v))];
+    let flight = [flow_of(crate::core::frames::relative_array(
+        &att.r_na(0.0),
+        &wind,
+        &v,
+    ))];
     let mut core = run_flows(ServiceMethod::Auto, att, v, &flight, 31);
     let said = core
         .take_events()
@@ -903,7 +912,7 @@ fn the_rule_runs_at_its_rate_and_fit_is_auto() {
     let att = Attitude::deg(0.0, 0.0, 0.0);
     let v = Vector3::new(5.0, 0.0, 0.0);
     let r = att.r_na(0.0);
-    let flight = [flow_of(crate::frames::relative_array(
+    let flight = [flow_of(crate::core::frames::relative_array(
         &r,
         &Vector3::new(0.0, 6.0, 0.0),
         &v,
@@ -932,8 +941,8 @@ fn the_rule_without_telemetry() {
     // Two sources, then the telemetry stops: the blind fit goes on, flow 2
     // is still the wind, rotated with the last attitude.
     let sources = [
-        flow_of(crate::frames::flow1_array(&r, &v)),
-        flow_of(crate::frames::relative_array(&r, &wind, &Vector3::zeros())),
+        flow_of(crate::core::frames::flow1_array(&r, &v)),
+        flow_of(crate::core::frames::relative_array(&r, &wind, &Vector3::zeros())),
     ];
     let mut core = run_flows_for(ServiceMethod::Auto, att, v, &sources, 12, 600, 300);
     let (two, share) = core.rule();
@@ -953,7 +962,7 @@ fn the_rule_without_telemetry() {
     assert!(err < 3.0, "{w:?}");
     // One air mass, then the telemetry stops: nothing tells the wind
     // from the relative airflow, Method 2 with its floor.
-    let flight = [flow_of(crate::frames::relative_array(&r, &wind, &v))];
+    let flight = [flow_of(crate::core::frames::relative_array(&r, &wind, &v))];
     let core = run_flows_for(ServiceMethod::Auto, att, v, &flight, 12, 600, 300);
     assert!(!core.rule().0);
     assert_eq!(core.in_use(), Some(InUse::Method2));
@@ -968,8 +977,8 @@ fn blind_two_sources_keep_the_wind_by_continuity() {
     let r = att.r_na(0.0);
     let (v, wind) = (Vector3::new(8.0, 0.0, 0.0), Vector3::new(0.0, 5.0, 0.0));
     let sources = [
-        flow_of(crate::frames::flow1_array(&r, &v)),
-        flow_of(crate::frames::relative_array(&r, &wind, &Vector3::zeros())),
+        flow_of(crate::core::frames::flow1_array(&r, &v)),
+        flow_of(crate::core::frames::relative_array(&r, &wind, &Vector3::zeros())),
     ];
     let mut core = run_flows_for(ServiceMethod::Auto, att, v, &sources, 13, 600, 300);
     assert!(core.rule().0, "{:?}", core.rule());
@@ -985,7 +994,7 @@ fn blind_two_sources_keep_the_wind_by_continuity() {
     assert!(w.horiz_accuracy > err, "{w:?}");
     // The estimate's labels follow: flow 1 is the motion (toward the tail).
     let mut e = Estimate {
-        method: crate::estimator::Method::Fit2,
+        method: crate::core::estimator::Method::Fit2,
         phi1_deg: Some(90.0),
         phi2_deg: Some(180.0),
         v1_mps: Some(5.0),
@@ -1008,8 +1017,8 @@ fn fit2_is_blind_and_reports_its_covariance() {
     let v = Vector3::new(6.0, 0.0, 0.0);
     let r = att.r_na(0.0);
     let sources = [
-        flow_of(crate::frames::flow1_array(&r, &v)),
-        flow_of(crate::frames::relative_array(
+        flow_of(crate::core::frames::flow1_array(&r, &v)),
+        flow_of(crate::core::frames::relative_array(
             &r,
             &Vector3::new(0.0, 8.0, 0.0),
             &Vector3::zeros(),
