@@ -1161,7 +1161,10 @@ impl Fit {
         let m = self.obs.len();
         let s2 = if m > p { s.rss / (m - p) as f64 } else { 0.0 };
         let mut out = Matrix4::zeros();
-        if let Some(inv) = s.jtj.try_inverse() {
+        // By Cholesky: J^T J is positive semi-definite, and the general
+        // inverse of a numerically singular one (fit2 with a whisker out)
+        // gave variances of -1e13, read as sigma 0 (tests/whiskers_out.rs).
+        if let Some(inv) = s.jtj.cholesky().map(|c| c.inverse()) {
             for a in 0..p {
                 for b in 0..p {
                     out[(a, b)] = inv[(a, b)] * s2;
