@@ -59,12 +59,16 @@ fn normal_cdf(x: f64) -> f64 {
 impl Fit {
     /// Covariance of the fitted parameters, `[phi_a, v_a, phi_b, v_b]`, in
     /// rad and m/s, raw (not inflated): `s^2 (J^T J)^-1`.
-    pub(super) fn raw_cov(&self, s: &Solution, free: usize) -> Matrix4<f64> {
-        let p = 2 * free;
+    /// `p` is the number of parameters the fit moved (two per free flow;
+    /// three with phi1 pinned): the residual variance is `rss / (m - p)`.
+    pub(super) fn raw_cov(&self, s: &Solution, p: usize) -> Matrix4<f64> {
         let m = self.obs.len();
         let s2 = if m > p { s.rss / (m - p) as f64 } else { 0.0 };
         let mut out = Matrix4::zeros();
-        if let Some(inv) = s.jtj.try_inverse() {
+        // By Cholesky: J^T J is positive semi-definite, and the general
+        // inverse of a numerically singular one (fit2 with a whisker out)
+        // gave variances of -1e13, read as sigma 0 (tests/whiskers_out.rs).
+        if let Some(inv) = s.jtj.cholesky().map(|c| c.inverse()) {
             for a in 0..p {
                 for b in 0..p {
                     out[(a, b)] = inv[(a, b)] * s2;
@@ -108,7 +112,7 @@ impl Fit {
     /// A two-flow solution in output order `(phi1 deg, phi2 deg, v1, v2)`
     /// under fit2's labels (flow 1 the weaker), and its raw covariance.
     fn labelled(&self, s: &Solution) -> (Vector4<f64>, Matrix4<f64>) {
-        let raw = self.raw_cov(s, 2);
+        let raw = self.raw_cov(s, 4);
         let (ia, ib) = if s.theta[1] > s.theta[3] { (2, 0) } else { (0, 2) };
         // theta index -> output index and scale.
         let map = [
