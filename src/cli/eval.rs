@@ -1,7 +1,9 @@
 //! The simulator's commands: `flowshadow simulate` (a simulated recording)
 //! and `flowshadow eval` (the paper's experiments).
 
-use super::{load_config, CliError, EvalArgs, SimulateArgs};
+use super::{load_config, CliError, EvalArgs, SimulateArgs, EVAL_GEOMETRY_TRIALS, EVAL_SEED, EVAL_TRIALS};
+use crate::eval::markdown::{self, Commands, Has};
+use std::path::Path;
 
 /// `flowshadow simulate`.
 pub fn simulate(a: SimulateArgs) -> Result<(), CliError> {
@@ -53,6 +55,20 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
             "--geometry compares the fits: not with --paper-only".into(),
         ));
     }
+    // The document's sections are checked before the run, not after it.
+    let doc = match &a.markdown {
+        Some(p) => {
+            let doc = read(p)?;
+            let has = Has {
+                fits: !a.paper_only,
+                fit2_average: a.fit2_average.is_some(),
+                geometry: a.geometry,
+            };
+            markdown::check(&doc, has).map_err(|e| md_error(p, e))?;
+            Some((p, doc))
+        }
+        None => None,
+    };
     eprintln!("flowshadow eval: seed {}", a.seed);
     let report = crate::eval::run(&opts);
     if a.json {
@@ -69,5 +85,68 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
             eprintln!("flowshadow: wrote {}", f.display());
         }
     }
+    if let Some((p, doc)) = doc {
+        let out = markdown::fill(&doc, &report, &commands(&a)).map_err(|e| md_error(p, e))?;
+        std::fs::write(p, out).map_err(|source| CliError::Io {
+            path: p.display().to_string(),
+            source,
+        })?;
+        eprintln!("flowshadow: wrote {}", p.display());
+    }
     Ok(())
+}
+
+fn read(p: &Path) -> Result<String, CliError> {
+    std::fs::read_to_string(p).map_err(|source| CliError::Io {
+        path: p.display().to_string(),
+        source,
+    })
+}
+
+fn md_error(p: &Path, source: markdown::MarkdownError) -> CliError {
+    CliError::Markdown {
+        path: p.display().to_string(),
+        source,
+    }
+}
+
+/// The commands that print what `eval` measured with these arguments, as
+/// `--markdown` names them: the options the figures depend on, and those
+/// that add sections.
+fn commands(a: &EvalArgs) -> Commands {
+    let mut eval = String::from("flowshadow eval");
+    if a.trials != EVAL_TRIALS {
+        eval += &format!(" --trials {}", a.trials);
+    }
+    if a.seed != EVAL_SEED {
+        eval += &format!(" --seed {}", a.seed);
+    }
+    if let Some(c) = &a.config {
+        eval += &format!(" --config {}", c.display());
+    }
+    if a.config_model {
+        eval += " --config-model";
+    }
+    let mut geometry = String::from(" --geometry");
+    if a.geometry_trials != EVAL_GEOMETRY_TRIALS {
+        geometry += &format!(" --geometry-trials {}", a.geometry_trials);
+    }
+    let fit2_average = a
+        .fit2_average
+        .map(|n| format!(" --fit2-average {n}"))
+        .unwrap_or_default();
+    let mut run = eval.clone();
+    if a.paper_only {
+        run += " --paper-only";
+    }
+    if a.geometry {
+        run += &geometry;
+    }
+    run += &fit2_average;
+    Commands {
+        geometry: eval.clone() + &geometry,
+        fit2_average: eval.clone() + &fit2_average,
+        run,
+        eval,
+    }
 }

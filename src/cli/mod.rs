@@ -239,10 +239,10 @@ pub struct SimulateArgs {
 #[derive(Debug, Args)]
 pub struct EvalArgs {
     /// Trials per Table I cell (and per occlusion/spacing point).
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = EVAL_TRIALS)]
     pub trials: usize,
     /// Seed (printed).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = EVAL_SEED)]
     pub seed: u64,
     /// Print the figures as JSON instead of text.
     #[arg(long)]
@@ -263,7 +263,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub geometry: bool,
     /// Trials per cell of the geometry comparison.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = EVAL_GEOMETRY_TRIALS)]
     pub geometry_trials: usize,
     /// Run the fits with the config's `[model]` instead of the wake fitted
     /// to this run's occlusion and spacing runs.
@@ -277,7 +277,20 @@ pub struct EvalArgs {
     /// and pair of speeds).
     #[arg(long)]
     pub per_cell: bool,
+    /// Write the figures into this Markdown file's generated sections (the
+    /// lines between `<!-- eval:begin NAME -->` and `<!-- eval:end -->`),
+    /// keeping the rest: docs/evaluation.md is written with `eval
+    /// --geometry --fit2-average 25 --markdown docs/evaluation.md`.
+    #[arg(long, value_name = "FILE.md")]
+    pub markdown: Option<PathBuf>,
 }
+
+/// `eval --trials`'s default.
+const EVAL_TRIALS: usize = 20;
+/// `eval --seed`'s default.
+const EVAL_SEED: u64 = 1;
+/// `eval --geometry-trials`'s default.
+const EVAL_GEOMETRY_TRIALS: usize = 3;
 
 /// `flowshadow estimate`.
 #[derive(Debug, Args)]
@@ -356,6 +369,14 @@ pub enum CliError {
     /// Arguments that do not go together.
     #[error("{0}")]
     Usage(String),
+    /// A Markdown file's generated sections (`eval --markdown`).
+    #[error("{path}")]
+    Markdown {
+        /// The file.
+        path: String,
+        /// What is wrong with its sections.
+        source: crate::eval::markdown::MarkdownError,
+    },
 }
 
 fn open(path: &Path) -> Result<BufReader<File>, CliError> {

@@ -23,6 +23,7 @@
 
 mod cells;
 mod geometry;
+pub mod markdown;
 mod occlusion;
 mod sensor;
 mod spacing;
