@@ -22,9 +22,9 @@
 
 use flowshadow::core::angle::{diff_deg, wrap_deg};
 use flowshadow::core::calibration::Calibration;
-use flowshadow::io::config::Config;
 use flowshadow::core::estimator::{self, Estimate, EstimateError, Estimator, Flow1, Method};
 use flowshadow::core::pipeline::{Frame, Front};
+use flowshadow::io::config::Config;
 use flowshadow::sim::rng::Rng;
 use flowshadow::sim::{ArraySim, Flow, SimParams};
 
@@ -487,15 +487,23 @@ fn two_flows_with_whiskers_out() {
         }
     }
     // fit1 with flow 1's heading alone estimates every frame, less well.
-    // Its covariance is not asserted: too small even with four whiskers
-    // (the Jacobian's alone, no other minima in it), and with two only the
-    // floors (s^2 taken as 0: docs/reliability.md, "Whiskers out").
+    // Its covariance is too small even with four whiskers (the Jacobian's
+    // alone, no other minima in it), so only loosely asserted; but it grows
+    // with whiskers out: with two it once held only the floors (s^2 taken
+    // as 0, the pinned phi1 counted as moved: 45 % within 3 sigma, the
+    // sigma half that of four).
     for n in GROUPS {
         let x = t(FIT1_PHI1, n);
         let ctx = format!("fit1 phi1 only, {n} whiskers: {}", x.brief());
         assert_eq!(x.refused, 0, "{ctx}");
         assert!(x.head(0.5) < if n == 2 { 20.0 } else { 10.0 }, "{ctx}");
+        assert!(x.head_within(3.0) > 0.65, "{ctx}");
     }
+    let (ratio, _) = t(FIT1_PHI1, 2).sigma_vs(t(FIT1_PHI1, 4));
+    assert!(
+        ratio > 1.05,
+        "fit1 phi1 only, sigma ratio with two whiskers out: {ratio}"
+    );
     // fit2: three whiskers or none; with three its covariance, the other
     // minima in it, covers the wind and grows.
     for n in [4, 3] {

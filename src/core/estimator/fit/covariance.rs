@@ -59,11 +59,17 @@ fn normal_cdf(x: f64) -> f64 {
 impl Fit {
     /// Covariance of the fitted parameters, `[phi_a, v_a, phi_b, v_b]`, in
     /// rad and m/s, raw (not inflated): `s^2 (J^T J)^-1`.
-    /// `p` is the number of parameters the fit moved (two per free flow;
-    /// three with phi1 pinned): the residual variance is `rss / (m - p)`.
-    pub(super) fn raw_cov(&self, s: &Solution, p: usize) -> Matrix4<f64> {
+    /// `free` flows (two parameters each); `moved` of those parameters the
+    /// fit moved (one fewer with phi1 pinned): the residual variance is
+    /// `rss / (m - moved)`.
+    pub(super) fn raw_cov(&self, s: &Solution, free: usize, moved: usize) -> Matrix4<f64> {
+        let p = 2 * free;
         let m = self.obs.len();
-        let s2 = if m > p { s.rss / (m - p) as f64 } else { 0.0 };
+        let s2 = if m > moved {
+            s.rss / (m - moved) as f64
+        } else {
+            0.0
+        };
         let mut out = Matrix4::zeros();
         // By Cholesky: J^T J is positive semi-definite, and the general
         // inverse of a numerically singular one (fit2 with a whisker out)
@@ -112,7 +118,7 @@ impl Fit {
     /// A two-flow solution in output order `(phi1 deg, phi2 deg, v1, v2)`
     /// under fit2's labels (flow 1 the weaker), and its raw covariance.
     fn labelled(&self, s: &Solution) -> (Vector4<f64>, Matrix4<f64>) {
-        let raw = self.raw_cov(s, 4);
+        let raw = self.raw_cov(s, 2, 4);
         let (ia, ib) = if s.theta[1] > s.theta[3] { (2, 0) } else { (0, 2) };
         // theta index -> output index and scale.
         let map = [

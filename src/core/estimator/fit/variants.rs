@@ -42,7 +42,7 @@ impl Fit {
     }
 
     fn one_flow_estimate(&self, method: Method, s: &Solution) -> Estimate {
-        let raw = self.raw_cov(s, 2);
+        let raw = self.raw_cov(s, 1, 2);
         // theta (phi, v) -> output (phi1 deg, v1).
         let map = [(0usize, 0usize, 180.0 / PI), (1, 2, 1.0)];
         let c = project(&raw, &map);
@@ -85,7 +85,7 @@ impl Fit {
             Some(v1) => {
                 self.subtract(phi1, v1);
                 let s = self.solve_one_with(&SPEED_LADDER);
-                let raw = self.raw_cov(&s, 2);
+                let raw = self.raw_cov(&s, 1, 2);
                 let map = [(0usize, 1usize, 180.0 / PI), (1, 3, 1.0)];
                 let c = project(&raw, &map);
                 let cov = self.finish_cov(c, [false, true, false, true], [v1, s.theta[1]]);
@@ -97,7 +97,7 @@ impl Fit {
                 let sol = self.solve_pinned(phi1);
                 // Three parameters moved (v1, phi2, v2): with two whiskers'
                 // four readings, dividing by m - 4 left the floors alone.
-                let raw = self.raw_cov(&sol, 3);
+                let raw = self.raw_cov(&sol, 2, 3);
                 let map = [(1usize, 2usize, 1.0), (2, 1, 180.0 / PI), (3, 3, 1.0)];
                 let c = project(&raw, &map);
                 let cov = self.finish_cov(c, [false, true, true, true], [sol.theta[1], sol.theta[3]]);
