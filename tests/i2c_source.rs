@@ -8,9 +8,12 @@
 //! loaded into the sensors at the start of every cycle. Real time, loopback
 //! UDP on port 0, the simulated vehicle.
 
+mod fault_support;
+
 use embedded_hal::i2c::{ErrorType, I2c, Operation};
+use fault_support::Heard;
 use flowshadow::config::{Config, SourceKind};
-use flowshadow::link::dialect::{self, MavMessage as Msg};
+use flowshadow::link::dialect;
 use flowshadow::sensor::array::{ArrayReader, ReaderConfig};
 use flowshadow::sensor::fake::{FakeBus, Fault};
 use flowshadow::sensor::MonotonicClock;
@@ -176,20 +179,10 @@ impl Rig {
     }
 
     fn drain(&mut self) {
-        while let Ok((_, raw)) = self.vehicle.received.try_recv() {
-            if raw.component_id() != 191 {
-                continue;
-            }
-            match <Msg as mavlink::Message>::parse(raw.version(), raw.message_id(), raw.payload()) {
-                Ok(Msg::HEARTBEAT(h)) => self.statuses.push(h.system_status),
-                Ok(Msg::STATUSTEXT(s)) => {
-                    let end = s.text.iter().position(|&b| b == 0).unwrap_or(s.text.len());
-                    self.texts
-                        .push(String::from_utf8_lossy(&s.text[..end]).into_owned());
-                }
-                _ => {}
-            }
-        }
+        let mut heard = Heard::default();
+        heard.drain(&mut self.vehicle);
+        self.texts.append(&mut heard.texts);
+        self.statuses.append(&mut heard.statuses);
     }
 
     /// Wait up to `limit` for a STATUSTEXT containing `what`: how long it took.
@@ -213,8 +206,15 @@ impl Rig {
         self.running.snapshot.borrow().wind_covs
     }
 
-    /// Stop, the last HEARTBEAT having said MAV_STATE_ACTIVE.
-    async fn stop_active(self) {
+    /// Stop, the next HEARTBEAT having said MAV_STATE_ACTIVE (the last
+    /// one heard may have gone out before the source came back).
+    async fn stop_active(mut self) {
+        let n = self.statuses.len();
+        let t0 = tokio::time::Instant::now();
+        while self.statuses.len() == n && t0.elapsed() < Duration::from_secs(3) {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            self.drain();
+        }
         let last = self.statuses.last();
         assert_eq!(
             last,
