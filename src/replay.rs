@@ -64,6 +64,13 @@ pub fn load(path: &Path) -> Result<Flight, ReplayError> {
         records.push(r);
     }
     let stats = reader.into_stats();
+    let steps = continuous_stamps(&mut records);
+    if steps > 0 {
+        tracing::warn!(
+            "{}: the recorder's clock stepped back {steps} time(s); replayed as continuous from each step",
+            path.display()
+        );
+    }
     let system = records
         .iter()
         .find_map(|r| match &r.message {
@@ -81,6 +88,31 @@ pub fn load(path: &Path) -> Result<Flight, ReplayError> {
         stats,
         system,
     })
+}
+
+/// A step back of the recorder's clock larger than this is a clock step,
+/// not records out of order, us.
+pub const STEP_BACK_US: u64 = 1_000_000;
+
+/// Make the log's stamps continuous across steps back of the recorder's
+/// clock (a ground station whose wall clock NTP set back): every record
+/// after a step is shifted forward so the log goes on from where it was,
+/// instead of everything after it playing at once. Returns the steps.
+/// Steps forward are kept (they cannot be told from a link that was quiet).
+pub fn continuous_stamps(records: &mut [TlogRecord]) -> usize {
+    let (mut shift, mut newest, mut steps) = (0u64, None::<u64>, 0);
+    for r in records.iter_mut() {
+        let t = r.time_us.saturating_add(shift);
+        if let Some(n) = newest {
+            if t + STEP_BACK_US < n {
+                shift += n - t;
+                steps += 1;
+            }
+        }
+        r.time_us = r.time_us.saturating_add(shift);
+        newest = Some(newest.map_or(r.time_us, |n: u64| n.max(r.time_us)));
+    }
+    steps
 }
 
 impl Flight {

@@ -313,7 +313,18 @@ fn a_tlog_whose_stamps_step_is_read_and_replayed() {
     let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/ardupilot-copter-wind5-from270.tlog");
     let dir = tempfile::tempdir().unwrap();
-    let mut rows = vec![format!("as recorded: {}", replay(&fixture))];
+    let as_recorded = replay(&fixture);
+    let winds = |row: &str| -> u64 {
+        let at = row.find(" WIND_COV from flowshadow").expect("the WIND_COV count");
+        row[..at]
+            .rsplit(|c: char| !c.is_ascii_digit())
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let recorded_winds = winds(&as_recorded);
+    let mut rows = vec![format!("as recorded: {as_recorded}")];
     for (name, step_s, jumps) in [("back", -120i64, 1u64), ("forward", 600, 0)] {
         let stepped = dir.path().join(format!("{name}.tlog"));
         let mut r = TlogReader::open(&fixture).unwrap();
@@ -342,7 +353,15 @@ fn a_tlog_whose_stamps_step_is_read_and_replayed() {
         assert_eq!(stats.records, recorded.records, "{name}");
         assert_eq!(stats.problems(), recorded.problems(), "{name}");
         assert_eq!(stats.time_jumps, recorded.time_jumps + jumps, "{name}: {stats}");
-        rows.push(format!("{step_s:+} s at 100 s: {}", replay(&stepped)));
+        let row = replay(&stepped);
+        // Replayed as the flight it was: every WIND_COV (a step back once
+        // played the rest of the log at once: 492 of 1027).
+        let w = winds(&row);
+        assert!(
+            w + 10 >= recorded_winds,
+            "{name}: {w} WIND_COVs, {recorded_winds} as recorded: {row}"
+        );
+        rows.push(format!("{step_s:+} s at 100 s: {row}"));
     }
     eprintln!("replay, the recorder's clock stepped:\n{}", rows.join("\n"));
 }
