@@ -34,6 +34,8 @@ struct Faults {
     panic_in: Option<u64>,
     /// No sensor answers.
     all_nack: bool,
+    /// Whisker indices whose sensor does not answer.
+    nack: Vec<usize>,
 }
 
 /// The mocked bus: the simulated sensors, fed the simulated array.
@@ -74,7 +76,11 @@ impl SimBus {
             }
             let s = self.bus.sensor_mut(ch).unwrap();
             s.field_raw = raw;
-            s.fault = if faults.all_nack { Fault::Nack } else { Fault::None };
+            s.fault = if faults.all_nack || faults.nack.contains(&i) {
+                Fault::Nack
+            } else {
+                Fault::None
+            };
         }
         if faults.frozen.is_none() {
             self.frozen_raw = None;
@@ -346,5 +352,58 @@ async fn a_reader_that_panics_or_a_bus_gone_dead_is_reopened() {
         assert_eq!(rig.count(&format!("whisker {id} dead")), 1, "{:?}", rig.texts);
         assert_eq!(rig.count(&format!("whisker {id} back")), 1, "{:?}", rig.texts);
     }
+    rig.stop_active().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_whiskers_out_wind_goes_on_one_left_no_wind_each_said_once() {
+    let mut rig = Rig::start(13).await;
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    assert!(rig.wind_covs() > 5, "{:?}", rig.texts);
+
+    // Whiskers 3 and 4 stop answering: each said dead, then "2 left"; the
+    // wind goes on with two (the triangle: two whiskers give its airflow).
+    rig.faults.lock().unwrap().nack = vec![2, 3];
+    rig.wait_text("2 whiskers left", Duration::from_secs(3))
+        .await
+        .unwrap_or_else(|| panic!("{:?}", rig.texts));
+    let w = rig.wind_covs();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let with_two = rig.wind_covs() - w;
+    assert!(
+        with_two >= 5,
+        "{with_two} WIND_COVs in 2 s with two whiskers: {:?}",
+        rig.texts
+    );
+
+    // Whisker 2 too: one left, no wind.
+    rig.faults.lock().unwrap().nack = vec![1, 2, 3];
+    rig.wait_text("1 whisker(s) left, no wind", Duration::from_secs(3))
+        .await
+        .unwrap_or_else(|| panic!("{:?}", rig.texts));
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let w = rig.wind_covs();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert_eq!(rig.wind_covs(), w, "a wind from one whisker: {:?}", rig.texts);
+
+    // All back (a dead whisker is tried every 0.5 s here): said once, winds again.
+    rig.faults.lock().unwrap().nack.clear();
+    rig.wait_text("4 whiskers in use again", Duration::from_secs(4))
+        .await
+        .unwrap_or_else(|| panic!("{:?}", rig.texts));
+    let w = rig.wind_covs();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert!(rig.wind_covs() >= w + 5, "{:?}", rig.texts);
+    rig.drain();
+    for t in [
+        "2 whiskers left",
+        "no wind",
+        "in use again",
+        "whisker 3 dead",
+        "whisker 2 dead",
+    ] {
+        assert_eq!(rig.count(t), 1, "{t}: {:?}", rig.texts);
+    }
+    eprintln!("two whiskers out: {with_two} WIND_COVs in 2 s; {:?}", rig.texts);
     rig.stop_active().await;
 }

@@ -1,6 +1,7 @@
 //! The engine task: the core, the identity, and the schedule of what we send.
 
 use super::core::{Core, CoreEvent, InUse, WindEstimate};
+use super::whiskers::{Level, LiveWatch};
 use super::{CancellationToken, Clock};
 use crate::core::pipeline::Frame;
 use crate::io::config::Config;
@@ -131,6 +132,8 @@ pub struct Engine {
     /// Whiskers stuck at one reading sit out of the frames.
     stuck: StuckWatch,
     stuck_changes: Vec<StuckChange>,
+    /// The whiskers in use, said when they drop to two or fewer.
+    live: LiveWatch,
     frame_buf: Frame,
     whisker_ids: Vec<u32>,
 }
@@ -210,6 +213,7 @@ impl Engine {
             last_boot_ms: None,
             stuck: StuckWatch::new((config.file.sensor.stuck_after_s * 1e6).round() as u64),
             stuck_changes: vec![],
+            live: LiveWatch::new(config.geometry.len()),
             frame_buf: Frame::new(config.geometry.len()),
             whisker_ids: config.geometry.whiskers().iter().map(|w| w.id).collect(),
         };
@@ -471,9 +475,17 @@ impl Engine {
         let mut f = std::mem::replace(&mut self.frame_buf, Frame::new(0));
         f.clone_from(frame);
         self.stuck.observe(&mut f, &mut self.stuck_changes);
+        let in_use = f.samples.iter().filter(|s| s.is_some()).count();
         let est = self.core.on_frame(&f);
         self.frame_buf = f;
         self.say_stuck();
+        if let Some((level, n)) = self.live.observe(in_use, self.clock.now_us()) {
+            let sev = match level {
+                Level::Enough => MavSeverity::MAV_SEVERITY_INFO,
+                _ => MavSeverity::MAV_SEVERITY_WARNING,
+            };
+            self.statustext(sev, &LiveWatch::text(level, n));
+        }
         for ev in self.core.take_events() {
             match ev {
                 CoreEvent::Method { to, reason } => {

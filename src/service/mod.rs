@@ -23,6 +23,7 @@ pub mod link_task;
 pub mod monitor;
 pub mod source;
 pub mod telemetry;
+pub mod whiskers;
 
 pub use tokio_util::sync::CancellationToken;
 
