@@ -655,6 +655,15 @@ impl Engine {
         );
         self.send_raw(raw);
         self.last_external_us = Some(now);
+        // A command still waiting (a rate over 1 Hz) is settled by what it
+        // got so far, not overwritten unsaid.
+        if let Some((_, false, negatives)) = self.external_pending.take() {
+            if !negatives.is_empty() {
+                self.warn_once(&format!(
+                    "MAV_CMD_EXTERNAL_WIND_ESTIMATE not accepted (MAV_RESULT {negatives:?})"
+                ));
+            }
+        }
         self.external_pending = Some((now, false, vec![]));
     }
 

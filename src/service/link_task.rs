@@ -82,6 +82,9 @@ pub async fn run<T, F, Fut>(
                 let reader = async {
                     loop {
                         let raw = t.recv().await?;
+                        // Stamped on arrival, before the recorder's write
+                        // (a tlog flush may block for a moment).
+                        let arrived = clock.now_us();
                         tap(&recorder, &raw);
                         carried.store(true, std::sync::atomic::Ordering::Relaxed);
                         if let Some(s) = &signing {
@@ -92,7 +95,7 @@ pub async fn run<T, F, Fut>(
                                 continue;
                             }
                         }
-                        if to_engine.send((clock.now_us(), raw)).await.is_err() {
+                        if to_engine.send((arrived, raw)).await.is_err() {
                             return Ok::<bool, LinkError>(true);
                         }
                     }
