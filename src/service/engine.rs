@@ -110,7 +110,7 @@ pub struct Engine {
     external_wind: bool,
     external_period_us: u64,
     last_external_us: Option<u64>,
-    external_pending: Option<(u64, bool, Vec<u8>)>,
+    external_pending: super::external::Pending,
     warned: HashSet<String>,
     /// The method STATUSTEXT last sent, the newest one held back by the
     /// rate limit, and the limit's tokens (with when they were counted).
@@ -201,7 +201,7 @@ impl Engine {
             external_wind: s.external_wind,
             external_period_us: (1e6 / s.external_wind_hz) as u64,
             last_external_us: None,
-            external_pending: None,
+            external_pending: Default::default(),
             warned: HashSet::new(),
             method_said: None,
             method_pending: None,
@@ -447,13 +447,7 @@ impl Engine {
                 }
                 // PX4 answers twice: ACCEPTED from EKF2, UNSUPPORTED from
                 // Commander. Any ACCEPTED settles it.
-                if let Some(p) = self.external_pending.as_mut() {
-                    if result == 0 {
-                        p.1 = true;
-                    } else {
-                        p.2.push(result);
-                    }
-                }
+                self.external_pending.on_ack(result);
             }
             _ => {}
         }
@@ -624,14 +618,10 @@ impl Engine {
     }
 
     fn external(&mut self, now: u64, sys: u8, comp: u8) {
-        if let Some((sent, accepted, negatives)) = self.external_pending.take() {
-            if !accepted && !negatives.is_empty() && now.saturating_sub(sent) >= 1_000_000 {
-                self.warn_once(&format!(
-                    "MAV_CMD_EXTERNAL_WIND_ESTIMATE not accepted (MAV_RESULT {negatives:?})"
-                ));
-            } else if !accepted && now.saturating_sub(sent) < 1_000_000 {
-                self.external_pending = Some((sent, accepted, negatives));
-            }
+        if let Some(negatives) = self.external_pending.settle(now) {
+            self.warn_once(&format!(
+                "MAV_CMD_EXTERNAL_WIND_ESTIMATE not accepted (MAV_RESULT {negatives:?})"
+            ));
         }
         if self
             .last_external_us
@@ -657,14 +647,11 @@ impl Engine {
         self.last_external_us = Some(now);
         // A command still waiting (a rate over 1 Hz) is settled by what it
         // got so far, not overwritten unsaid.
-        if let Some((_, false, negatives)) = self.external_pending.take() {
-            if !negatives.is_empty() {
-                self.warn_once(&format!(
-                    "MAV_CMD_EXTERNAL_WIND_ESTIMATE not accepted (MAV_RESULT {negatives:?})"
-                ));
-            }
+        if let Some(negatives) = self.external_pending.sent(now) {
+            self.warn_once(&format!(
+                "MAV_CMD_EXTERNAL_WIND_ESTIMATE not accepted (MAV_RESULT {negatives:?})"
+            ));
         }
-        self.external_pending = Some((now, false, vec![]));
     }
 
     /// Our HEARTBEAT.

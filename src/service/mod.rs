@@ -18,6 +18,7 @@
 
 pub mod core;
 pub mod engine;
+pub mod external;
 pub mod hardware;
 pub mod link_task;
 pub mod monitor;
