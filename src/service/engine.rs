@@ -617,12 +617,18 @@ impl Engine {
         }
     }
 
-    fn external(&mut self, now: u64, sys: u8, comp: u8) {
-        if let Some(negatives) = self.external_pending.settle(now) {
+    /// Log a refusal of the external wind command, once per kind.
+    fn external_refused(&mut self, negatives: Option<Vec<u8>>) {
+        if let Some(negatives) = negatives {
             self.warn_once(&format!(
                 "MAV_CMD_EXTERNAL_WIND_ESTIMATE not accepted (MAV_RESULT {negatives:?})"
             ));
         }
+    }
+
+    fn external(&mut self, now: u64, sys: u8, comp: u8) {
+        let refused = self.external_pending.settle(now);
+        self.external_refused(refused);
         if self
             .last_external_us
             .is_some_and(|l| now.saturating_sub(l) + 1000 < self.external_period_us)
@@ -647,11 +653,8 @@ impl Engine {
         self.last_external_us = Some(now);
         // A command still waiting (a rate over 1 Hz) is settled by what it
         // got so far, not overwritten unsaid.
-        if let Some(negatives) = self.external_pending.sent(now) {
-            self.warn_once(&format!(
-                "MAV_CMD_EXTERNAL_WIND_ESTIMATE not accepted (MAV_RESULT {negatives:?})"
-            ));
-        }
+        let refused = self.external_pending.sent(now);
+        self.external_refused(refused);
     }
 
     /// Our HEARTBEAT.

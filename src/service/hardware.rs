@@ -20,6 +20,45 @@ pub const BACKOFF_MAX: Duration = Duration::from_secs(5);
 /// adapter unplugged and enumerated again) and reopened.
 pub const ALL_DEAD_REOPEN: Duration = Duration::from_secs(5);
 
+/// One hardware source's outages: the reopen backoff and the STATUSTEXT
+/// said once per outage, shared by the serial bridge and the I2C reader.
+struct Outage {
+    backoff: Duration,
+    said: bool,
+}
+
+impl Outage {
+    fn new() -> Self {
+        Self {
+            backoff: BACKOFF_MIN,
+            said: false,
+        }
+    }
+
+    /// The source is gone. One that gave frames since it was opened ends
+    /// the outage before: the backoff starts over and `text` is said again.
+    async fn lost(&mut self, gave_frames: bool, text: String, events: &mpsc::Sender<String>) {
+        if gave_frames {
+            self.backoff = BACKOFF_MIN;
+            self.said = false;
+        }
+        if !self.said {
+            self.said = true;
+            let _ = events.send(text).await;
+        }
+    }
+
+    /// Wait before the next open, doubling the wait; `false` on shutdown.
+    async fn wait(&mut self, shutdown: &CancellationToken) -> bool {
+        tokio::select! {
+            _ = shutdown.cancelled() => return false,
+            _ = tokio::time::sleep(self.backoff) => {}
+        }
+        self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
+        true
+    }
+}
+
 pub(super) fn spawn_serial(
     config: &Config,
     clock: Clock,
@@ -41,8 +80,7 @@ pub(super) fn spawn_serial(
         // doubling to 5 s) for as long as the service runs. The engine's
         // HEARTBEAT says MAV_STATE_CRITICAL while no frames come.
         let mut port = Some(first);
-        let mut backoff = std::time::Duration::from_millis(250);
-        let mut lost_said = false;
+        let mut outage = Outage::new();
         loop {
             if let Some(p) = port.take() {
                 let clk = crate::sensor::MonotonicClock::new(clock.origin());
@@ -56,23 +94,13 @@ pub(super) fn spawn_serial(
                 if matches!(end, crate::sensor::serial::SerialEnd::FramesClosed) {
                     return;
                 }
-                if counters.snapshot().frames > 0 {
-                    backoff = std::time::Duration::from_millis(250);
-                    lost_said = false;
-                }
                 tracing::warn!("serial source {}: {end:?}; reopening", s.port);
-                if !lost_said {
-                    lost_said = true;
-                    let _ = said
-                        .send(format!("flowshadow: array serial lost, reopening {}", s.port))
-                        .await;
-                }
+                let text = format!("flowshadow: array serial lost, reopening {}", s.port);
+                outage.lost(counters.snapshot().frames > 0, text, &said).await;
             }
-            tokio::select! {
-                _ = sd.cancelled() => return,
-                _ = tokio::time::sleep(backoff) => {}
+            if !outage.wait(&sd).await {
+                return;
             }
-            backoff = (backoff * 2).min(std::time::Duration::from_secs(5));
             match crate::sensor::serial::open(&s.port, s.baud) {
                 Ok(p) => {
                     tracing::info!("serial source {}: reopened", s.port);
@@ -154,8 +182,7 @@ where
     let sd = shutdown.clone();
     tasks.push(tokio::spawn(async move {
         let mut reader = Some(first);
-        let mut backoff = BACKOFF_MIN;
-        let mut lost_said = false;
+        let mut outage = Outage::new();
         // Whiskers said dead and not yet back, across reopens: a reopened
         // reader's whiskers that die again are not said again.
         let mut said_dead = std::collections::HashSet::new();
@@ -165,21 +192,13 @@ where
                     Some(end) => end,
                     None => return,
                 };
-                if gave_frames {
-                    backoff = BACKOFF_MIN;
-                    lost_said = false;
-                }
                 tracing::warn!("I2C array: {why}; reopening");
-                if !lost_said {
-                    lost_said = true;
-                    let _ = events.send(format!("flowshadow: I2C {why}, reopening")).await;
-                }
+                let text = format!("flowshadow: I2C {why}, reopening");
+                outage.lost(gave_frames, text, &events).await;
             }
-            tokio::select! {
-                _ = sd.cancelled() => return,
-                _ = tokio::time::sleep(backoff) => {}
+            if !outage.wait(&sd).await {
+                return;
             }
-            backoff = (backoff * 2).min(BACKOFF_MAX);
             match open() {
                 Ok(r) => {
                     tracing::info!("I2C array: reopened");
