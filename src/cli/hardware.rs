@@ -133,7 +133,18 @@ impl crate::sensor::calibrate::StepSource for PromptSteps {
 /// `flowshadow calibrate`.
 pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
     use crate::io::config::SourceKind;
-    let config = load_config(Some(&a.config))?;
+    if a.from_flight {
+        return super::flight_cal::calibrate_from_flight(a);
+    }
+    if a.zero {
+        return Err(CliError::Usage("calibrate --zero: not built yet".into()));
+    }
+    let Some(config_path) = a.config.as_deref() else {
+        return Err(CliError::Usage(
+            "calibrate needs --config (the array's source)".into(),
+        ));
+    };
+    let config = load_config(Some(config_path))?;
     if !(a.seconds.is_finite() && a.seconds > 0.0 && a.speed.is_finite() && a.speed > 0.0) {
         return Err(CliError::Usage("--seconds and --speed must be positive".into()));
     }

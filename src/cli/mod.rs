@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 mod bench;
 mod estimate;
 mod eval;
+mod flight_cal;
 mod hardware;
 mod replay;
 mod service;
@@ -124,12 +125,39 @@ pub struct RecordArgs {
     pub seconds: Option<f64>,
 }
 
-/// `flowshadow calibrate`.
+/// `flowshadow calibrate`: on the bench (the default: a wind tunnel, four
+/// directions), the ground zero (`--zero`), or in flight (`--from-flight`).
 #[derive(Debug, Args)]
 pub struct CalibrateArgs {
-    /// The config (`[source]`, `[sensor]`, `[array]`).
+    /// The config (`[source]`, `[sensor]`, `[array]`); needed on the bench
+    /// and with --zero, optional with --from-flight (its `[array]`,
+    /// `[model]` and `[signal]`).
     #[arg(long, value_name = "FILE")]
-    pub config: PathBuf,
+    pub config: Option<PathBuf>,
+    /// The ground start: average the readings with no airflow (motors off,
+    /// array covered) into the offsets of `--out` (kept, with its other
+    /// readings moved along, when it exists; else a zero-only file).
+    #[arg(long, conflicts_with = "from_flight")]
+    pub zero: bool,
+    /// In flight, no wind tunnel: solve the wind and every whisker's
+    /// offset, matrix and speed scale from --tlog and --array.
+    #[arg(long, requires_all = ["tlog", "array"])]
+    pub from_flight: bool,
+    /// With --from-flight: the flight's MAVLink log.
+    #[arg(long, value_name = "flight.tlog")]
+    pub tlog: Option<PathBuf>,
+    /// With --from-flight: the array recording on the log's clock (`run
+    /// --record-array`).
+    #[arg(long, value_name = "rec.csv")]
+    pub array: Option<PathBuf>,
+    /// With --from-flight: a calibration to refine (a bench one, or a
+    /// `--zero` file for the offsets); default: zero offsets, nominal axes.
+    #[arg(long, value_name = "cal.toml")]
+    pub start: Option<PathBuf>,
+    /// With --from-flight: seconds of flight per wind value (0: one wind
+    /// for the whole flight).
+    #[arg(long, default_value_t = 0.0)]
+    pub wind_window: f64,
     /// The calibration file to write.
     #[arg(long, value_name = "cal.toml")]
     pub out: PathBuf,

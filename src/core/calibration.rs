@@ -55,6 +55,57 @@ pub const MIN_RESPONSE_MT: f64 = 0.5;
 /// reading to be used: 5 times the TLE493D's noise of about 0.1 mT.
 pub const MIN_Z_MT: f64 = 0.5;
 
+/// The range of a whisker's `speed_scale` the file accepts: a spring or
+/// a drag a third softer or stiffer is a broken whisker, not a calibration.
+pub const MIN_SPEED_SCALE: f64 = 0.5;
+/// See [`MIN_SPEED_SCALE`].
+pub const MAX_SPEED_SCALE: f64 = 2.0;
+
+/// The nominal response `g(d) = d (1 - c d^2) / (1 - c)` in the deflection
+/// `d = (s / s0)^e` (the forward model's, without the speed).
+fn shape(d: f64, c: f64) -> f64 {
+    d * (1.0 - c * d * d) / (1.0 - c)
+}
+
+/// Map a calibrated magnitude `m` of a whisker whose speed law is scaled by
+/// `k` onto the nominal law of exponent `e` and compression `c`: the
+/// magnitude the nominal whisker would read at the same speed. The scaled
+/// whisker reads `m = G(k^e d) / G(k^e)` at deflection `d`, a nominal one
+/// `G(d)`, with `G(d) = d (1 - c d^2)`; so `m` is inverted for `d` (Newton,
+/// below the compression's peak) and mapped forward. `k = 1` or `c = 0`
+/// is the identity; a magnitude beyond the scaled whisker's peak maps to
+/// the nominal law's value at that peak's deflection.
+pub fn remap_magnitude(m: f64, k: f64, e: f64, c: f64) -> f64 {
+    if k == 1.0 || c == 0.0 || !(m > 0.0) || !m.is_finite() {
+        return m;
+    }
+    // The scaled whisker's own compression, in d: c_k = c k^(2e).
+    let ck = c * k.powf(2.0 * e);
+    if !(ck < 1.0 / 3.0) {
+        return m;
+    }
+    let peak_d = (1.0 / (3.0 * ck)).sqrt();
+    let target = m * (1.0 - ck);
+    let mut d = target;
+    for _ in 0..30 {
+        let f = d * (1.0 - ck * d * d) - target;
+        let df = 1.0 - 3.0 * ck * d * d;
+        if df <= 1e-9 {
+            d = peak_d;
+            break;
+        }
+        let step = f / df;
+        d = (d - step).clamp(0.0, peak_d);
+        if step.abs() < 1e-13 * d.max(1e-9) {
+            break;
+        }
+    }
+    if !(d.is_finite()) || d > peak_d {
+        d = peak_d;
+    }
+    shape(d, c)
+}
+
 /// One whisker's readings, as stored in the calibration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -63,14 +114,26 @@ pub struct WhiskerReadings {
     pub id: u32,
     /// Mean raw reading with no flow, mT.
     pub zero: [f64; 3],
-    /// Flow toward +x at `speed_mps`.
-    pub plus_x: [f64; 3],
+    /// Flow toward +x at `speed_mps` (absent in a zero-only file, made by
+    /// `flowshadow calibrate --zero`: the ground start of `calibrate
+    /// --from-flight`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plus_x: Option<[f64; 3]>,
     /// Flow toward -x.
-    pub minus_x: [f64; 3],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub minus_x: Option<[f64; 3]>,
     /// Flow toward +y.
-    pub plus_y: [f64; 3],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plus_y: Option<[f64; 3]>,
     /// Flow toward -y.
-    pub minus_y: [f64; 3],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub minus_y: Option<[f64; 3]>,
+    /// The speed law's scale (optional, default 1; `calibrate
+    /// --from-flight` fits it): the whisker responds to a speed `s` as the
+    /// nominal whisker does to `speed_scale * s`, normalised to 1.0 at
+    /// `speed_mps` by the readings above. See [`WhiskerCal::speed_scale`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_scale: Option<f64>,
     /// The turntable heading correction (optional, `flowshadow calibrate
     /// --turntable N`): Fourier coefficients `[c0, a1, b1, ..., a4, b4]`,
     /// radians; see [`crate::core::turntable`].
@@ -99,6 +162,15 @@ pub struct WhiskerCal {
     pub matrix: Matrix2<f64>,
     /// The z reading's calibration, when Bz responds (see the module docs).
     pub z: Option<ZCal>,
+    /// The speed law's scale `k` (1 for a bench calibration): calibrated
+    /// magnitudes follow `G_k(s) = g(k s) / g(k s0)` instead of the nominal
+    /// `g(s)` (see [`crate::core::estimator::forward`]). For quadratic drag
+    /// `k` is indistinguishable from a gain at small deflections, which the
+    /// matrix already holds; it shows in the sensor's compression at high
+    /// speed. [`Front`](crate::core::pipeline::Front) maps each magnitude
+    /// back onto the nominal law ([`remap_magnitude`]), so the estimators
+    /// see one law for every whisker.
+    pub speed_scale: f64,
 }
 
 /// A whisker's Bz calibration: `z = (bz - offset_mt) / gain_mt`.
@@ -126,7 +198,8 @@ impl WhiskerCal {
 /// The Bz calibration of one whisker's readings, when the four directions
 /// agree (see the module docs).
 fn derive_z(r: &WhiskerReadings) -> Option<ZCal> {
-    let d = [r.plus_x, r.minus_x, r.plus_y, r.minus_y].map(|v| v[2] - r.zero[2]);
+    let dirs = [r.plus_x?, r.minus_x?, r.plus_y?, r.minus_y?];
+    let d = dirs.map(|v| v[2] - r.zero[2]);
     let mean = d.iter().sum::<f64>() / 4.0;
     let agree = d.iter().all(|x| x / mean >= 0.5 && x / mean <= 2.0);
     (mean.abs() >= MIN_Z_MT && agree).then_some(ZCal {
@@ -209,6 +282,12 @@ pub enum CalibrationError {
     /// matrix is not (e.g. `plus_x - minus_x` overflows).
     #[error("whisker {0}: the readings are too large to calibrate (the derived response is not finite)")]
     TooLarge(u32),
+    /// A whisker with only its zero reading.
+    #[error("whisker {0} has only a zero reading (a `calibrate --zero` file): calibrate it in flight (`calibrate --from-flight --start` this file) or on the bench (`calibrate`)")]
+    ZeroOnly(u32),
+    /// A whisker's speed scale out of range.
+    #[error("whisker {0}: speed_scale {1} is outside {MIN_SPEED_SCALE}..{MAX_SPEED_SCALE}")]
+    SpeedScale(u32, f64),
     /// Two entries for one whisker.
     #[error("whisker {0} is calibrated twice")]
     Duplicate(u32),
@@ -226,7 +305,16 @@ fn xy(v: &[f64; 3]) -> Vector2<f64> {
 
 /// Derive one whisker's calibration from its readings.
 pub fn derive(r: &WhiskerReadings) -> Result<WhiskerCal, CalibrationError> {
-    let all = [r.zero, r.plus_x, r.minus_x, r.plus_y, r.minus_y];
+    let (Some(plus_x), Some(minus_x), Some(plus_y), Some(minus_y)) =
+        (r.plus_x, r.minus_x, r.plus_y, r.minus_y)
+    else {
+        return Err(CalibrationError::ZeroOnly(r.id));
+    };
+    let speed_scale = r.speed_scale.unwrap_or(1.0);
+    if !(speed_scale.is_finite() && (MIN_SPEED_SCALE..=MAX_SPEED_SCALE).contains(&speed_scale)) {
+        return Err(CalibrationError::SpeedScale(r.id, speed_scale));
+    }
+    let all = [r.zero, plus_x, minus_x, plus_y, minus_y];
     // A z that is not finite (none, or at full scale in a step) leaves
     // the whisker (bx, by) only: `derive_z` refuses it.
     if all.iter().any(|v| !(v[0].is_finite() && v[1].is_finite())) {
@@ -234,7 +322,7 @@ pub fn derive(r: &WhiskerReadings) -> Result<WhiskerCal, CalibrationError> {
     }
     let zero = xy(&r.zero);
     let d = |v: &[f64; 3]| xy(v) - zero;
-    let (px, mx, py, my) = (d(&r.plus_x), d(&r.minus_x), d(&r.plus_y), d(&r.minus_y));
+    let (px, mx, py, my) = (d(&plus_x), d(&minus_x), d(&plus_y), d(&minus_y));
     for (name, v) in [("plus_x", px), ("minus_x", mx), ("plus_y", py), ("minus_y", my)] {
         if v.norm() < MIN_RESPONSE_MT {
             return Err(CalibrationError::NoResponse {
@@ -276,6 +364,7 @@ pub fn derive(r: &WhiskerReadings) -> Result<WhiskerCal, CalibrationError> {
         offset: zero,
         matrix,
         z: derive_z(r),
+        speed_scale,
     })
 }
 
@@ -360,6 +449,7 @@ impl Calibration {
                     offset: Vector2::zeros(),
                     matrix: Matrix2::identity(),
                     z: None,
+                    speed_scale: 1.0,
                 })
                 .collect(),
             turntable: None,
@@ -380,12 +470,61 @@ mod tests {
         WhiskerReadings {
             id,
             zero: offset,
-            plus_x: at(Vector2::new(1.0, 0.0)),
-            minus_x: at(Vector2::new(-1.0, 0.0)),
-            plus_y: at(Vector2::new(0.0, 1.0)),
-            minus_y: at(Vector2::new(0.0, -1.0)),
+            plus_x: Some(at(Vector2::new(1.0, 0.0))),
+            minus_x: Some(at(Vector2::new(-1.0, 0.0))),
+            plus_y: Some(at(Vector2::new(0.0, 1.0))),
+            minus_y: Some(at(Vector2::new(0.0, -1.0))),
             turntable: None,
+            speed_scale: None,
         }
+    }
+
+    fn dirs(r: &mut WhiskerReadings) -> [&mut [f64; 3]; 4] {
+        [&mut r.plus_x, &mut r.minus_x, &mut r.plus_y, &mut r.minus_y].map(|v| v.as_mut().unwrap())
+    }
+
+    /// A zero-only whisker (the `calibrate --zero` file) is refused with
+    /// what to do; a bad speed scale is refused.
+    #[test]
+    fn zero_only_and_bad_speed_scale_are_refused() {
+        let mut r = readings(3, [1.0, 2.0, 3.0], Matrix2::identity() * 3.0);
+        r.speed_scale = Some(0.87);
+        assert_eq!(derive(&r).unwrap().speed_scale, 0.87);
+        r.speed_scale = Some(0.2);
+        assert!(matches!(derive(&r), Err(CalibrationError::SpeedScale(3, _))));
+        r.speed_scale = None;
+        assert_eq!(derive(&r).unwrap().speed_scale, 1.0);
+        r.plus_x = None;
+        let e = derive(&r).unwrap_err().to_string();
+        assert!(
+            e.contains("whisker 3 has only a zero reading") && e.contains("--from-flight"),
+            "{e}"
+        );
+        let text = "speed_mps = 5.5\n[[whisker]]\nid = 3\nzero = [1.0, 2.0, 3.0]\n";
+        let f: CalibrationFile = toml::from_str(text).unwrap();
+        assert!(f.whisker[0].plus_x.is_none());
+    }
+
+    /// The remap inverts a scaled whisker's law onto the nominal one: a
+    /// whisker of scale k at speed s reads what the nominal one reads at s.
+    #[test]
+    fn remap_puts_a_scaled_whisker_on_the_nominal_law() {
+        let (e, c) = (2.0, 0.0201);
+        let g = |d: f64, c: f64| d * (1.0 - c * d * d) / (1.0 - c);
+        for k in [0.8, 0.87, 1.0, 1.1, 1.2] {
+            let ck = c * f64::powf(k, 2.0 * e);
+            for s in [1.0, 3.0, 5.5, 8.0, 12.0] {
+                let d = (s / 5.5_f64).powi(2);
+                if d > (1.0 / (3.0 * ck)).sqrt() {
+                    continue;
+                }
+                let m = g(d, ck);
+                let got = remap_magnitude(m, k, e, c);
+                assert!((got - g(d, c)).abs() < 1e-9, "k {k} s {s}: {got} vs {}", g(d, c));
+            }
+        }
+        assert_eq!(remap_magnitude(0.7, 1.0, e, c), 0.7);
+        assert!(remap_magnitude(f64::NAN, 0.9, e, c).is_nan());
     }
 
     #[test]
@@ -434,10 +573,7 @@ mod tests {
         let mut r = readings(5, [0.0, 0.0, 30.0], a);
         assert_eq!(derive(&r).unwrap().z, None);
         // A falling Bz, -1.4 to -1.6 mT at the calibration speed.
-        for (v, dz) in [&mut r.plus_x, &mut r.minus_x, &mut r.plus_y, &mut r.minus_y]
-            .into_iter()
-            .zip([-1.4, -1.6, -1.5, -1.5])
-        {
+        for (v, dz) in dirs(&mut r).into_iter().zip([-1.4, -1.6, -1.5, -1.5]) {
             v[2] = 30.0 + dz;
         }
         let cal = derive(&r).unwrap();
@@ -451,16 +587,13 @@ mod tests {
             [-0.6, -0.6, -0.6, -3.0],
             [-0.3, -1.7, -1.5, -1.5],
         ] {
-            for (v, dz) in [&mut r.plus_x, &mut r.minus_x, &mut r.plus_y, &mut r.minus_y]
-                .into_iter()
-                .zip(bad)
-            {
+            for (v, dz) in dirs(&mut r).into_iter().zip(bad) {
                 v[2] = 30.0 + dz;
             }
             assert_eq!(derive(&r).unwrap().z, None, "{bad:?}");
         }
         // Agreeing but under MIN_Z_MT.
-        for v in [&mut r.plus_x, &mut r.minus_x, &mut r.plus_y, &mut r.minus_y] {
+        for v in dirs(&mut r) {
             v[2] = 30.0 - 0.4;
         }
         assert_eq!(derive(&r).unwrap().z, None);
@@ -497,7 +630,7 @@ mod tests {
         );
 
         let mut r = readings(4, [0.0; 3], Matrix2::new(3.0, 0.0, 0.0, 3.0));
-        r.plus_y = r.zero;
+        r.plus_y = Some(r.zero);
         let e = derive(&r).unwrap_err();
         assert!(e.to_string().starts_with("whisker 4: the plus_y reading"), "{e}");
 
@@ -512,14 +645,14 @@ mod tests {
     fn a_saturated_bz_leaves_the_whisker_xy_only() {
         let a = Matrix2::identity() * 3.0;
         let mut r = readings(2, [0.0, 0.0, 30.0], a);
-        for v in [&mut r.plus_x, &mut r.minus_x, &mut r.plus_y, &mut r.minus_y] {
+        for v in dirs(&mut r) {
             v[2] = 28.5;
         }
         assert!(derive(&r).unwrap().z.is_some());
-        r.plus_y[2] = f64::NAN;
+        r.plus_y.as_mut().unwrap()[2] = f64::NAN;
         let cal = derive(&r).unwrap();
         assert_eq!(cal.z, None);
-        assert!((cal.apply(&r.plus_x) - Vector2::new(1.0, 0.0)).norm() < 1e-12);
+        assert!((cal.apply(&r.plus_x.unwrap()) - Vector2::new(1.0, 0.0)).norm() < 1e-12);
         let g = Geometry::default_2x2();
         let mut f = CalibrationFile {
             speed_mps: 5.5,
@@ -528,7 +661,7 @@ mod tests {
         f.whisker.insert(1, r);
         let text = f.to_toml();
         let back: CalibrationFile = toml::from_str(&text).unwrap();
-        assert!(back.whisker[1].plus_y[2].is_nan());
+        assert!(back.whisker[1].plus_y.unwrap()[2].is_nan());
         let cal = Calibration::from_file(&back, &g).unwrap();
         assert_eq!(cal.whiskers[1].z, None);
     }

@@ -5,7 +5,7 @@
 //! Every driver (`estimate` now; the service and replays later) runs this
 //! one implementation.
 
-use crate::core::calibration::Calibration;
+use crate::core::calibration::{remap_magnitude, Calibration};
 use crate::core::estimator::{
     self, ArrayModel, Estimate, EstimateError, Estimator, Flow1, Method, MethodOptions, Reading,
 };
@@ -108,19 +108,35 @@ pub struct Front {
     z_filter: MovingAverage,
     readings: Vec<Reading>,
     frames: u64,
+    /// The nominal law (exponent, compression) a whisker's `speed_scale`
+    /// is mapped onto.
+    law: (f64, f64),
 }
 
 impl Front {
-    /// A front for `whiskers` whiskers.
+    /// A front for `whiskers` whiskers, mapping a whisker's speed scale
+    /// onto the default law (quadratic, the default model's compression):
+    /// [`Front::with_law`] sets the model's.
     pub fn new(calibration: Calibration, window: usize) -> Self {
         let n = calibration.whiskers.len();
         Self {
+            law: (
+                2.0,
+                crate::core::estimator::forward::ModelParams::default().compression,
+            ),
             filter: MovingAverage::new(n, window),
             z_filter: MovingAverage::new(n, window),
             calibration,
             readings: Vec::with_capacity(n),
             frames: 0,
         }
+    }
+
+    /// The nominal speed law's exponent and the sensor's compression that
+    /// whiskers with a `speed_scale` other than 1 are mapped onto.
+    pub fn with_law(mut self, exponent: f64, compression: f64) -> Self {
+        self.law = (exponent, compression);
+        self
     }
 
     /// Feed a frame; the calibrated, averaged readings of the usable
@@ -136,7 +152,13 @@ impl Front {
         {
             let Some(raw) = s else { continue };
             let cal = &self.calibration.whiskers[i];
-            let b = cal.apply(raw);
+            let mut b = cal.apply(raw);
+            if cal.speed_scale != 1.0 {
+                let m = b.norm();
+                if m > 0.0 {
+                    b *= remap_magnitude(m, cal.speed_scale, self.law.0, self.law.1) / m;
+                }
+            }
             // z rides in its own filter, pushed exactly when b is, so the
             // two windows hold the same frames: `(z, 1)`, or `(0, 0)` for
             // a z that is missing or not finite; the average is a z only
@@ -178,9 +200,11 @@ impl Pipeline {
         window: usize,
         method: Method,
     ) -> Self {
+        let front =
+            Front::new(calibration, window).with_law(model.speed_law.exponent, model.wake.compression);
         Self {
             estimator: estimator::build(method, model, options),
-            front: Front::new(calibration, window),
+            front,
         }
     }
 

@@ -245,11 +245,12 @@ pub fn run(
         .map(|i| WhiskerReadings {
             id: geometry.id(i),
             zero: results[0][i].0,
-            plus_x: results[1][i].0,
-            minus_x: results[2][i].0,
-            plus_y: results[3][i].0,
-            minus_y: results[4][i].0,
+            plus_x: Some(results[1][i].0),
+            minus_x: Some(results[2][i].0),
+            plus_y: Some(results[3][i].0),
+            minus_y: Some(results[4][i].0),
             turntable: None,
+            speed_scale: None,
         })
         .collect();
     let file = CalibrationFile {

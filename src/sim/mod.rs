@@ -308,6 +308,11 @@ pub struct WhiskerBuild {
     pub gain: Matrix2<f64>,
     /// Drag direction harmonics: (amplitude rad, phase rad) for k = 3, 4.
     pub harmonics: [(f64, f64); 2],
+    /// The whisker's speed scale: its spring and drag make it deflect as
+    /// a nominal whisker does at `speed_scale` times the speed (1: nominal;
+    /// a stiffer spring, below 1). Random builds are nominal; tests of
+    /// in-flight calibration set it with [`ArraySim::set_build`].
+    pub speed_scale: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -516,7 +521,7 @@ impl ArraySim {
         let theta = v.y.atan2(v.x);
         let [(a3, p3), (a4, p4)] = self.builds[i].harmonics;
         let err = a3 * (3.0 * theta + p3).sin() + a4 * (4.0 * theta + p4).sin();
-        let vc = self.params.calibration_speed_mps;
+        let vc = self.params.calibration_speed_mps / self.builds[i].speed_scale;
         unit(theta + err) * (s * s / (vc * vc))
     }
 
@@ -650,11 +655,12 @@ impl ArraySim {
             .map(|(w, m)| WhiskerReadings {
                 id: w.id,
                 zero: m[0],
-                plus_x: m[1],
-                minus_x: m[2],
-                plus_y: m[3],
-                minus_y: m[4],
+                plus_x: Some(m[1]),
+                minus_x: Some(m[2]),
+                plus_y: Some(m[3]),
+                minus_y: Some(m[4]),
                 turntable: None,
+                speed_scale: None,
             })
             .collect();
         CalibrationFile {
@@ -666,6 +672,12 @@ impl ArraySim {
     /// Restart the frame clock at 0 (the whiskers keep their state).
     pub fn reset_clock(&mut self) {
         self.frames = 0;
+    }
+
+    /// Replace whisker `i`'s build: a whisker re-built, bent or drifted
+    /// (in-flight calibration and fault tests). Its motion goes on.
+    pub fn set_build(&mut self, i: usize, build: WhiskerBuild) {
+        self.builds[i] = build;
     }
 
     /// Turn wakes off (each whisker alone) or back on.
@@ -695,6 +707,7 @@ fn random_build(p: &SimParams, rng: &mut Rng) -> WhiskerBuild {
         ],
         gain,
         harmonics,
+        speed_scale: 1.0,
     }
 }
 

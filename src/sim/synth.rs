@@ -65,11 +65,12 @@ pub fn calibration_file(geometry: &Geometry, sensors: &[SensorModel], speed_mps:
         .map(|(w, s)| WhiskerReadings {
             id: w.id,
             zero: s.raw(&Vector2::zeros()),
-            plus_x: s.raw(&Vector2::new(1.0, 0.0)),
-            minus_x: s.raw(&Vector2::new(-1.0, 0.0)),
-            plus_y: s.raw(&Vector2::new(0.0, 1.0)),
-            minus_y: s.raw(&Vector2::new(0.0, -1.0)),
+            plus_x: Some(s.raw(&Vector2::new(1.0, 0.0))),
+            minus_x: Some(s.raw(&Vector2::new(-1.0, 0.0))),
+            plus_y: Some(s.raw(&Vector2::new(0.0, 1.0))),
+            minus_y: Some(s.raw(&Vector2::new(0.0, -1.0))),
             turntable: None,
+            speed_scale: None,
         })
         .collect();
     CalibrationFile { speed_mps, whisker }

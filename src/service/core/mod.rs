@@ -311,7 +311,8 @@ impl Core {
             rule_two: false,
             last_t: None,
             rule_us: (1e6 / s.rule_hz) as u64,
-            front: Front::new(calibration, config.file.signal.window),
+            front: Front::new(calibration, config.file.signal.window)
+                .with_law(model.speed_law.exponent, model.wake.compression),
             telemetry: Telemetry::new(),
             method: s.method,
             stale_us: (s.stale_s * 1e6) as u64,
