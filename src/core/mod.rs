@@ -19,12 +19,15 @@
 //!   fit1, fit2).
 //! - [`pipeline`]: one [`pipeline::Frame`] in (raw readings of every
 //!   whisker), calibration, filter and estimator, an estimate out.
+//! - [`flight_cal`]: the calibration and the wind solved together from a
+//!   flight's telemetry (`calibrate --from-flight`).
 //! - [`frames`]: rotations between array, body and NED, the wind triangle
 //!   and the WIND_COV fields.
 
 pub mod angle;
 pub mod calibration;
 pub mod estimator;
+pub mod flight_cal;
 pub mod frames;
 pub mod geometry;
 pub mod pipeline;

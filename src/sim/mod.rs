@@ -40,6 +40,7 @@
 //!
 //! Every default of [`SimParams`] says where its number comes from.
 
+pub mod flight;
 pub mod rng;
 pub mod scenario;
 pub mod synth;

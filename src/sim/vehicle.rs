@@ -119,8 +119,6 @@ pub struct VehicleHandle {
     pub task: tokio::task::JoinHandle<()>,
 }
 
-const G: f64 = 9.81;
-
 struct Streams {
     interval_s: [f64; 3],
     next_s: [f64; 3],
@@ -162,9 +160,7 @@ async fn run(
     let mut peer: Option<SocketAddr> = None;
     let mut buf = vec![0u8; 65_536];
     let mut seq = 0u8;
-    let mut v = Vector3::<f64>::zeros();
-    let mut pos = Vector3::<f64>::zeros();
-    let mut yaw = 0.0f64;
+    let mut kin = super::flight::Kinematics::default();
     let mut last_t = 0.0;
     let mut next_hb = 0.0;
     let period = 1.0 / cfg.default_rate_hz;
@@ -214,21 +210,8 @@ async fn run(
                 // The current leg.
                 let mut tt = t % total;
                 let leg = cfg.legs.iter().find(|l| { if tt < l.seconds { true } else { tt -= l.seconds; false } }).copied().unwrap_or(cfg.legs[0]);
-                let c = leg.course_deg.to_radians();
-                let target = Vector3::new(c.cos(), c.sin(), 0.0) * leg.speed_mps;
-                let dv = (target - v) * (h / 1.5).min(1.0);
-                let acc = if h > 0.0 { dv / h } else { Vector3::zeros() };
-                v += dv;
-                pos += v * h;
-                if leg.speed_mps > 0.0 {
-                    let err = crate::core::angle::wrap_rad(c - yaw);
-                    yaw = crate::core::angle::wrap_rad(yaw + err.clamp(-h * 1.5, h * 1.5));
-                }
-                let rel = v - wind;
-                let f = acc + rel * (cfg.drag * rel.norm());
-                let fwd = f.x * yaw.cos() + f.y * yaw.sin();
-                let right = -f.x * yaw.sin() + f.y * yaw.cos();
-                let att = Attitude { roll: (right / G).atan(), pitch: -(fwd / G).atan(), yaw };
+                let att = kin.step(&leg, None, h, &wind, cfg.drag);
+                let (v, pos) = (kin.v, kin.pos);
                 truth_tx.send_replace(Truth { t_s: t, v_ned: v, attitude: att, wind_ne: Vector2::new(wind.x, wind.y) });
                 let (Some(to), false) = (peer, control.borrow().silent) else { continue };
                 let mut out: Vec<Msg> = vec![];
@@ -263,7 +246,7 @@ async fn run(
                             vx: (v.x * 100.0) as i16,
                             vy: (v.y * 100.0) as i16,
                             vz: (v.z * 100.0) as i16,
-                            hdg: (yaw.to_degrees().rem_euclid(360.0) * 100.0) as u16,
+                            hdg: (att.yaw.to_degrees().rem_euclid(360.0) * 100.0) as u16,
                         }),
                     });
                 }

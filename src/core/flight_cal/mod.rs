@@ -1,0 +1,798 @@
+//! In-flight calibration: the wind and every whisker's calibration solved
+//! together from a flight's telemetry, no wind tunnel.
+//!
+//! ## The problem
+//! In one air mass the array feels the relative airflow `r_a = R^T (w - v)`
+//! in its plane ([`crate::core::frames::relative_array`]): the autopilot
+//! gives `R` (attitude) and `v` (velocity); the wind `w` is unknown. A
+//! whisker `j` reads, in raw mT,
+//!
+//! `raw_j = o_j + A_j b_j(r_a; k_j)`
+//!
+//! with `b_j` the forward model's calibrated reading
+//! ([`crate::core::estimator::forward`]: the shadowing wake factor `F_j`,
+//! the speed law and the sensor's compression) for a whisker whose speed
+//! law is scaled by `k_j` ([`crate::core::calibration::WhiskerCal::speed_scale`]),
+//! normalised to 1.0 at the calibration speed. `o_j` is the offset and
+//! `A_j` the raw response per calibrated unit (the bench matrix is
+//! `A_j^-1`). Shadowed whiskers are fitted through the shadowing model, not
+//! discarded.
+//!
+//! ## The solve
+//! 1. **A wind to start from**: a grid of winds (0..20 m/s, 24 headings);
+//!    at each, `(o_j, A_j)` are linear and fitted in closed form (or, with
+//!    a start calibration, taken from it); the wind with the least residual
+//!    wins.
+//! 2. **Levenberg-Marquardt** on every parameter together: per whisker
+//!    `o` (2), `A` (4) and `k` (1); per wind window `w` (2). The residuals
+//!    are raw (bx, by) per whisker per sample, weighted by each whisker's
+//!    own residual spread (re-estimated between rounds); samples beyond 4
+//!    sigma (a gust, a bump) are dropped between rounds. A start
+//!    calibration's offsets enter as a weak prior (`offset_prior_mt`).
+//! 3. **Only well-posed stretches**: samples whose relative airflow (at the
+//!    current wind) lies in `min_airflow..max_airflow`, unsaturated; the
+//!    set is re-selected every round.
+//! 4. **The answer's quality**: the covariance `(J^T W J)^-1`, its
+//!    condition number after scaling to unit diagonal, and each
+//!    parameter's 1-sigma; [`coverage`] says what the flight did and did
+//!    not show, and what to fly when it cannot determine the calibration.
+//! 5. **Bz**: after the in-plane solve, each whisker's `bz = bz0 + gz z`
+//!    is a linear fit on the model's z ([`ForwardModel::z_of`]).
+
+pub mod coverage;
+#[cfg(test)]
+mod tests;
+
+use crate::core::angle::unit;
+use crate::core::estimator::forward::ForwardModel;
+use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Vector2, Vector3};
+
+/// Parameters per whisker: offset (2), response matrix (4), speed scale.
+const PER_WHISKER: usize = 7;
+
+/// One stretch of flight (about 0.1 s): the mean raw reading of every
+/// whisker and the vehicle's state at its middle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// Middle of the stretch, us (any clock, one for the whole flight).
+    pub time_us: u64,
+    /// Mean raw (bx, by, bz) per whisker, mT; `None` when the whisker
+    /// missed a frame or sat at full scale in the stretch.
+    pub raw: Vec<Option<[f64; 3]>>,
+    /// NED to array: `R^T`.
+    pub r_an: Matrix3<f64>,
+    /// The vehicle's NED velocity, m/s.
+    pub v_ned: Vector3<f64>,
+}
+
+impl Sample {
+    /// The in-plane relative airflow in a wind toward (north, east).
+    pub fn airflow(&self, w_ne: &Vector2<f64>) -> Vector2<f64> {
+        let r = self.r_an * (Vector3::new(w_ne.x, w_ne.y, 0.0) - self.v_ned);
+        Vector2::new(r.x, r.y)
+    }
+}
+
+/// One whisker's calibration in the solver's terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WhiskerFit {
+    /// Offset (bx, by), mT.
+    pub offset: Vector2<f64>,
+    /// Raw response (mT) per calibrated unit: the bench matrix's inverse.
+    pub response: Matrix2<f64>,
+    /// The speed law's scale.
+    pub speed_scale: f64,
+    /// Bz with no airflow, mT (NaN when unknown).
+    pub bz0: f64,
+    /// Bz change at the calibration speed, mT (None: not fitted or too
+    /// small to use).
+    pub z_gain: Option<f64>,
+}
+
+impl WhiskerFit {
+    /// Nominal: zero offset, unit axes, nominal law.
+    pub fn nominal() -> Self {
+        Self {
+            offset: Vector2::zeros(),
+            response: Matrix2::identity(),
+            speed_scale: 1.0,
+            bz0: f64::NAN,
+            z_gain: None,
+        }
+    }
+}
+
+/// What the solve starts from, per whisker.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Start {
+    /// Nothing: offsets and responses from the linear fit at the grid wind.
+    Nothing,
+    /// Ground offsets only (`calibrate --zero`): (bx, by, bz) per whisker,
+    /// also a weak prior.
+    Offsets(Vec<[f64; 3]>),
+    /// A whole calibration (a bench one) to refine.
+    Calibration(Vec<WhiskerFit>),
+}
+
+/// Settings of the solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Options {
+    /// Smallest relative airflow used, m/s.
+    pub min_airflow: f64,
+    /// Largest relative airflow used, m/s.
+    pub max_airflow: f64,
+    /// Microseconds of flight per wind value (0: one wind).
+    pub wind_window_us: u64,
+    /// 1-sigma of the prior on a start's offsets, mT.
+    pub offset_prior_mt: f64,
+    /// Levenberg-Marquardt iterations per round.
+    pub iterations: usize,
+    /// Rounds (re-weighting, outliers, re-selection).
+    pub rounds: usize,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            min_airflow: 2.0,
+            max_airflow: 12.0,
+            wind_window_us: 0,
+            offset_prior_mt: 0.5,
+            iterations: 40,
+            rounds: 4,
+        }
+    }
+}
+
+/// One wind window's answer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindFit {
+    /// First sample time of the window, us.
+    pub from_us: u64,
+    /// Wind toward (north, east), m/s.
+    pub wind_ne: Vector2<f64>,
+    /// 1-sigma of (north, east), m/s.
+    pub sigma_ne: Vector2<f64>,
+    /// Samples used.
+    pub samples: usize,
+}
+
+/// One whisker's answer and its quality.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WhiskerReport {
+    /// Whisker id.
+    pub id: u32,
+    /// The fit.
+    pub fit: WhiskerFit,
+    /// RMS residual of (bx, by), mT.
+    pub rms_mt: f64,
+    /// RMS residual relative to the response at the calibration speed.
+    pub rms_rel: f64,
+    /// 1-sigma of the response matrix, relative (Frobenius).
+    pub response_sigma_rel: f64,
+    /// 1-sigma of the speed scale.
+    pub speed_scale_sigma: f64,
+    /// 1-sigma of the offset, mT (the larger axis).
+    pub offset_sigma_mt: f64,
+    /// Samples used.
+    pub samples: usize,
+}
+
+/// The solve's answer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Solution {
+    /// Per whisker, in geometry order.
+    pub whiskers: Vec<WhiskerReport>,
+    /// Per wind window.
+    pub winds: Vec<WindFit>,
+    /// Condition number of the normal matrix scaled to unit diagonal.
+    pub condition: f64,
+    /// Samples used in the last round (any whisker).
+    pub samples_used: usize,
+    /// What the flight covered, at the fitted wind.
+    pub coverage: coverage::Coverage,
+}
+
+/// Why the flight cannot determine the calibration.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SolveError {
+    /// Too little or too narrow a flight: what is missing and what to fly.
+    #[error("{0}")]
+    Coverage(String),
+    /// The solve ran but the answer is not determined.
+    #[error("the flight does not determine the calibration: {0}")]
+    Undetermined(String),
+}
+
+/// The forward model's reading of whisker `j` in relative airflow `r`,
+/// with speed scale `k`: `curve(k F v) / curve(k s0)` along `r`.
+pub fn model_reading(fm: &ForwardModel, j: usize, r: &Vector2<f64>, k: f64) -> Vector2<f64> {
+    let v = r.norm();
+    if v < 1e-9 {
+        return Vector2::zeros();
+    }
+    let phi = r.y.atan2(r.x);
+    let s = fm.factor(j, phi).0 * v;
+    let s0 = fm.speed_law().speed_mps;
+    let norm = fm.curve(k * s0).0;
+    if !(norm > 0.0) {
+        return Vector2::zeros();
+    }
+    unit(phi) * (fm.curve(k * s).0 / norm)
+}
+
+/// The local speed whisker `j` sees in relative airflow `r` (for Bz).
+fn local_speed(fm: &ForwardModel, j: usize, r: &Vector2<f64>) -> f64 {
+    let v = r.norm();
+    if v < 1e-9 {
+        return 0.0;
+    }
+    fm.factor(j, r.y.atan2(r.x)).0 * v
+}
+
+/// The parameter vector and its layout.
+#[derive(Debug, Clone)]
+struct Params {
+    theta: DVector<f64>,
+    whiskers: usize,
+}
+
+impl Params {
+    fn new(fits: &[WhiskerFit], winds: &[Vector2<f64>]) -> Self {
+        let n = fits.len();
+        let mut theta = DVector::zeros(n * PER_WHISKER + 2 * winds.len());
+        for (j, f) in fits.iter().enumerate() {
+            let b = j * PER_WHISKER;
+            theta[b] = f.offset.x;
+            theta[b + 1] = f.offset.y;
+            theta[b + 2] = f.response[(0, 0)];
+            theta[b + 3] = f.response[(1, 0)];
+            theta[b + 4] = f.response[(0, 1)];
+            theta[b + 5] = f.response[(1, 1)];
+            theta[b + 6] = f.speed_scale;
+        }
+        for (i, w) in winds.iter().enumerate() {
+            theta[n * PER_WHISKER + 2 * i] = w.x;
+            theta[n * PER_WHISKER + 2 * i + 1] = w.y;
+        }
+        Self { theta, whiskers: n }
+    }
+
+    fn offset(&self, j: usize) -> Vector2<f64> {
+        let b = j * PER_WHISKER;
+        Vector2::new(self.theta[b], self.theta[b + 1])
+    }
+
+    fn response(&self, j: usize) -> Matrix2<f64> {
+        let b = j * PER_WHISKER;
+        Matrix2::new(
+            self.theta[b + 2],
+            self.theta[b + 4],
+            self.theta[b + 3],
+            self.theta[b + 5],
+        )
+    }
+
+    fn scale(&self, j: usize) -> f64 {
+        self.theta[j * PER_WHISKER + 6]
+    }
+
+    fn wind_index(&self, w: usize) -> usize {
+        self.whiskers * PER_WHISKER + 2 * w
+    }
+
+    fn wind(&self, w: usize) -> Vector2<f64> {
+        let i = self.wind_index(w);
+        Vector2::new(self.theta[i], self.theta[i + 1])
+    }
+}
+
+/// A sample in the solve: which wind window it belongs to.
+struct Used<'a> {
+    sample: &'a Sample,
+    window: usize,
+    /// Per whisker: in this round's set.
+    active: Vec<bool>,
+}
+
+/// Solve the flight. `samples` in time order; `start` per whisker in
+/// geometry order (the forward model's).
+pub fn solve(
+    fm: &ForwardModel,
+    samples: &[Sample],
+    start: &Start,
+    opts: &Options,
+) -> Result<Solution, SolveError> {
+    let n = fm.geometry().len();
+    if samples.len() < coverage::MIN_SAMPLES {
+        return Err(SolveError::Coverage(coverage::too_short(samples.len())));
+    }
+    let windows = assign_windows(samples, opts.wind_window_us);
+    let n_windows = windows.iter().copied().max().unwrap_or(0) + 1;
+    // 1. The starting wind, and the starting whiskers.
+    let (w0, fits0) = start_point(fm, samples, start, opts);
+    let cov = coverage::Coverage::of(fm, samples, &[w0], &vec![0; samples.len()], opts);
+    cov.check()?;
+    let mut p = Params::new(&fits0, &vec![w0; n_windows]);
+    let prior: Option<Vec<Vector2<f64>>> = match start {
+        Start::Nothing => None,
+        Start::Offsets(o) => Some(o.iter().map(|v| Vector2::new(v[0], v[1])).collect()),
+        Start::Calibration(c) => Some(c.iter().map(|f| f.offset).collect()),
+    };
+    let mut sigma = vec![1.0; n];
+    let mut used: Vec<Used> = samples
+        .iter()
+        .zip(&windows)
+        .map(|(s, &w)| Used {
+            sample: s,
+            window: w,
+            active: vec![true; n],
+        })
+        .collect();
+    let mut last_h = None;
+    for round in 0..opts.rounds {
+        select(fm, &p, &mut used, &sigma, opts, round > 0);
+        let (np, h) = levenberg_marquardt(fm, &p, &used, &sigma, prior.as_deref(), opts);
+        p = np;
+        sigma = spread(fm, &p, &used);
+        last_h = Some(h);
+    }
+    select(fm, &p, &mut used, &sigma, opts, true);
+    let (_, h) = normal_equations(fm, &p, &used, &sigma, prior.as_deref(), opts);
+    let h = if h.iter().all(|v| v.is_finite()) {
+        h
+    } else {
+        last_h.unwrap_or(h)
+    };
+    finish(fm, &p, &used, &sigma, &h, samples, opts)
+}
+
+/// The wind window of every sample: consecutive spans of `window_us`
+/// from the first sample, as many as the flight's length rounds to, the
+/// last one taking the rest.
+fn assign_windows(samples: &[Sample], window_us: u64) -> Vec<usize> {
+    let t0 = samples.first().map(|s| s.time_us).unwrap_or(0);
+    let t1 = samples.last().map(|s| s.time_us).unwrap_or(0);
+    if window_us == 0 {
+        return vec![0; samples.len()];
+    }
+    let count = (((t1 - t0) as f64 / window_us as f64).round() as usize).max(1);
+    samples
+        .iter()
+        .map(|s| (((s.time_us - t0) / window_us) as usize).min(count - 1))
+        .collect()
+}
+
+/// The grid of starting winds and the whiskers to start from.
+fn start_point(
+    fm: &ForwardModel,
+    samples: &[Sample],
+    start: &Start,
+    opts: &Options,
+) -> (Vector2<f64>, Vec<WhiskerFit>) {
+    let n = fm.geometry().len();
+    // Every 4th sample is plenty for a start.
+    let sub: Vec<&Sample> = samples.iter().step_by(4).collect();
+    let mut best = (f64::INFINITY, Vector2::zeros(), vec![WhiskerFit::nominal(); n]);
+    let mut winds = vec![Vector2::zeros()];
+    for speed in 1..=20 {
+        for h in 0..24 {
+            winds.push(unit((h as f64 * 15.0).to_radians()) * speed as f64);
+        }
+    }
+    for w in winds {
+        let (cost, fits) = match start {
+            Start::Calibration(c) => (cost_with(fm, &sub, &w, c, opts), c.clone()),
+            _ => linear_fits(fm, &sub, &w, start, opts),
+        };
+        if cost < best.0 {
+            best = (cost, w, fits);
+        }
+    }
+    let mut fits = best.2;
+    for (j, f) in fits.iter_mut().enumerate() {
+        if let Start::Offsets(o) = start {
+            f.bz0 = o[j][2];
+        }
+    }
+    (best.1, fits)
+}
+
+/// Whether a sample's airflow is in the solve's range.
+fn in_range(r: &Vector2<f64>, opts: &Options) -> bool {
+    let v = r.norm();
+    v >= opts.min_airflow && v <= opts.max_airflow
+}
+
+/// Mean squared residual (per in-range sample) of fixed whiskers in wind `w`.
+fn cost_with(
+    fm: &ForwardModel,
+    sub: &[&Sample],
+    w: &Vector2<f64>,
+    fits: &[WhiskerFit],
+    opts: &Options,
+) -> f64 {
+    let (mut c, mut k) = (0.0, 0usize);
+    for s in sub {
+        let r = s.airflow(w);
+        if !in_range(&r, opts) {
+            continue;
+        }
+        for (j, f) in fits.iter().enumerate() {
+            if let Some(raw) = s.raw[j] {
+                let pred = f.offset + f.response * model_reading(fm, j, &r, f.speed_scale);
+                c += (Vector2::new(raw[0], raw[1]) - pred).norm_squared();
+                k += 1;
+            }
+        }
+    }
+    // A wind that leaves most of the flight out of range is no answer.
+    if k < sub.len() * fits.len() / 4 {
+        return f64::INFINITY;
+    }
+    c / k as f64
+}
+
+/// Per whisker, `raw = o + A b` fitted linearly at wind `w` (with a start's
+/// offsets held when given); the normalised cost (each whisker's mean
+/// squared residual over its response's size, summed).
+fn linear_fits(
+    fm: &ForwardModel,
+    sub: &[&Sample],
+    w: &Vector2<f64>,
+    start: &Start,
+    opts: &Options,
+) -> (f64, Vec<WhiskerFit>) {
+    let n = fm.geometry().len();
+    let mut fits = vec![WhiskerFit::nominal(); n];
+    let mut total = 0.0;
+    for (j, fit) in fits.iter_mut().enumerate() {
+        let held = match start {
+            Start::Offsets(o) => Some(Vector2::new(o[j][0], o[j][1])),
+            _ => None,
+        };
+        // Normal equations of [bx by 1] -> raw (each raw axis alike).
+        let mut m = nalgebra::Matrix3::<f64>::zeros();
+        let mut rhs = nalgebra::Matrix3x2::<f64>::zeros();
+        let mut k = 0usize;
+        for s in sub {
+            let Some(raw) = s.raw[j] else { continue };
+            let r = s.airflow(w);
+            if !in_range(&r, opts) {
+                continue;
+            }
+            let b = model_reading(fm, j, &r, 1.0);
+            let mut y = Vector2::new(raw[0], raw[1]);
+            if let Some(o) = held {
+                y -= o;
+            }
+            let x = Vector3::new(b.x, b.y, 1.0);
+            m += x * x.transpose();
+            rhs += x * y.transpose();
+            k += 1;
+        }
+        if k < 20 {
+            return (f64::INFINITY, fits);
+        }
+        if held.is_some() {
+            m[(2, 2)] += 1e12; // hold the constant at zero
+        }
+        let Some(inv) = m.try_inverse() else {
+            return (f64::INFINITY, fits);
+        };
+        let coef = inv * rhs; // rows: bx, by, 1; columns: raw x, raw y
+        let response = Matrix2::new(coef[(0, 0)], coef[(1, 0)], coef[(0, 1)], coef[(1, 1)]);
+        let offset = held.unwrap_or(Vector2::new(coef[(2, 0)], coef[(2, 1)]));
+        *fit = WhiskerFit {
+            offset,
+            response,
+            ..WhiskerFit::nominal()
+        };
+        // Residual.
+        let mut c = 0.0;
+        for s in sub {
+            let Some(raw) = s.raw[j] else { continue };
+            let r = s.airflow(w);
+            if !in_range(&r, opts) {
+                continue;
+            }
+            let pred = offset + response * model_reading(fm, j, &r, 1.0);
+            c += (Vector2::new(raw[0], raw[1]) - pred).norm_squared();
+        }
+        let size = (response.norm_squared() / 2.0).max(1e-12);
+        total += c / k as f64 / size;
+        if k < sub.len() / 4 {
+            return (f64::INFINITY, fits);
+        }
+    }
+    (total, fits)
+}
+
+/// This round's samples: in range at the current wind, not beyond 4 sigma
+/// (after the first round).
+fn select(fm: &ForwardModel, p: &Params, used: &mut [Used], sigma: &[f64], opts: &Options, outliers: bool) {
+    for u in used.iter_mut() {
+        let r = u.sample.airflow(&p.wind(u.window));
+        let ok = in_range(&r, opts);
+        for j in 0..p.whiskers {
+            u.active[j] = ok
+                && match u.sample.raw[j] {
+                    None => false,
+                    Some(raw) => {
+                        !outliers || {
+                            let e = residual(fm, p, j, &raw, &r);
+                            e.norm() <= 4.0 * sigma[j] * std::f64::consts::SQRT_2
+                        }
+                    }
+                };
+        }
+    }
+}
+
+/// Raw (bx, by) minus the prediction.
+fn residual(fm: &ForwardModel, p: &Params, j: usize, raw: &[f64; 3], r: &Vector2<f64>) -> Vector2<f64> {
+    Vector2::new(raw[0], raw[1]) - p.offset(j) - p.response(j) * model_reading(fm, j, r, p.scale(j))
+}
+
+/// Each whisker's RMS residual per axis, mT, over its active samples.
+fn spread(fm: &ForwardModel, p: &Params, used: &[Used]) -> Vec<f64> {
+    (0..p.whiskers)
+        .map(|j| {
+            let (mut c, mut k) = (0.0, 0usize);
+            for u in used {
+                if !u.active[j] {
+                    continue;
+                }
+                let raw = u.sample.raw[j].expect("active has a reading");
+                let r = u.sample.airflow(&p.wind(u.window));
+                c += residual(fm, p, j, &raw, &r).norm_squared();
+                k += 2;
+            }
+            if k == 0 {
+                1.0
+            } else {
+                (c / k as f64).sqrt().max(1e-6)
+            }
+        })
+        .collect()
+}
+
+/// The weighted cost, `J^T W J` and `J^T W e` (e = residual) at `p`.
+fn normal_equations(
+    fm: &ForwardModel,
+    p: &Params,
+    used: &[Used],
+    sigma: &[f64],
+    prior: Option<&[Vector2<f64>]>,
+    opts: &Options,
+) -> ((f64, DVector<f64>), DMatrix<f64>) {
+    let np = p.theta.len();
+    let mut h = DMatrix::<f64>::zeros(np, np);
+    let mut g = DVector::<f64>::zeros(np);
+    let mut cost = 0.0;
+    let s0 = 1e-3;
+    for u in used {
+        let w = p.wind(u.window);
+        let r = u.sample.airflow(&w);
+        // dr/dw: the NED->array rotation's (x, y) rows, (N, E) columns.
+        let rt = &u.sample.r_an;
+        let dr_dw = Matrix2::new(rt[(0, 0)], rt[(0, 1)], rt[(1, 0)], rt[(1, 1)]);
+        let wi = p.wind_index(u.window);
+        for j in 0..p.whiskers {
+            if !u.active[j] {
+                continue;
+            }
+            let raw = u.sample.raw[j].expect("active has a reading");
+            let k = p.scale(j);
+            let a = p.response(j);
+            let b = model_reading(fm, j, &r, k);
+            let e = Vector2::new(raw[0], raw[1]) - p.offset(j) - a * b;
+            let wt = 1.0 / (sigma[j] * sigma[j]);
+            cost += wt * e.norm_squared();
+            // Jacobian of the prediction (2 x 9): offset, A, k, wind.
+            let bx = model_reading(fm, j, &(r + Vector2::new(s0, 0.0)), k);
+            let bxm = model_reading(fm, j, &(r - Vector2::new(s0, 0.0)), k);
+            let by = model_reading(fm, j, &(r + Vector2::new(0.0, s0)), k);
+            let bym = model_reading(fm, j, &(r - Vector2::new(0.0, s0)), k);
+            let db_dr = Matrix2::from_columns(&[(bx - bxm) / (2.0 * s0), (by - bym) / (2.0 * s0)]);
+            let kh = 1e-4;
+            let db_dk = (model_reading(fm, j, &r, k + kh) - model_reading(fm, j, &r, k - kh)) / (2.0 * kh);
+            let dw = a * db_dr * dr_dw;
+            let dk = a * db_dk;
+            let base = j * PER_WHISKER;
+            let mut cols: [(usize, Vector2<f64>); 9] = [(0, Vector2::zeros()); 9];
+            cols[0] = (base, Vector2::new(1.0, 0.0));
+            cols[1] = (base + 1, Vector2::new(0.0, 1.0));
+            cols[2] = (base + 2, Vector2::new(b.x, 0.0));
+            cols[3] = (base + 3, Vector2::new(0.0, b.x));
+            cols[4] = (base + 4, Vector2::new(b.y, 0.0));
+            cols[5] = (base + 5, Vector2::new(0.0, b.y));
+            cols[6] = (base + 6, dk);
+            cols[7] = (wi, dw.column(0).into());
+            cols[8] = (wi + 1, dw.column(1).into());
+            for &(ia, ja) in &cols {
+                g[ia] += wt * ja.dot(&e);
+                for &(ib, jb) in &cols {
+                    h[(ia, ib)] += wt * ja.dot(&jb);
+                }
+            }
+        }
+    }
+    if let Some(prior) = prior {
+        let wt = 1.0 / (opts.offset_prior_mt * opts.offset_prior_mt);
+        for (j, o) in prior.iter().enumerate() {
+            let e = o - p.offset(j);
+            cost += wt * e.norm_squared();
+            for a in 0..2 {
+                let i = j * PER_WHISKER + a;
+                h[(i, i)] += wt;
+                g[i] += wt * e[a];
+            }
+        }
+    }
+    ((cost, g), h)
+}
+
+/// Levenberg-Marquardt from `p`; the new point and its normal matrix.
+fn levenberg_marquardt(
+    fm: &ForwardModel,
+    p: &Params,
+    used: &[Used],
+    sigma: &[f64],
+    prior: Option<&[Vector2<f64>]>,
+    opts: &Options,
+) -> (Params, DMatrix<f64>) {
+    let mut p = p.clone();
+    let ((mut cost, mut g), mut h) = normal_equations(fm, &p, used, sigma, prior, opts);
+    let mut lambda = 1e-3;
+    for _ in 0..opts.iterations {
+        let mut a = h.clone();
+        for i in 0..a.nrows() {
+            a[(i, i)] += lambda * h[(i, i)].max(1e-9);
+        }
+        let Some(chol) = a.cholesky() else {
+            lambda *= 10.0;
+            continue;
+        };
+        let step = chol.solve(&g);
+        let mut trial = p.clone();
+        trial.theta += &step;
+        for j in 0..trial.whiskers {
+            let k = &mut trial.theta[j * PER_WHISKER + 6];
+            *k = k.clamp(0.5, 2.0);
+        }
+        let ((c, tg), th) = normal_equations(fm, &trial, used, sigma, prior, opts);
+        if c.is_finite() && c < cost {
+            let done = (cost - c) < 1e-9 * cost.max(1e-12);
+            p = trial;
+            cost = c;
+            g = tg;
+            h = th;
+            lambda = (lambda / 3.0).max(1e-9);
+            if done {
+                break;
+            }
+        } else {
+            lambda *= 4.0;
+            if lambda > 1e8 {
+                break;
+            }
+        }
+    }
+    (p, h)
+}
+
+/// The answer, its covariance and its Bz fits.
+fn finish(
+    fm: &ForwardModel,
+    p: &Params,
+    used: &[Used],
+    sigma: &[f64],
+    h: &DMatrix<f64>,
+    samples: &[Sample],
+    opts: &Options,
+) -> Result<Solution, SolveError> {
+    let np = h.nrows();
+    let d: Vec<f64> = (0..np).map(|i| h[(i, i)].max(1e-300).sqrt()).collect();
+    let scaled = DMatrix::from_fn(np, np, |i, k| h[(i, k)] / (d[i] * d[k]));
+    let eig = scaled.clone().symmetric_eigen();
+    let (lo, hi) = eig
+        .eigenvalues
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let condition = if lo > 0.0 { hi / lo } else { f64::INFINITY };
+    let cov = scaled
+        .cholesky()
+        .map(|c| {
+            let inv = c.inverse();
+            DMatrix::from_fn(np, np, |i, k| inv[(i, k)] / (d[i] * d[k]))
+        })
+        .ok_or_else(|| SolveError::Undetermined("the normal matrix is singular".into()))?;
+    let n = p.whiskers;
+    let mut whiskers = vec![];
+    for j in 0..n {
+        let b = j * PER_WHISKER;
+        let a = p.response(j);
+        let size = a.norm();
+        let var_a: f64 = (2..6).map(|i| cov[(b + i, b + i)]).sum();
+        let samples_j = used.iter().filter(|u| u.active[j]).count();
+        let (bz0, z_gain) = fit_bz(fm, p, used, j);
+        whiskers.push(WhiskerReport {
+            id: fm.geometry().id(j),
+            fit: WhiskerFit {
+                offset: p.offset(j),
+                response: a,
+                speed_scale: p.scale(j),
+                bz0,
+                z_gain,
+            },
+            rms_mt: sigma[j],
+            rms_rel: sigma[j] / (size / std::f64::consts::SQRT_2).max(1e-12),
+            response_sigma_rel: var_a.max(0.0).sqrt() / size.max(1e-12),
+            speed_scale_sigma: cov[(b + 6, b + 6)].max(0.0).sqrt(),
+            offset_sigma_mt: cov[(b, b)].max(cov[(b + 1, b + 1)]).max(0.0).sqrt(),
+            samples: samples_j,
+        });
+    }
+    let n_windows = (np - n * PER_WHISKER) / 2;
+    let winds = (0..n_windows)
+        .map(|w| {
+            let i = p.wind_index(w);
+            let members: Vec<&Used> = used.iter().filter(|u| u.window == w).collect();
+            WindFit {
+                from_us: members.first().map(|u| u.sample.time_us).unwrap_or(0),
+                wind_ne: p.wind(w),
+                sigma_ne: Vector2::new(cov[(i, i)].max(0.0).sqrt(), cov[(i + 1, i + 1)].max(0.0).sqrt()),
+                samples: members.iter().filter(|u| u.active.iter().any(|&a| a)).count(),
+            }
+        })
+        .collect::<Vec<_>>();
+    let windows: Vec<usize> = used.iter().map(|u| u.window).collect();
+    let wind_values: Vec<Vector2<f64>> = winds.iter().map(|w| w.wind_ne).collect();
+    let coverage = coverage::Coverage::of(fm, samples, &wind_values, &windows, opts);
+    let sol = Solution {
+        samples_used: used.iter().filter(|u| u.active.iter().any(|&a| a)).count(),
+        whiskers,
+        winds,
+        condition,
+        coverage,
+    };
+    coverage::check_solution(&sol)?;
+    Ok(sol)
+}
+
+/// `bz = bz0 + gz * z_of(local speed)` by least squares over the active
+/// samples with a finite Bz; `gz` kept when it moves Bz by at least
+/// [`crate::core::calibration::MIN_Z_MT`] at the calibration speed.
+fn fit_bz(fm: &ForwardModel, p: &Params, used: &[Used], j: usize) -> (f64, Option<f64>) {
+    let (mut sxx, mut sx, mut sy, mut sxy, mut k) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for u in used {
+        if !u.active[j] {
+            continue;
+        }
+        let raw = u.sample.raw[j].expect("active has a reading");
+        if !raw[2].is_finite() {
+            continue;
+        }
+        let r = u.sample.airflow(&p.wind(u.window));
+        let z = fm.z_of(local_speed(fm, j, &r));
+        sxx += z * z;
+        sx += z;
+        sy += raw[2];
+        sxy += z * raw[2];
+        k += 1.0;
+    }
+    if k < 20.0 {
+        return (f64::NAN, None);
+    }
+    let det = k * sxx - sx * sx;
+    if det.abs() < 1e-12 * k * k {
+        return (sy / k, None);
+    }
+    let gz = (k * sxy - sx * sy) / det;
+    let bz0 = (sy - gz * sx) / k;
+    (
+        bz0,
+        (gz.abs() >= crate::core::calibration::MIN_Z_MT).then_some(gz),
+    )
+}

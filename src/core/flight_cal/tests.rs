@@ -1,0 +1,161 @@
+//! The solver on readings made by its own forward model: exact recovery
+//! (noise-free) and honest refusals. The physics-level tests, with the
+//! simulated array, are in tests/flight_calibration.rs.
+
+use super::*;
+use crate::core::estimator::forward::ModelParams;
+use crate::core::frames::Attitude;
+use crate::core::geometry::Geometry;
+use crate::core::signal::SpeedLaw;
+
+fn model() -> ForwardModel {
+    ForwardModel::new(
+        Geometry::default_2x2(),
+        ModelParams::default(),
+        SpeedLaw::default(),
+    )
+}
+
+fn truth() -> Vec<WhiskerFit> {
+    let rot = |deg: f64, g: f64| {
+        let (s, c) = deg.to_radians().sin_cos();
+        Matrix2::new(c, -s, s, c) * g
+    };
+    [
+        (4.0, 8.0, 1.15, [1.0, -2.0]),
+        (3.2, -6.0, 0.87, [0.5, 0.3]),
+        (4.6, 3.0, 1.0, [-1.5, 2.0]),
+        (3.6, -9.0, 0.92, [2.5, -0.7]),
+    ]
+    .iter()
+    .map(|&(g, deg, k, o)| WhiskerFit {
+        offset: Vector2::new(o[0], o[1]),
+        response: rot(deg, g) * Matrix2::new(1.0, 0.05, -0.03, 1.1),
+        speed_scale: k,
+        bz0: 20.0,
+        z_gain: Some(-1.5),
+    })
+    .collect()
+}
+
+/// A hover yaw turn then four legs at right angles, in a wind toward the
+/// east at 5 m/s: samples every 0.1 s, readings from the model itself.
+fn flight(truth: &[WhiskerFit], wind: Vector2<f64>, legs: &[(f64, f64)], turn: bool) -> Vec<Sample> {
+    let fm = model();
+    let mut out = vec![];
+    let mut t = 0.0;
+    let mut push = |yaw: f64, v: Vector3<f64>, t: f64| {
+        let att = Attitude {
+            roll: 0.02,
+            pitch: -0.05,
+            yaw,
+        };
+        let r_an = att.r_na(0.0).transpose();
+        let s = Sample {
+            time_us: (t * 1e6) as u64,
+            raw: vec![None; 4],
+            r_an,
+            v_ned: v,
+        };
+        let r = s.airflow(&wind);
+        let raw = truth
+            .iter()
+            .enumerate()
+            .map(|(j, f)| {
+                let b = model_reading(&fm, j, &r, f.speed_scale);
+                let xy = f.offset + f.response * b;
+                let z = f.bz0 + f.z_gain.unwrap() * fm.z_of(local_speed(&fm, j, &r));
+                Some([xy.x, xy.y, z])
+            })
+            .collect();
+        out.push(Sample { raw, ..s });
+    };
+    if turn {
+        for i in 0..300 {
+            push((i as f64 * 1.2).to_radians(), Vector3::zeros(), t);
+            t += 0.1;
+        }
+    }
+    for &(course, speed) in legs {
+        let c = course.to_radians();
+        for i in 0..150 {
+            // Yaw wanders +-40 deg about the course along the leg.
+            let yaw = c + (i as f64 / 150.0 * 6.0).sin() * 0.7;
+            push(yaw, Vector3::new(c.cos(), c.sin(), 0.0) * speed, t);
+            t += 0.1;
+        }
+    }
+    out
+}
+
+const LEGS: [(f64, f64); 4] = [(0.0, 7.0), (90.0, 4.0), (180.0, 8.0), (270.0, 5.0)];
+
+#[test]
+fn recovers_its_own_model_exactly() {
+    let t = truth();
+    let wind = Vector2::new(-1.0, 5.0);
+    let s = flight(&t, wind, &LEGS, true);
+    let sol = solve(&model(), &s, &Start::Nothing, &Options::default()).unwrap();
+    assert!((sol.winds[0].wind_ne - wind).norm() < 1e-3, "{:?}", sol.winds[0]);
+    for (got, want) in sol.whiskers.iter().zip(&t) {
+        let rel = (got.fit.response - want.response).norm() / want.response.norm();
+        assert!(rel < 1e-3, "whisker {}: response off by {rel}", got.id);
+        assert!((got.fit.speed_scale - want.speed_scale).abs() < 1e-3, "{got:?}");
+        assert!((got.fit.offset - want.offset).norm() < 1e-3, "{got:?}");
+        assert!(
+            (got.fit.bz0 - 20.0).abs() < 1e-3 && (got.fit.z_gain.unwrap() + 1.5).abs() < 1e-3,
+            "{got:?}"
+        );
+    }
+    assert!(sol.condition.is_finite() && sol.condition > 1.0);
+}
+
+#[test]
+fn windows_follow_a_changing_wind() {
+    let t = truth();
+    let mut s = flight(&t, Vector2::new(0.0, 5.0), &LEGS, true);
+    let half = flight(&t, Vector2::new(2.0, 4.0), &LEGS, true);
+    let t_end = s.last().unwrap().time_us + 100_000;
+    s.extend(half.into_iter().map(|x| Sample {
+        time_us: x.time_us + t_end,
+        ..x
+    }));
+    let opts = Options {
+        wind_window_us: t_end,
+        ..Options::default()
+    };
+    let sol = solve(&model(), &s, &Start::Nothing, &opts).unwrap();
+    assert_eq!(sol.winds.len(), 2);
+    assert!(
+        (sol.winds[0].wind_ne - Vector2::new(0.0, 5.0)).norm() < 1e-2,
+        "{:?}",
+        sol.winds
+    );
+    assert!(
+        (sol.winds[1].wind_ne - Vector2::new(2.0, 4.0)).norm() < 1e-2,
+        "{:?}",
+        sol.winds
+    );
+}
+
+#[test]
+fn a_flight_without_the_turn_or_speed_is_refused_with_what_to_fly() {
+    let t = truth();
+    // Legs only along one line, slow: few headings, no speed.
+    let s = flight(
+        &t,
+        Vector2::new(0.0, 3.0),
+        &[(0.0, 3.0), (180.0, 3.0), (0.0, 3.0), (180.0, 3.0)],
+        false,
+    );
+    let e = solve(&model(), &s, &Start::Nothing, &Options::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("missing headings"), "{e}");
+    assert!(e.contains("yaw a full turn"), "{e}");
+    assert!(e.contains(&format!("at {} m/s", coverage::FAST_MPS)), "{e}");
+    let e = solve(&model(), &s[..100], &Start::Nothing, &Options::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("100 samples"), "{e}");
+}
