@@ -638,16 +638,21 @@ pub fn tlog_reader(data: &[u8]) {
         _ => None,
     });
     if let Some(system) = system {
+        let mut continuous = records.clone();
+        let stretches = flowshadow::replay::continuous_stretches(&mut continuous);
+        assert_eq!(stretches.is_empty(), records.is_empty());
         let flight = flowshadow::replay::Flight {
-            records: records.clone(),
+            records: continuous,
             stats: stats.clone(),
             system,
+            stretches,
         };
         let _ = flight.sim_wind();
         let _ = flight.autopilot_wind();
         let _ = flight.armed();
         if let Some((t0, t1)) = flight.span() {
             assert!(t0 <= t1);
+            let _ = flight.shift_at(t0);
         }
     }
 

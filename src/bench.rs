@@ -113,7 +113,7 @@ pub async fn run(
     config.file.link.stream_hz = 50.0;
     config.file.sim.wind_ned = vcfg.wind_ned;
     config.file.sim.mode = mode;
-    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None)
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), Default::default())
         .map_err(|e| std::io::Error::other(e.to_string()))?;
     let snap = running.snapshot.clone();
     tokio::time::sleep(Duration::from_secs_f64(seconds)).await;

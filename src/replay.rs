@@ -44,6 +44,48 @@ pub enum ReplayError {
     /// I/O.
     #[error("{0}")]
     Io(String),
+    /// The array recording.
+    #[error(transparent)]
+    Recording(#[from] crate::io::recording::RecordingError),
+    /// The array recording's stamps are not on the log's clock, and no
+    /// comment states their clock.
+    #[error(
+        "{path}: its stamps ({rec}) are not on the log's clock ({log}, UNIX time) and it does not state its clock \
+         (no `# clock: unix_us` or `# clock_offset_us: N` comment; a recording by an older version, or by `flowshadow record`?): \
+         record the array on the log's clock with `flowshadow run --record-tlog flight.tlog --record-array rec.csv`, \
+         or say where the recording starts in the log with --array-offset SECONDS \
+         (--array-offset 0 plays its first frame at the log's first record, as older versions did)"
+    )]
+    ArrayClock {
+        /// The recording.
+        path: String,
+        /// Its span, s.
+        rec: String,
+        /// The log's span, s.
+        log: String,
+    },
+    /// The array recording and the log do not overlap.
+    #[error(
+        "{path}: the recording ({rec}) does not overlap the log ({log}), both on the log's clock (UNIX time): \
+         was it recorded in another flight? Record both together with `flowshadow run --record-tlog flight.tlog --record-array rec.csv`, \
+         or say where the recording starts in the log with --array-offset SECONDS"
+    )]
+    ArrayOutside {
+        /// The recording.
+        path: String,
+        /// Its span on the log's clock, s.
+        rec: String,
+        /// The log's span, s.
+        log: String,
+    },
+    /// The array recording has no frames.
+    #[error("{0}: the array recording has no frames")]
+    ArrayEmpty(String),
+}
+
+/// A span of UNIX (or other) microseconds, in seconds, for messages.
+fn span_s(from_us: i64, to_us: i64) -> String {
+    format!("{:.3} s to {:.3} s", from_us as f64 / 1e6, to_us as f64 / 1e6)
 }
 
 /// A recorded flight, read whole.
@@ -54,6 +96,10 @@ pub struct Flight {
     pub stats: TlogStats,
     /// The vehicle's system id.
     pub system: u32,
+    /// The stretches of the log between steps back of the recorder's
+    /// clock ([`continuous_stretches`]), in order; one when it never
+    /// stepped back.
+    pub stretches: Vec<Stretch>,
 }
 
 /// Read a tlog and find the vehicle.
@@ -64,7 +110,8 @@ pub fn load(path: &Path) -> Result<Flight, ReplayError> {
         records.push(r);
     }
     let stats = reader.into_stats();
-    let steps = continuous_stamps(&mut records);
+    let stretches = continuous_stretches(&mut records);
+    let steps = stretches.len().saturating_sub(1);
     if steps > 0 {
         tracing::warn!(
             "{}: the recorder's clock stepped back {steps} time(s); replayed as continuous from each step",
@@ -87,6 +134,7 @@ pub fn load(path: &Path) -> Result<Flight, ReplayError> {
         records,
         stats,
         system,
+        stretches,
     })
 }
 
@@ -100,19 +148,47 @@ pub const STEP_BACK_US: u64 = 1_000_000;
 /// instead of everything after it playing at once. Returns the steps.
 /// Steps forward are kept (they cannot be told from a link that was quiet).
 pub fn continuous_stamps(records: &mut [TlogRecord]) -> usize {
-    let (mut shift, mut newest, mut steps) = (0u64, None::<u64>, 0);
+    continuous_stretches(records).len().saturating_sub(1)
+}
+
+/// A stretch of a log between steps back of the recorder's clock: its
+/// stamps as recorded, and the shift [`continuous_stamps`] added to them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stretch {
+    /// The earliest stamp as recorded, us.
+    pub from_us: u64,
+    /// The latest stamp as recorded, us.
+    pub to_us: u64,
+    /// Added to its stamps, us.
+    pub shift_us: u64,
+}
+
+/// [`continuous_stamps`], returning the stretches (none for no records).
+pub fn continuous_stretches(records: &mut [TlogRecord]) -> Vec<Stretch> {
+    let (mut shift, mut newest) = (0u64, None::<u64>);
+    let mut stretches: Vec<Stretch> = vec![];
     for r in records.iter_mut() {
-        let t = r.time_us.saturating_add(shift);
-        if let Some(n) = newest {
-            if t + STEP_BACK_US < n {
-                shift += n - t;
-                steps += 1;
-            }
+        let raw = r.time_us;
+        let t = raw.saturating_add(shift);
+        let stepped = newest.is_some_and(|n| t + STEP_BACK_US < n);
+        if stepped {
+            shift += newest.unwrap_or(t) - t;
         }
-        r.time_us = r.time_us.saturating_add(shift);
+        match stretches.last_mut() {
+            Some(s) if !stepped => {
+                s.from_us = s.from_us.min(raw);
+                s.to_us = s.to_us.max(raw);
+            }
+            _ => stretches.push(Stretch {
+                from_us: raw,
+                to_us: raw,
+                shift_us: shift,
+            }),
+        }
+        r.time_us = raw.saturating_add(shift);
         newest = Some(newest.map_or(r.time_us, |n: u64| n.max(r.time_us)));
     }
-    steps
+    stretches
 }
 
 impl Flight {
@@ -173,6 +249,19 @@ impl Flight {
             }
         }
         t
+    }
+
+    /// The shift [`continuous_stamps`] gave the log's stamps around
+    /// `unix_us` (as recorded): that of the earliest stretch whose stamps
+    /// span it, else of the latest one starting before it (0 before the
+    /// log). A recorder whose clock was read once, at its start (the array
+    /// recorder's), takes the shift of the stretch it started in.
+    pub fn shift_at(&self, unix_us: u64) -> u64 {
+        let s = &self.stretches;
+        s.iter()
+            .find(|s| s.from_us <= unix_us && unix_us <= s.to_us)
+            .or_else(|| s.iter().rev().find(|s| s.from_us <= unix_us))
+            .map_or(0, |s| s.shift_us)
     }
 
     /// Earliest and latest vehicle record times (a damaged log may hold a
@@ -287,6 +376,102 @@ pub struct Report {
     pub log_s: f64,
     /// Seconds of wall time.
     pub wall_s: f64,
+    /// How the array recording was aligned, with `--array`.
+    pub alignment: Option<Alignment>,
+}
+
+/// How an array recording plays against a log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Alignment {
+    /// A frame stamped `s` plays at `s + shift_us` on the replay's clock
+    /// (us from the log's first vehicle record); before 0 it is dropped.
+    pub shift_us: i64,
+    /// Where its first frame falls, s from the log's first record.
+    pub start_s: f64,
+    /// By its stamps (`false`: by `--array-offset`).
+    pub by_stamps: bool,
+}
+
+/// Align the array recording at `path` with `flight`.
+///
+/// - `offset_s` given (`--array-offset`): the recording's first frame
+///   plays that many seconds after the log's first vehicle record.
+/// - Otherwise by the stamps: a frame stamped `T` in UNIX us (per its
+///   `# clock: unix_us` or `# clock_offset_us: N` comment) plays at log
+///   time `T` (moved as the log's own stamps were by
+///   [`continuous_stamps`], for the stretch of the log the recording
+///   started in); frames before the log's start are dropped. A recording
+///   that states no clock is taken as UNIX when its stamps overlap the log
+///   as recorded, and is an error otherwise ([`ReplayError::ArrayClock`]:
+///   recordings by older versions and by `flowshadow record` count from
+///   0).
+/// - A recording that does not overlap the log is an error
+///   ([`ReplayError::ArrayOutside`]).
+pub fn align_array(
+    flight: &Flight,
+    path: &Path,
+    geometry: &crate::core::geometry::Geometry,
+    offset_s: Option<f64>,
+) -> Result<Alignment, ReplayError> {
+    let p = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|e| ReplayError::Io(format!("{p}: {e}")))?;
+    let mut reader =
+        crate::io::recording::ArrayReader::new(std::io::BufReader::new(file), &p, geometry, true)?;
+    let mut frame = crate::core::pipeline::Frame::new(geometry.len());
+    let mut span: Option<(u64, u64)> = None;
+    while reader.next_frame(&mut frame)? {
+        span = Some((span.map_or(frame.time_us, |s| s.0), frame.time_us));
+    }
+    let (first, last) = span.ok_or_else(|| ReplayError::ArrayEmpty(p.clone()))?;
+    let (t0, t1) = flight
+        .span()
+        .ok_or_else(|| ReplayError::Empty("no vehicle records".into()))?;
+    let (first, last, t0, t1) = (first as i64, last as i64, t0 as i64, t1 as i64);
+    let log = span_s(t0, t1);
+    let shift_us = match offset_s {
+        Some(x) => {
+            if !x.is_finite() {
+                return Err(ReplayError::Io(
+                    "--array-offset must be a number of seconds".into(),
+                ));
+            }
+            (x * 1e6).round() as i64 - first
+        }
+        None => {
+            let to_unix = match reader.clock().unix_offset_us() {
+                Some(n) => n,
+                None => {
+                    let overlaps = flight
+                        .stretches
+                        .iter()
+                        .any(|s| first <= s.to_us as i64 && last >= s.from_us as i64);
+                    if !overlaps {
+                        return Err(ReplayError::ArrayClock {
+                            path: p,
+                            rec: span_s(first, last),
+                            log,
+                        });
+                    }
+                    0
+                }
+            };
+            let moved = flight.shift_at((first + to_unix).max(0) as u64) as i64;
+            to_unix + moved - t0
+        }
+    };
+    let (a, b) = (first + shift_us, last + shift_us);
+    if b < 0 || a > t1 - t0 {
+        return Err(ReplayError::ArrayOutside {
+            path: p,
+            rec: span_s(a + t0, b + t0),
+            log,
+        });
+    }
+    Ok(Alignment {
+        shift_us,
+        start_s: a as f64 / 1e6,
+        by_stamps: offset_s.is_none(),
+    })
 }
 
 /// Settings of an offline replay.
@@ -295,6 +480,12 @@ pub struct ReplayOptions {
     pub tlog: PathBuf,
     /// A recording CSV to use instead of the simulated array.
     pub array: Option<PathBuf>,
+    /// With `array`: its first frame this many seconds after the log's
+    /// first record, instead of by its stamps ([`align_array`]).
+    pub array_offset_s: Option<f64>,
+    /// Record the array frames played (simulated or from `array`) to this
+    /// recording CSV, stamped on the log's clock.
+    pub record_array: Option<PathBuf>,
     /// The wind toward (N, E), overriding the log's truth.
     pub wind_ned: Option<[f64; 2]>,
     /// The config.
@@ -324,6 +515,23 @@ pub fn run(opts: ReplayOptions) -> Result<Report, ReplayError> {
     let (t0, t1) = flight
         .span()
         .ok_or_else(|| ReplayError::Empty("no vehicle records".into()))?;
+    let alignment = match &opts.array {
+        Some(p) => Some(align_array(&flight, p, &config.geometry, opts.array_offset_s)?),
+        None => None,
+    };
+    let array_tap = match &opts.record_array {
+        Some(p) => {
+            let note = format!(
+                "flowshadow replay --record-array, on the clock of {}",
+                opts.tlog.display()
+            );
+            let r = service::recorder::ArrayRecorder::create(p, &config.geometry, t0, &note)
+                .map_err(|e| ReplayError::Io(format!("{}: {e}", p.display())))?
+                .without_sync();
+            Some(Box::new(r) as Box<dyn service::recorder::FrameTap>)
+        }
+        None => None,
+    };
     let frames: Vec<(u64, Raw)> = flight
         .vehicle()
         .filter_map(|r| {
@@ -343,10 +551,37 @@ pub fn run(opts: ReplayOptions) -> Result<Report, ReplayError> {
         let shutdown = CancellationToken::new();
         let (svc, player) = MemTransport::pair(4096);
         let mut once = Some(svc);
-        let running = service::spawn_with(&config, Clock::start(), shutdown.clone(), None, move || {
+        let connect = move || {
             let t = once.take();
             async move { t.ok_or(LinkError::Closed) }
-        })?;
+        };
+        let record = service::Recorders {
+            tlog: None,
+            array: array_tap,
+        };
+        let clock = Clock::start();
+        let cfg = config.clone();
+        let running =
+            service::spawn_with_source(&config, clock, shutdown.clone(), record, connect, move |s| {
+                match alignment {
+                    // The recording, by its alignment; the calibration from
+                    // `[service] calibration`.
+                    Some(a) => {
+                        let path = cfg.file.source.path.clone().unwrap_or_default();
+                        let src = service::source::ReplaySource::new(&path, &cfg, clock).aligned(a.shift_us);
+                        s.tasks.push(tokio::spawn(service::source::Source::run(
+                            src,
+                            s.frames,
+                            s.events,
+                            s.shutdown.clone(),
+                        )));
+                        Ok(None)
+                    }
+                    None => {
+                        service::spawn_source(&cfg, clock, s.frames, s.events, s.vehicle, s.shutdown, s.tasks)
+                    }
+                }
+            })?;
         let out = play(&player, frames, t0, Clock::start()).await;
         shutdown.cancel();
         running.join().await;
@@ -374,6 +609,7 @@ pub fn run(opts: ReplayOptions) -> Result<Report, ReplayError> {
         scores,
         log_s: t1.saturating_sub(t0) as f64 / 1e6,
         wall_s: start.elapsed().as_secs_f64(),
+        alignment,
     })
 }
 

@@ -76,7 +76,7 @@ async fn the_bridge_clock_and_counter_step_and_frames_go_on() {
         .await
         .unwrap();
     config.file.link.connect = format!("udpout:{}", v.addr);
-    let running = service::spawn(&config, clock, sd.clone(), None).unwrap();
+    let running = service::spawn(&config, clock, sd.clone(), Default::default()).unwrap();
     let snap = running.snapshot.clone();
     let mut heard = Heard::default();
     // Per phase: array frames the engine took, WIND_COVs the vehicle got.
@@ -177,7 +177,7 @@ async fn the_autopilot_clock_steps_forward_and_back() {
     config.file.link.connect = format!("udpout:{}", socket.local_addr().unwrap());
     config.file.sim.wind_ned = WIND;
     let sd = CancellationToken::new();
-    let running = service::spawn(&config, Clock::start(), sd.clone(), None).unwrap();
+    let running = service::spawn(&config, Clock::start(), sd.clone(), Default::default()).unwrap();
     let snap = running.snapshot.clone();
     let start = Instant::now();
     let mut tick = tokio::time::interval(Duration::from_millis(50));

@@ -77,10 +77,16 @@ async fn fly_script(
     let (ours, theirs) = MemTransport::pair(4096);
     let shutdown = CancellationToken::new();
     let mut link = Some(ours);
-    let running = service::spawn_with(&config, Clock::start(), shutdown.clone(), None, move || {
-        let t = link.take();
-        async move { t.ok_or(flowshadow::link::LinkError::Closed) }
-    })
+    let running = service::spawn_with(
+        &config,
+        Clock::start(),
+        shutdown.clone(),
+        Default::default(),
+        move || {
+            let t = link.take();
+            async move { t.ok_or(flowshadow::link::LinkError::Closed) }
+        },
+    )
     .unwrap();
     let snapshot = running.snapshot.clone();
     let vehicle = running.vehicle.clone();

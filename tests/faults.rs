@@ -28,7 +28,7 @@ async fn the_serial_bridge_unplugged_and_back() {
         .await
         .unwrap();
     config.file.link.connect = format!("udpout:{}", v.addr);
-    let running = service::spawn(&config, Clock::start(), sd.clone(), None).unwrap();
+    let running = service::spawn(&config, Clock::start(), sd.clone(), Default::default()).unwrap();
     let snap = running.snapshot.clone();
     let mut heard = Heard::default();
 

@@ -147,7 +147,7 @@ impl Rig {
             &config,
             clock,
             shutdown.clone(),
-            None,
+            Default::default(),
             move || {
                 let a = address.clone();
                 async move { flowshadow::link::Link::open(&a, (0, 0)).await }

@@ -159,7 +159,7 @@ async fn the_serial_link_unplugged_and_back() {
     config.file.sim.wind_ned = WIND;
     let clock = Clock::start();
     let sd = CancellationToken::new();
-    let running = service::spawn(&config, clock, sd.clone(), None).unwrap();
+    let running = service::spawn(&config, clock, sd.clone(), Default::default()).unwrap();
     let snap = running.snapshot.clone();
     let alive = |r: &service::Running| r.tasks.iter().all(|t| !t.is_finished());
 

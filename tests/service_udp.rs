@@ -50,7 +50,7 @@ async fn start_with(wind: [f64; 2], vcfg: VehicleConfig, tweak: impl FnOnce(&mut
     config.file.link.connect = format!("udpout:{}", vehicle.addr);
     config.file.sim.wind_ned = wind;
     tweak(&mut config);
-    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), Default::default()).unwrap();
     Setup {
         vehicle,
         running,
@@ -203,7 +203,7 @@ async fn survives_a_vehicle_restart_and_garbage_on_the_link() {
     let mut config = Config::default_config();
     config.file.link.connect = format!("udpout:{addr}");
     config.file.sim.wind_ned = [0.0, 5.0];
-    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), Default::default()).unwrap();
     let snap = running.snapshot.clone();
     tokio::time::sleep(Duration::from_secs(2)).await;
     // Where the service sends from: garbage goes there.
@@ -322,7 +322,7 @@ async fn external_wind_estimate_is_sent_when_asked_for() {
     config.file.link.connect = format!("udpout:{}", v.addr);
     config.file.sim.wind_ned = [0.0, 5.0];
     config.file.service.external_wind = true;
-    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), Default::default()).unwrap();
     tokio::time::sleep(Duration::from_secs(5)).await;
     shutdown.cancel();
     running.join().await;
@@ -446,7 +446,7 @@ async fn reconnects_with_backoff_when_a_tcp_link_drops() {
     let mut config = Config::default_config();
     config.file.link.connect = format!("tcpout:127.0.0.1:{port}");
     config.file.link.reconnect_max_s = 0.5;
-    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), Default::default()).unwrap();
     let mut buf = [0u8; 64];
     let hb = codec::encode(
         mavlink::MavHeader {
@@ -538,7 +538,7 @@ async fn a_peer_that_closes_at_once_is_retried_ever_more_slowly() {
     let shutdown = CancellationToken::new();
     let mut config = Config::default_config();
     config.file.link.connect = format!("tcpout:127.0.0.1:{port}");
-    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), Default::default()).unwrap();
     let t0 = tokio::time::Instant::now();
     let mut connections = 0;
     while t0.elapsed() < Duration::from_secs(6) {
@@ -564,7 +564,7 @@ async fn nothing_stale_bursts_out_after_an_outage() {
     let mut config = Config::default_config();
     config.file.link.connect = format!("tcpout:{addr}");
     config.file.link.reconnect_max_s = 0.5;
-    let running = service::spawn(&config, Clock::start(), shutdown.clone(), None).unwrap();
+    let running = service::spawn(&config, Clock::start(), shutdown.clone(), Default::default()).unwrap();
     // Up for 2 s, with an autopilot heartbeat so the service speaks.
     let (mut s, _) = tokio::time::timeout(Duration::from_secs(5), listener.accept())
         .await
@@ -633,10 +633,16 @@ async fn udpin_answers_the_autopilot_not_a_second_sender() {
     config.file.sim.wind_ned = [0.0, 5.0];
     let shutdown = CancellationToken::new();
     let mut link = Some(Link::Udp(t));
-    let running = service::spawn_with(&config, Clock::start(), shutdown.clone(), None, move || {
-        let l = link.take();
-        async move { l.ok_or(flowshadow::link::LinkError::Closed) }
-    })
+    let running = service::spawn_with(
+        &config,
+        Clock::start(),
+        shutdown.clone(),
+        Default::default(),
+        move || {
+            let l = link.take();
+            async move { l.ok_or(flowshadow::link::LinkError::Closed) }
+        },
+    )
     .unwrap();
     let vehicle = UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let other = UdpSocket::bind("127.0.0.1:0").await.unwrap();

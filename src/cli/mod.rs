@@ -76,9 +76,19 @@ pub struct ReplayArgs {
     /// Drive the simulated array from the logged attitude and velocity (the default).
     #[arg(long, conflicts_with = "array")]
     pub sim: bool,
-    /// A recording of the array instead of the simulated one.
+    /// A recording of the array instead of the simulated one, played by
+    /// its stamps on the log's clock (`run --record-array`).
     #[arg(long, value_name = "rec.csv")]
     pub array: Option<PathBuf>,
+    /// With --array: play the recording's first frame this many seconds
+    /// after the log's first record instead of by its stamps (0: the first
+    /// frames together, for recordings not on the log's clock).
+    #[arg(long, value_name = "SECONDS", requires = "array", allow_hyphen_values = true)]
+    pub array_offset: Option<f64>,
+    /// Record the array frames the replay plays (simulated, or from
+    /// --array) to this recording CSV, stamped on the log's clock.
+    #[arg(long, value_name = "rec.csv")]
+    pub record_array: Option<PathBuf>,
     /// The wind toward (north, east), m/s (default: the truth in the log).
     #[arg(long, value_name = "N,E", value_parser = parse_pair, allow_hyphen_values = true)]
     pub wind_ned: Option<[f64; 2]>,
@@ -183,6 +193,11 @@ pub struct RunArgs {
     /// Record everything received and sent to this tlog (flushed every 0.5 s).
     #[arg(long, value_name = "FILE")]
     pub record_tlog: Option<PathBuf>,
+    /// Record the raw array frames (any source) to this recording CSV,
+    /// stamped in UNIX us like the tlog (flushed every 0.5 s), for
+    /// `replay --tlog --array`.
+    #[arg(long, value_name = "rec.csv")]
+    pub record_array: Option<PathBuf>,
 }
 
 /// `flowshadow demo`.

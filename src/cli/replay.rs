@@ -68,6 +68,8 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     let report = crate::replay::run(crate::replay::ReplayOptions {
         tlog: a.tlog.clone(),
         array: a.array.clone(),
+        array_offset_s: a.array_offset,
+        record_array: a.record_array.clone(),
         wind_ned: a.wind_ned,
         config,
     })?;
@@ -94,6 +96,21 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
             }
         ),
         None => println!("truth: none in the log (give --wind-ned); the array simulated in calm air"),
+    }
+    if let Some(al) = &report.alignment {
+        println!(
+            "array recording {}: its first frame {:.3} s into the log{}",
+            a.array
+                .as_deref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+            al.start_s,
+            if al.by_stamps {
+                " (by its stamps; frames before the log dropped)"
+            } else {
+                " (--array-offset)"
+            }
+        );
     }
     println!("{} WIND_COV from flowshadow", report.ours.len());
     if let Some((ours, theirs)) = &report.scores {

@@ -27,7 +27,27 @@ pub fn run_service(a: RunArgs) -> Result<(), CliError> {
             Some(p) => Some(tlog_tap(p)?),
             None => None,
         };
-        let running = crate::service::spawn(&config, clock, shutdown.clone(), tap.clone())?;
+        let array = match &a.record_array {
+            Some(p) => {
+                let offset = crate::service::recorder::unix_offset_us(&clock);
+                let note = format!(
+                    "flowshadow run --record-array, source {:?}",
+                    config.file.source.kind
+                );
+                let r = crate::service::recorder::ArrayRecorder::create(p, &config.geometry, offset, &note)
+                    .map_err(|source| CliError::Io {
+                    path: p.display().to_string(),
+                    source,
+                })?;
+                Some(Box::new(r) as Box<dyn crate::service::recorder::FrameTap>)
+            }
+            None => None,
+        };
+        let record = crate::service::Recorders {
+            tlog: tap.clone(),
+            array,
+        };
+        let running = crate::service::spawn(&config, clock, shutdown.clone(), record)?;
         tracing::info!(
             "flowshadow run: link {}, method {}, source {:?}, wind at {} Hz ([output] wind_messages = {})",
             config.file.link.connect,
@@ -117,7 +137,7 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
         config.file.sim.wind_ned = a.wind_ned;
         config.file.sim.seed = a.seed;
         let clock = crate::service::Clock::start();
-        let running = crate::service::spawn(&config, clock, shutdown.clone(), None)?;
+        let running = crate::service::spawn(&config, clock, shutdown.clone(), Default::default())?;
         let w = nalgebra::Vector2::new(a.wind_ned[0], a.wind_ned[1]);
         println!(
             "flowshadow demo: simulated vehicle on udp {}, wind {:.1} m/s from {:.0} deg, array seed {}, {} s",

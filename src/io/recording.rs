@@ -6,6 +6,12 @@
 //! - Raw Hall readings in mT; `time_us` an integer, never decreasing.
 //! - Lines starting with `#` are comments; blank lines are ignored.
 //! - All three fields of a whisker empty: that whisker gave no sample then.
+//! - The clock of `time_us` may be stated by a comment before the first
+//!   row ([`StampClock`]): `# clock: unix_us` (UNIX microseconds, the
+//!   tlog's clock: `flowshadow run --record-array` writes it), or
+//!   `# clock_offset_us: N` (a stamp plus `N` is UNIX microseconds).
+//!   Without either, the clock is unstated (recordings by older versions,
+//!   and `flowshadow record`: microseconds from the source's start).
 //!
 //! ## phi1 input (`phi1.csv`)
 //! Header `time_us,phi1_deg` with an optional `v1_mps` column (a field may
@@ -78,6 +84,43 @@ impl Skipped {
     }
 }
 
+/// The clock of an array recording's `time_us`, as its comments before
+/// the first row state it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StampClock {
+    /// Not stated.
+    #[default]
+    Unstated,
+    /// UNIX microseconds (`# clock: unix_us`).
+    Unix,
+    /// A stamp plus this is UNIX microseconds (`# clock_offset_us: N`).
+    Offset(i64),
+}
+
+/// The comment `# clock: unix_us`.
+pub const UNIX_CLOCK_COMMENT: &str = "clock: unix_us";
+
+impl StampClock {
+    /// The clock a comment (without its `#`) states, if it states one.
+    pub fn from_comment(text: &str) -> Option<Self> {
+        let (key, value) = text.split_once(':')?;
+        match (key.trim(), value.trim()) {
+            ("clock", "unix_us") => Some(Self::Unix),
+            ("clock_offset_us", v) => v.parse().ok().map(Self::Offset),
+            _ => None,
+        }
+    }
+
+    /// The offset from a stamp to UNIX microseconds, when stated.
+    pub fn unix_offset_us(self) -> Option<i64> {
+        match self {
+            Self::Unstated => None,
+            Self::Unix => Some(0),
+            Self::Offset(n) => Some(n),
+        }
+    }
+}
+
 /// Line reader shared by the CSV readers: comments, blank lines, numbering.
 struct Lines<R> {
     inner: R,
@@ -85,6 +128,11 @@ struct Lines<R> {
     line: u64,
     bytes: Vec<u8>,
     buf: String,
+    /// Content lines returned so far.
+    content: u64,
+    /// The clock stated by a comment before the second content line (the
+    /// first row after the header).
+    clock: StampClock,
 }
 
 impl<R: BufRead> Lines<R> {
@@ -95,6 +143,8 @@ impl<R: BufRead> Lines<R> {
             line: 0,
             bytes: Vec::new(),
             buf: String::new(),
+            content: 0,
+            clock: StampClock::Unstated,
         }
     }
 
@@ -120,9 +170,18 @@ impl<R: BufRead> Lines<R> {
                 Err(_) => return Err(self.malformed("the line is not UTF-8 text")),
             }
             let t = self.buf.trim();
-            if t.is_empty() || t.starts_with('#') {
+            if let Some(c) = t.strip_prefix('#') {
+                if self.content < 2 {
+                    if let Some(k) = StampClock::from_comment(c) {
+                        self.clock = k;
+                    }
+                }
                 continue;
             }
+            if t.is_empty() {
+                continue;
+            }
+            self.content += 1;
             let start = self.buf.len() - self.buf.trim_start().len();
             let end = start + t.len();
             return Ok(Some(&self.buf[start..end]));
@@ -256,6 +315,13 @@ impl<R: BufRead> ArrayReader<R> {
         &self.skipped
     }
 
+    /// The clock of `time_us` the comments state: known once the first
+    /// frame is read (the comments before it count, whether before or
+    /// after the header line).
+    pub fn clock(&self) -> StampClock {
+        self.lines.clock
+    }
+
     /// Read the next frame into `frame`; `false` at the end of the file.
     pub fn next_frame(&mut self, frame: &mut Frame) -> Result<bool, RecordingError> {
         loop {
@@ -373,7 +439,13 @@ impl<W: Write> ArrayWriter<W> {
     /// finite (none, or at full scale) is written empty, and read back as
     /// NaN; a whisker whose x or y is not finite is written as no sample.
     pub fn write(&mut self, frame: &Frame) -> std::io::Result<()> {
-        write!(self.out, "{}", frame.time_us)?;
+        self.write_at(frame, frame.time_us)
+    }
+
+    /// Write one frame stamped `time_us` instead of its own time (a
+    /// recorder converting the stamps to another clock).
+    pub fn write_at(&mut self, frame: &Frame, time_us: u64) -> std::io::Result<()> {
+        write!(self.out, "{time_us}")?;
         for s in &frame.samples {
             match s {
                 Some([x, y, z]) if x.is_finite() && y.is_finite() => {
@@ -596,6 +668,44 @@ mod tests {
             out.push(f.clone());
         }
         Ok(out)
+    }
+
+    #[test]
+    fn the_clock_is_stated_by_a_comment_before_the_first_row() {
+        let row = "5,1,2,3,4,5,6,7,8,9,10,11,12\n";
+        let clock = |text: String| {
+            let mut r = reader(&text, false).unwrap();
+            read_all(&mut r).unwrap();
+            r.clock()
+        };
+        assert_eq!(clock(format!("{HEADER}{row}")), StampClock::Unstated);
+        assert_eq!(
+            clock(format!("{HEADER}# clock: unix_us\n{row}")),
+            StampClock::Unix
+        );
+        assert_eq!(
+            clock(format!("# clock: unix_us\n{HEADER}{row}")),
+            StampClock::Unix
+        );
+        assert_eq!(
+            clock(format!("{HEADER}#clock_offset_us: -1500\n{row}")),
+            StampClock::Offset(-1500)
+        );
+        // After the first row, or not a clock: not stated.
+        assert_eq!(
+            clock(format!("{HEADER}{row}# clock: unix_us\n{row}")),
+            StampClock::Unstated
+        );
+        assert_eq!(
+            clock(format!("{HEADER}# clock: gps_us\n{row}")),
+            StampClock::Unstated
+        );
+        assert_eq!(
+            clock(format!("{HEADER}# clock_offset_us: x\n{row}")),
+            StampClock::Unstated
+        );
+        assert_eq!(StampClock::Offset(7).unix_offset_us(), Some(7));
+        assert_eq!(StampClock::Unix.unix_offset_us(), Some(0));
     }
 
     #[test]

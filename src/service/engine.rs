@@ -136,6 +136,8 @@ pub struct Engine {
     live: LiveWatch,
     frame_buf: Frame,
     whisker_ids: Vec<u32>,
+    /// Sees every frame taken in (`run --record-array`).
+    array_tap: Option<Box<dyn super::recorder::FrameTap>>,
 }
 
 /// No array frame for this long, us: the array is down (HEARTBEAT
@@ -216,6 +218,7 @@ impl Engine {
             live: LiveWatch::new(config.geometry.len()),
             frame_buf: Frame::new(config.geometry.len()),
             whisker_ids: config.geometry.whiskers().iter().map(|w| w.id).collect(),
+            array_tap: None,
         };
         (e, snap_rx, state_rx)
     }
@@ -732,6 +735,13 @@ impl Engine {
         self.statustext(MavSeverity::MAV_SEVERITY_WARNING, text);
     }
 
+    /// Hand every frame taken in to `tap` (the array recorder) before it
+    /// is processed; flushed every [`super::recorder::FLUSH_EVERY`] and at
+    /// shutdown, after the frames still queued are handed over too.
+    pub fn tap_frames(&mut self, tap: Box<dyn super::recorder::FrameTap>) {
+        self.array_tap = Some(tap);
+    }
+
     /// Run until shutdown.
     pub async fn run(
         mut self,
@@ -744,6 +754,9 @@ impl Engine {
         let mut house = tokio::time::interval(std::time::Duration::from_secs(1));
         hb.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         house.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut flush = tokio::time::interval(super::recorder::FLUSH_EVERY);
+        flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let tapped = self.array_tap.is_some();
         loop {
             tokio::select! {
                 biased;
@@ -753,9 +766,30 @@ impl Engine {
                 _ = hb.tick() => self.heartbeat(),
                 _ = house.tick() => self.housekeeping(),
                 Some((t, raw)) = incoming.recv() => self.on_raw(t, &raw),
-                Some(f) = frames.recv() => self.on_frame(&f),
+                _ = flush.tick(), if tapped => {
+                    if let Some(t) = self.array_tap.as_mut() {
+                        t.flush();
+                    }
+                }
+                Some(f) = frames.recv() => {
+                    if let Some(t) = self.array_tap.as_mut() {
+                        t.frame(&f);
+                    }
+                    self.on_frame(&f)
+                }
                 Some(text) = source_events.recv() => self.on_source_event(&text),
             }
+        }
+        // Nothing the source made is lost from the recording: what is
+        // still queued goes in before the last flush.
+        if let Some(t) = self.array_tap.as_mut() {
+            // Closed first: a frame sent after this fails at the source
+            // instead of being queued and dropped unseen.
+            frames.close();
+            while let Ok(f) = frames.try_recv() {
+                t.frame(&f);
+            }
+            t.flush();
         }
     }
 }

@@ -22,6 +22,7 @@ pub mod external;
 pub mod hardware;
 pub mod link_task;
 pub mod monitor;
+pub mod recorder;
 pub mod source;
 pub mod telemetry;
 pub mod whiskers;
@@ -80,6 +81,26 @@ pub enum ServiceError {
     /// A task of the running service ended or panicked before shutdown.
     #[error("{0}")]
     TaskEnded(String),
+}
+
+/// What the service records, both optional: `run --record-tlog` and
+/// `--record-array`.
+#[derive(Default)]
+pub struct Recorders {
+    /// Every MAVLink frame read and sent (the tlog recorder).
+    pub tlog: Option<Tap>,
+    /// Every array frame the engine takes in ([`recorder::ArrayRecorder`]).
+    pub array: Option<Box<dyn recorder::FrameTap>>,
+}
+
+impl Recorders {
+    /// Only the tlog's, if any.
+    pub fn tlog(tap: Option<Tap>) -> Self {
+        Self {
+            tlog: tap,
+            array: None,
+        }
+    }
 }
 
 /// A running service.
@@ -154,7 +175,7 @@ pub fn spawn(
     config: &Config,
     clock: Clock,
     shutdown: CancellationToken,
-    record: Option<Tap>,
+    record: Recorders,
 ) -> Result<Running, ServiceError> {
     let address = config.file.link.connect.clone();
     let target = (config.file.link.target_system, config.file.link.target_component);
@@ -169,7 +190,7 @@ pub fn spawn_with<T, F, Fut>(
     config: &Config,
     clock: Clock,
     shutdown: CancellationToken,
-    record: Option<Tap>,
+    record: Recorders,
     connect: F,
 ) -> Result<Running, ServiceError>
 where
@@ -206,7 +227,7 @@ pub fn spawn_with_source<T, F, Fut, S>(
     config: &Config,
     clock: Clock,
     shutdown: CancellationToken,
-    record: Option<Tap>,
+    record: Recorders,
     connect: F,
     source: S,
 ) -> Result<Running, ServiceError>
@@ -261,7 +282,10 @@ where
     };
     tracing::info!("calibration: {}", calibration.z_summary());
     let core = core::Core::new(config, calibration);
-    let (engine, snapshot, engine_state) = Engine::new(config, core, clock, out_tx);
+    let (mut engine, snapshot, engine_state) = Engine::new(config, core, clock, out_tx);
+    if let Some(tap) = record.array {
+        engine.tap_frames(tap);
+    }
     let vehicle = engine_state.clone();
     // The sim source follows the engine's view of the vehicle.
     tasks.push(tokio::spawn(forward_state(
@@ -276,7 +300,7 @@ where
         in_tx,
         out_rx,
         link_task::LinkOptions {
-            recorder: record,
+            recorder: record.tlog,
             backoff_max: backoff,
             signing: signing.clone(),
         },

@@ -138,21 +138,32 @@ impl Source for SimSource {
 }
 
 /// A recording, played at its recorded pace (times re-stamped on the
-/// service clock).
+/// service clock): from the service's start (its first frame at once), or
+/// aligned by its stamps ([`ReplaySource::aligned`]).
 pub struct ReplaySource {
     path: String,
     config: Config,
     clock: Clock,
+    shift_us: Option<i64>,
 }
 
 impl ReplaySource {
-    /// A replay of the CSV at `path`.
+    /// A replay of the CSV at `path`, its first frame at once.
     pub fn new(path: &str, config: &Config, clock: Clock) -> Self {
         Self {
             path: path.to_string(),
             config: config.clone(),
             clock,
+            shift_us: None,
         }
+    }
+
+    /// Instead, a frame stamped `s` plays at `s + shift_us` on the service
+    /// clock; one due before the clock's start is dropped (`replay --tlog
+    /// --array`, aligned to the log).
+    pub fn aligned(mut self, shift_us: i64) -> Self {
+        self.shift_us = Some(shift_us);
+        self
     }
 }
 
@@ -191,8 +202,17 @@ impl Source for ReplaySource {
                     break;
                 }
             }
-            let (rec0, clk0) = *first.get_or_insert((frame.time_us, self.clock.now_us()));
-            let due = clk0 + (frame.time_us - rec0);
+            let due = match self.shift_us {
+                Some(shift) => match u64::try_from(frame.time_us as i64 + shift) {
+                    Ok(d) => d,
+                    // Before the start (of the log).
+                    Err(_) => continue,
+                },
+                None => {
+                    let (rec0, clk0) = *first.get_or_insert((frame.time_us, self.clock.now_us()));
+                    clk0 + (frame.time_us - rec0)
+                }
+            };
             let wait = due.saturating_sub(self.clock.now_us());
             tokio::select! {
                 _ = shutdown.cancelled() => return,
