@@ -296,3 +296,42 @@ fn recordings_off_the_log_clock_are_refused_saying_why() {
         "{err}"
     );
 }
+
+#[test]
+fn a_recording_started_after_the_log_clock_stepped_back_moves_with_it() {
+    // The recorder's clock stepped back 2 min, 100 s into the flight; the
+    // log is replayed as continuous (shifted on by about 2 min from there).
+    use flowshadow::io::tlog::{TlogReader, TlogWriter};
+    let dir = tempfile::tempdir().unwrap();
+    let stepped = dir.path().join("stepped.tlog");
+    let mut r = TlogReader::open(&fixture()).unwrap();
+    let mut w = TlogWriter::new(std::fs::File::create(&stepped).unwrap());
+    let mut start = None;
+    while let Some(mut rec) = r.next_record().unwrap() {
+        let s = *start.get_or_insert(rec.time_us);
+        if rec.time_us >= s + 100_000_000 {
+            rec.time_us -= 120_000_000;
+        }
+        w.write_record(&rec).unwrap();
+    }
+    w.flush().unwrap();
+    drop(w);
+    let flight = replay::load(&stepped).unwrap();
+    assert_eq!(flight.stretches.len(), 2, "{:?}", flight.stretches);
+    let t0 = flight.span().unwrap().0;
+    let config = Config::default_config();
+    let rec = dir.path().join("rec.csv");
+    let start_s = |from_raw: u64| {
+        let stamps: Vec<u64> = (0..5).map(|i| from_raw + i * 10_000).collect();
+        small_recording(&rec, &config, Some("clock: unix_us"), &stamps);
+        replay::align_array(&flight, &rec, &config.geometry, None)
+            .unwrap()
+            .start_s
+    };
+    // Started before the step: as stamped.
+    assert!((start_s(t0 + 5_000_000) - 5.0).abs() < 1e-9);
+    // Started 10 s after the step (its stamps then 10 s before the log's
+    // first): 110 s into the log, give or take the gap at the step.
+    let after = start_s(t0 + 110_000_000 - 120_000_000);
+    assert!((after - 110.0).abs() < 1.0, "{after}");
+}

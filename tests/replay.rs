@@ -273,6 +273,7 @@ fn served_live_into_run_matches_offline_replay() {
     let port = line.trim().rsplit(':').next().unwrap().to_string();
     assert!(line.contains("on udp 127.0.0.1:"), "{line}");
     let rec = dir.path().join("live.tlog");
+    let arr = dir.path().join("live.csv");
     let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml");
     let mut run = bin()
         .args([
@@ -283,6 +284,7 @@ fn served_live_into_run_matches_offline_replay() {
             &format!("udpout:127.0.0.1:{port}"),
         ])
         .args(["--sim-wind-ned", "3,-4", "--record-tlog", rec.to_str().unwrap()])
+        .args(["--record-array", arr.to_str().unwrap()])
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
@@ -300,6 +302,28 @@ fn served_live_into_run_matches_offline_replay() {
     assert!(b.2 > 30, "only {} WIND_COV recorded live", b.2);
     assert!((a.0 - b.0).hypot(a.1 - b.1) < 0.7, "offline {a:?} vs live {b:?}");
     assert!((a.0 - 3.0).hypot(a.1 + 4.0) < 1.0, "offline {a:?}");
+    // `--record-array` beside it: the raw frames on the tlog's clock.
+    let text = std::fs::read_to_string(&arr).unwrap();
+    assert_eq!(text.lines().nth(1), Some("# clock: unix_us"), "{arr:?}");
+    let stamps: Vec<u64> = text
+        .lines()
+        .filter_map(|l| l.split(',').next()?.parse().ok())
+        .collect();
+    let mut log = TlogReader::open(&rec).unwrap();
+    let (mut first, mut last) = (u64::MAX, 0);
+    while let Some(r) = log.next_record().unwrap() {
+        (first, last) = (first.min(r.time_us), last.max(r.time_us));
+    }
+    assert!(stamps.len() > 500, "{} frames", stamps.len());
+    let (s0, s1) = (stamps[0], stamps[stamps.len() - 1]);
+    assert!(
+        s0 + 500_000 >= first && s0 < first + 2_000_000,
+        "array from {s0}, tlog from {first}"
+    );
+    assert!(
+        s1 <= last + 1_000_000 && s1 + 2_000_000 > last,
+        "array to {s1}, tlog to {last}"
+    );
 }
 
 fn unsafe_sigterm(pid: u32) {
