@@ -30,6 +30,8 @@
 //!   supervision, the engine (HEARTBEAT, WIND_COV, STATUSTEXT), the
 //!   service's core (method choice, range guard, wind out), telemetry.
 //! - [`replay`]: recorded flights (`.tlog`) through the same service.
+//! - [`calibrate_flight`]: a flight's log and array recording into the
+//!   in-flight calibration (`calibrate --from-flight`).
 //! - [`eval`]: the evaluation experiments on the simulated array.
 //! - [`bench`](mod@bench): the `bench` subcommand's figures (latency, CPU, RSS, soak).
 //! - [`cli`]: the command line (the binary is a thin wrapper).
@@ -39,6 +41,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod bench;
+pub mod calibrate_flight;
 pub mod cli;
 pub mod core;
 pub mod eval;

@@ -192,7 +192,8 @@ pub fn continuous_stretches(records: &mut [TlogRecord]) -> Vec<Stretch> {
 }
 
 impl Flight {
-    fn vehicle(&self) -> impl Iterator<Item = &TlogRecord> {
+    /// The vehicle's records (its system, not our component 191).
+    pub fn vehicle(&self) -> impl Iterator<Item = &TlogRecord> {
         self.records
             .iter()
             .filter(move |r| r.header.system_id == self.system && r.header.component_id != 191)

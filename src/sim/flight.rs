@@ -85,8 +85,9 @@ pub struct State {
     pub attitude: Attitude,
 }
 
-/// The calibration flight: a slow hover yaw turn, then legs at 4-8 m/s in
-/// four directions at right angles with hovers between, and a second turn.
+/// The calibration flight: a slow hover yaw turn, legs at 8 m/s in four
+/// directions at right angles with the nose held (so the air comes from
+/// every side at speed), a second turn, and two legs nose first.
 pub fn calibration_flight() -> Vec<Maneuver> {
     let m = |course_deg, speed_mps, seconds, yaw_rate_dps| Maneuver {
         leg: Leg {
@@ -96,16 +97,17 @@ pub fn calibration_flight() -> Vec<Maneuver> {
         },
         yaw_rate_dps,
     };
+    let held = Some(0.0);
     vec![
         m(0.0, 0.0, 4.0, None),
         m(0.0, 0.0, 24.0, Some(15.0)),
-        m(0.0, 7.0, 15.0, None),
-        m(0.0, 0.0, 4.0, None),
-        m(90.0, 5.0, 15.0, None),
-        m(0.0, 0.0, 4.0, None),
-        m(180.0, 8.0, 15.0, None),
-        m(0.0, 0.0, 4.0, None),
-        m(270.0, 4.0, 15.0, None),
+        m(0.0, 8.0, 12.0, held),
+        m(0.0, 0.0, 3.0, held),
+        m(90.0, 8.0, 12.0, held),
+        m(0.0, 0.0, 3.0, held),
+        m(180.0, 8.0, 12.0, held),
+        m(0.0, 0.0, 3.0, held),
+        m(270.0, 8.0, 12.0, held),
         m(0.0, 0.0, 24.0, Some(-15.0)),
         m(45.0, 6.0, 15.0, None),
         m(225.0, 6.0, 15.0, None),

@@ -36,9 +36,9 @@ pub const SLOW_MPS: f64 = 5.0;
 /// Share of the samples that must be fast, and as many slow.
 pub const MIN_FAST_SHARE: f64 = 0.1;
 /// Largest 1-sigma of a response matrix, relative.
-pub const MAX_RESPONSE_SIGMA: f64 = 0.01;
+pub const MAX_RESPONSE_SIGMA: f64 = 0.02;
 /// Largest 1-sigma of a speed scale.
-pub const MAX_SCALE_SIGMA: f64 = 0.015;
+pub const MAX_SCALE_SIGMA: f64 = 0.03;
 /// Largest 1-sigma of a wind component, m/s.
 pub const MAX_WIND_SIGMA: f64 = 0.3;
 

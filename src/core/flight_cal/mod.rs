@@ -404,7 +404,14 @@ fn in_range(r: &Vector2<f64>, opts: &Options) -> bool {
     v >= opts.min_airflow && v <= opts.max_airflow
 }
 
-/// Mean squared residual (per in-range sample) of fixed whiskers in wind `w`.
+/// Whether a sample counts in the starting grid: every airflow up to
+/// the range's top, slow ones too (leaving them out would favour a wind
+/// that leaves out the samples it fits badly).
+fn in_grid(r: &Vector2<f64>, opts: &Options) -> bool {
+    r.norm() <= opts.max_airflow
+}
+
+/// Mean squared residual (per sample in the grid) of fixed whiskers in wind `w`.
 fn cost_with(
     fm: &ForwardModel,
     sub: &[&Sample],
@@ -415,7 +422,7 @@ fn cost_with(
     let (mut c, mut k) = (0.0, 0usize);
     for s in sub {
         let r = s.airflow(w);
-        if !in_range(&r, opts) {
+        if !in_grid(&r, opts) {
             continue;
         }
         for (j, f) in fits.iter().enumerate() {
@@ -434,8 +441,8 @@ fn cost_with(
 }
 
 /// Per whisker, `raw = o + A b` fitted linearly at wind `w` (with a start's
-/// offsets held when given); the normalised cost (each whisker's mean
-/// squared residual over its response's size, summed).
+/// offsets held when given); the cost: each whisker's mean squared
+/// residual, mT^2, summed.
 fn linear_fits(
     fm: &ForwardModel,
     sub: &[&Sample],
@@ -458,7 +465,7 @@ fn linear_fits(
         for s in sub {
             let Some(raw) = s.raw[j] else { continue };
             let r = s.airflow(w);
-            if !in_range(&r, opts) {
+            if !in_grid(&r, opts) {
                 continue;
             }
             let b = model_reading(fm, j, &r, 1.0);
@@ -493,14 +500,13 @@ fn linear_fits(
         for s in sub {
             let Some(raw) = s.raw[j] else { continue };
             let r = s.airflow(w);
-            if !in_range(&r, opts) {
+            if !in_grid(&r, opts) {
                 continue;
             }
             let pred = offset + response * model_reading(fm, j, &r, 1.0);
             c += (Vector2::new(raw[0], raw[1]) - pred).norm_squared();
         }
-        let size = (response.norm_squared() / 2.0).max(1e-12);
-        total += c / k as f64 / size;
+        total += c / k as f64;
         if k < sub.len() / 4 {
             return (f64::INFINITY, fits);
         }
@@ -510,6 +516,7 @@ fn linear_fits(
 
 /// This round's samples: in range at the current wind, not beyond 4 sigma
 /// (after the first round).
+#[allow(clippy::needless_range_loop)] // j indexes the sample's readings, its flags and sigma alike
 fn select(fm: &ForwardModel, p: &Params, used: &mut [Used], sigma: &[f64], opts: &Options, outliers: bool) {
     for u in used.iter_mut() {
         let r = u.sample.airflow(&p.wind(u.window));
@@ -534,7 +541,28 @@ fn residual(fm: &ForwardModel, p: &Params, j: usize, raw: &[f64; 3], r: &Vector2
     Vector2::new(raw[0], raw[1]) - p.offset(j) - p.response(j) * model_reading(fm, j, r, p.scale(j))
 }
 
-/// Each whisker's RMS residual per axis, mT, over its active samples.
+/// How much less the wake model is trusted than the sensor: a shadowed
+/// whisker's predicted reading is uncertain by this share of its deficit
+/// `(1 - F)` times its size. The wake model is fitted on the bench to a
+/// few per cent on average, but a downstream whisker's reading depends on
+/// it wholly: without this its shadowed samples, the fast ones of every
+/// leg flown nose first, would set the speed scale.
+pub const WAKE_TRUST: f64 = 0.5;
+
+/// The weight of a whisker's residual: its sensor-and-turbulence spread
+/// `sigma` (mT) and the wake model's doubt about a shadowed prediction.
+fn weight(fm: &ForwardModel, j: usize, r: &Vector2<f64>, pred: &Vector2<f64>, sigma: f64) -> f64 {
+    let f = if r.norm() > 1e-9 {
+        fm.factor(j, r.y.atan2(r.x)).0
+    } else {
+        1.0
+    };
+    let doubt = WAKE_TRUST * (1.0 - f).max(0.0) * pred.norm();
+    1.0 / (sigma * sigma + doubt * doubt)
+}
+
+/// Each whisker's RMS residual per axis, mT, over its active samples that
+/// are (nearly) unshadowed: the sensor's and the air's own spread.
 fn spread(fm: &ForwardModel, p: &Params, used: &[Used]) -> Vec<f64> {
     (0..p.whiskers)
         .map(|j| {
@@ -545,6 +573,9 @@ fn spread(fm: &ForwardModel, p: &Params, used: &[Used]) -> Vec<f64> {
                 }
                 let raw = u.sample.raw[j].expect("active has a reading");
                 let r = u.sample.airflow(&p.wind(u.window));
+                if r.norm() > 1e-9 && fm.factor(j, r.y.atan2(r.x)).0 < 0.95 {
+                    continue;
+                }
                 c += residual(fm, p, j, &raw, &r).norm_squared();
                 k += 2;
             }
@@ -558,6 +589,7 @@ fn spread(fm: &ForwardModel, p: &Params, used: &[Used]) -> Vec<f64> {
 }
 
 /// The weighted cost, `J^T W J` and `J^T W e` (e = residual) at `p`.
+#[allow(clippy::needless_range_loop)] // j indexes the sample's readings, its flags and sigma alike
 fn normal_equations(
     fm: &ForwardModel,
     p: &Params,
@@ -587,7 +619,7 @@ fn normal_equations(
             let a = p.response(j);
             let b = model_reading(fm, j, &r, k);
             let e = Vector2::new(raw[0], raw[1]) - p.offset(j) - a * b;
-            let wt = 1.0 / (sigma[j] * sigma[j]);
+            let wt = weight(fm, j, &r, &(a * b), sigma[j]);
             cost += wt * e.norm_squared();
             // Jacobian of the prediction (2 x 9): offset, A, k, wind.
             let bx = model_reading(fm, j, &(r + Vector2::new(s0, 0.0)), k);
@@ -683,6 +715,7 @@ fn levenberg_marquardt(
 }
 
 /// The answer, its covariance and its Bz fits.
+#[allow(clippy::needless_range_loop)] // j indexes the parameters and sigma alike
 fn finish(
     fm: &ForwardModel,
     p: &Params,

@@ -1,0 +1,262 @@
+//! In-flight calibration (`calibrate --from-flight`) on a simulated flight:
+//! the simulated array, whose whiskers' true calibration differs from the
+//! bench one (gains +-20 %, axes +-10 deg, offsets, speed scale 15 % off),
+//! flies legs and hover yaw turns in a constant wind; the log and the
+//! array recording (one clock) are written as `run --record-tlog
+//! --record-array` would, and calibrated from.
+
+use flowshadow::calibrate_flight::{self, FlightCalOptions};
+use flowshadow::core::calibration::Calibration;
+use flowshadow::io::config::Config;
+use flowshadow::link::dialect;
+use flowshadow::link::Msg;
+use flowshadow::replay::{ReplayOptions, Score};
+use flowshadow::sim::flight::{self, State};
+use flowshadow::sim::{ArraySim, SimParams};
+use mavlink::MavHeader;
+use nalgebra::Matrix2;
+use std::path::{Path, PathBuf};
+
+const T0_US: u64 = 1_760_000_000_000_000;
+const WIND: [f64; 2] = [3.0, -4.0];
+const SEED: u64 = 11;
+
+/// Gain, axis turn (deg), offset change (mT) and speed scale per whisker.
+const PERTURB: [(f64, f64, [f64; 3], f64); 4] = [
+    (1.2, 10.0, [1.5, -1.0, 0.5], 0.85),
+    (0.8, -10.0, [-2.0, 0.7, -0.5], 1.15),
+    (1.1, 6.0, [0.4, 1.8, 0.0], 0.85),
+    (0.85, -8.0, [-1.2, -1.5, 0.3], 1.15),
+];
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("flowshadow-flightcal-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The array as built, its bench calibration (taken before the whiskers
+/// changed), and the truth after: per whisker the bench-equivalent matrix
+/// and the speed scale.
+fn perturbed_array() -> (
+    ArraySim,
+    flowshadow::core::calibration::CalibrationFile,
+    Vec<(Matrix2<f64>, f64)>,
+) {
+    let g = flowshadow::core::geometry::Geometry::default_2x2();
+    let p = SimParams::default();
+    let mut sim = ArraySim::new(g, p, SEED);
+    let bench = sim.calibrate(400);
+    let mut truth = vec![];
+    for (i, &(gain, deg, off, k)) in PERTURB.iter().enumerate() {
+        let mut b = sim.builds()[i];
+        let (s, c) = deg.to_radians().sin_cos();
+        b.gain = Matrix2::new(c, -s, s, c) * b.gain * gain;
+        for (o, d) in b.offset.iter_mut().zip(off) {
+            *o += d;
+        }
+        b.speed_scale = k;
+        sim.set_build(i, b);
+        // The raw response at the calibration speed along each axis is
+        // gain * k^2 (1 - nl k^4): the bench matrix is its inverse.
+        let a = b.gain * (k * k * (1.0 - p.nonlinearity * k.powi(4)));
+        truth.push((a.try_inverse().unwrap(), k));
+    }
+    (sim, bench, truth)
+}
+
+fn write_tlog(path: &Path, states: &[State]) {
+    let mut w =
+        flowshadow::io::tlog::TlogWriter::new(std::io::BufWriter::new(std::fs::File::create(path).unwrap()));
+    let mut seq = 0u8;
+    let mut header = || {
+        seq = seq.wrapping_add(1);
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: seq,
+        }
+    };
+    for (i, s) in states.iter().enumerate() {
+        let t = T0_US + (s.t_s * 1e6).round() as u64;
+        let ms = (s.t_s * 1000.0) as u32;
+        if i % 100 == 0 {
+            let hb = Msg::HEARTBEAT(dialect::HEARTBEAT_DATA {
+                mavtype: dialect::MavType::MAV_TYPE_QUADROTOR,
+                autopilot: dialect::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                system_status: dialect::MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+                ..Default::default()
+            });
+            w.write_message(t, header(), &hb).unwrap();
+        }
+        if i % 5 == 0 {
+            let a = s.attitude;
+            let att = Msg::ATTITUDE(dialect::ATTITUDE_DATA {
+                time_boot_ms: ms,
+                roll: a.roll as f32,
+                pitch: a.pitch as f32,
+                yaw: a.yaw as f32,
+                ..Default::default()
+            });
+            w.write_message(t, header(), &att).unwrap();
+            let v = s.v_ned;
+            let lp = Msg::LOCAL_POSITION_NED(dialect::LOCAL_POSITION_NED_DATA {
+                time_boot_ms: ms,
+                z: -20.0,
+                vx: v.x as f32,
+                vy: v.y as f32,
+                vz: v.z as f32,
+                ..Default::default()
+            });
+            w.write_message(t, header(), &lp).unwrap();
+        }
+    }
+    w.flush().unwrap();
+}
+
+fn write_array(path: &Path, sim: &mut ArraySim, states: &[State]) {
+    let frames = flight::array_frames(sim, states, WIND, 0.0, T0_US);
+    let mut w = flowshadow::io::recording::ArrayWriter::new(
+        std::io::BufWriter::new(std::fs::File::create(path).unwrap()),
+        sim.geometry(),
+    )
+    .unwrap();
+    w.comment(flowshadow::io::recording::UNIX_CLOCK_COMMENT).unwrap();
+    for f in &frames {
+        w.write(f).unwrap();
+    }
+    w.flush().unwrap();
+}
+
+fn replay_score(tlog: &Path, array: &Path, cal: &Path) -> Score {
+    let mut config = Config::default_config();
+    config.file.service.calibration = Some(cal.display().to_string());
+    let r = flowshadow::replay::run(ReplayOptions {
+        tlog: tlog.into(),
+        array: Some(array.into()),
+        array_offset_s: None,
+        record_array: None,
+        wind_ned: Some(WIND),
+        config,
+    })
+    .unwrap();
+    r.scores.unwrap().0
+}
+
+#[test]
+fn recovers_the_true_calibration_and_the_wind() {
+    let dir = tmp("sim");
+    let (mut sim, bench, truth) = perturbed_array();
+    let states = flight::fly(&flight::calibration_flight(), WIND, 0.03, 100.0);
+    let (tlog, array) = (dir.join("flight.tlog"), dir.join("rec.csv"));
+    write_tlog(&tlog, &states);
+    write_array(&array, &mut sim, &states);
+    let opts = FlightCalOptions {
+        tlog: tlog.clone(),
+        array: array.clone(),
+        start: None,
+        config: Config::default_config(),
+        solve: Default::default(),
+    };
+    let report = calibrate_flight::run(&opts).unwrap();
+    for l in calibrate_flight::wind_lines(&report.solution)
+        .iter()
+        .chain(&calibrate_flight::whisker_lines(&report.solution))
+    {
+        eprintln!("{l}");
+    }
+    let g = flowshadow::core::geometry::Geometry::default_2x2();
+    let cal = Calibration::from_file(&report.file, &g).unwrap();
+    for (i, (m, k)) in truth.iter().enumerate() {
+        let w = &cal.whiskers[i];
+        let rel = (w.matrix - m).norm() / m.norm();
+        eprintln!(
+            "whisker {}: matrix off by {:.2} % (Frobenius), speed scale {:.3} (true {k})",
+            w.id,
+            100.0 * rel,
+            w.speed_scale
+        );
+        assert!(rel < 0.04, "whisker {}: matrix off by {:.2} %", w.id, 100.0 * rel);
+        assert!(
+            (w.speed_scale - k).abs() / k < 0.06,
+            "whisker {}: scale {} vs {k}",
+            w.id,
+            w.speed_scale
+        );
+    }
+    let wind = report.solution.winds[0].wind_ne;
+    assert!(
+        (wind - nalgebra::Vector2::new(WIND[0], WIND[1])).norm() < 0.3,
+        "{wind:?}"
+    );
+    // The file loads back, its comment block says where it came from.
+    assert!(report
+        .text
+        .starts_with("# flowshadow calibrate --from-flight\n# tlog: "));
+    let out = dir.join("cal.toml");
+    calibrate_flight::write_atomic(&out, &report.text).unwrap();
+    Calibration::load(&out, &g).unwrap();
+    // The wind that replay estimates with it, and with the stale bench one.
+    let stale = dir.join("bench.toml");
+    std::fs::write(&stale, bench.to_toml()).unwrap();
+    let fitted = replay_score(&tlog, &array, &out);
+    let old = replay_score(&tlog, &array, &stale);
+    eprintln!(
+        "replay --array: in-flight calibration {:.2} deg median, {:.2} deg p90, {:.2} m/s; stale bench calibration {:.2} deg, {:.2} deg, {:.2} m/s",
+        fitted.dir_median, fitted.dir_p90, fitted.speed_median, old.dir_median, old.dir_p90, old.speed_median
+    );
+    assert!(fitted.dir_median < 2.0 && fitted.speed_median < 0.3, "{fitted:?}");
+    assert!(
+        fitted.dir_median < old.dir_median && fitted.speed_median < old.speed_median,
+        "{fitted:?} vs {old:?}"
+    );
+}
+
+/// A flight that cannot determine the calibration (a hover, one short
+/// leg nose first) is refused by the command, saying what is missing and
+/// what to fly; nothing is written.
+#[test]
+fn a_flight_too_narrow_is_refused_with_what_to_fly() {
+    let dir = tmp("narrow");
+    let (mut sim, _, _) = perturbed_array();
+    let plan = [
+        flight::Maneuver {
+            leg: flowshadow::sim::vehicle::Leg {
+                course_deg: 0.0,
+                speed_mps: 0.0,
+                seconds: 30.0,
+            },
+            yaw_rate_dps: None,
+        },
+        flight::Maneuver {
+            leg: flowshadow::sim::vehicle::Leg {
+                course_deg: 0.0,
+                speed_mps: 4.0,
+                seconds: 50.0,
+            },
+            yaw_rate_dps: None,
+        },
+    ];
+    let states = flight::fly(&plan, WIND, 0.03, 100.0);
+    let (tlog, array, out) = (dir.join("flight.tlog"), dir.join("rec.csv"), dir.join("cal.toml"));
+    write_tlog(&tlog, &states);
+    write_array(&array, &mut sim, &states);
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_flowshadow"))
+        .args(["calibrate", "--from-flight", "--tlog"])
+        .arg(&tlog)
+        .arg("--array")
+        .arg(&array)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("cannot determine the calibration"), "{err}");
+    assert!(
+        err.contains("missing headings") && err.contains("yaw a full turn"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
