@@ -130,14 +130,159 @@ impl crate::sensor::calibrate::StepSource for PromptSteps {
     }
 }
 
+/// The configured source as calibration steps, and its frame rate: the
+/// simulated array (`note` says what it does) or the hardware, where the
+/// user sets each step and presses Enter.
+fn step_source(
+    config: &crate::io::config::Config,
+    note: &str,
+) -> Result<(Box<dyn crate::sensor::calibrate::StepSource>, f64), CliError> {
+    use crate::io::config::SourceKind;
+    Ok(match config.file.source.kind {
+        SourceKind::Sim => {
+            let s = &config.file.sim;
+            eprintln!("flowshadow calibrate: simulated array (seed {}): {note}", s.seed);
+            let sim = crate::sim::ArraySim::new(config.geometry.clone(), s.params, s.seed);
+            (
+                Box::new(crate::sensor::calibrate::SimSteps::new(sim)),
+                s.params.rate_hz,
+            )
+        }
+        kind => {
+            let rt = runtime()?;
+            let shutdown = crate::service::CancellationToken::new();
+            let (tx, rx) = tokio::sync::mpsc::channel(4096);
+            let (ev_tx, _ev_rx) = tokio::sync::mpsc::channel::<String>(64);
+            let (_state_tx, state_rx) = tokio::sync::watch::channel(None);
+            let mut tasks = vec![];
+            let _guard = rt.enter();
+            crate::service::spawn_source(
+                config,
+                crate::service::Clock::start(),
+                tx,
+                ev_tx,
+                state_rx,
+                &shutdown,
+                &mut tasks,
+            )?;
+            let rate = match kind {
+                SourceKind::I2c => config.file.sensor.i2c.rate_hz,
+                _ => config.file.source.rate_hz,
+            };
+            drop(_guard);
+            (
+                Box::new(PromptSteps {
+                    rt,
+                    rx,
+                    _shutdown: shutdown,
+                }),
+                rate,
+            )
+        }
+    })
+}
+
+/// `flowshadow calibrate --zero`: the ground start (`crate::sensor::zero`).
+fn calibrate_zero(a: &CalibrateArgs, config: &crate::io::config::Config) -> Result<(), CliError> {
+    use crate::core::calibration::CalibrationFile;
+    use crate::sensor::zero;
+    let out = a.out.display().to_string();
+    // The existing file first: one that does not parse is refused before
+    // anything is measured.
+    let old = match std::fs::read_to_string(&a.out) {
+        Ok(text) => Some(text),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(source) => return Err(CliError::Io { path: out, source }),
+    };
+    let existing = old
+        .as_deref()
+        .map(|t| CalibrationFile::parse(t, &out))
+        .transpose()?;
+    let derived = existing
+        .as_ref()
+        .is_some_and(|f| Calibration::from_file(f, &config.geometry).is_ok());
+    let report = |l: &str| eprintln!("flowshadow calibrate --zero: {l}");
+    report(&match &existing {
+        Some(_) => format!("re-zeroing {out}: its offsets move, its other readings along with them"),
+        None => format!(
+            "{out} does not exist: writing a zero-only file (speed {} m/s)",
+            a.speed
+        ),
+    });
+    let (mut source, rate) = step_source(config, "no airflow")?;
+    eprintln!("flowshadow calibrate --zero: motors off, the array covered, no draught");
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("    zero [{bar:40}] {pos}/{len}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    let z = zero::measure(
+        source.as_mut(),
+        &config.geometry,
+        a.seconds,
+        rate,
+        report,
+        &mut |k, n| {
+            bar.set_length(n as u64);
+            bar.set_position(k as u64);
+        },
+    );
+    bar.finish_and_clear();
+    let z = z.map_err(|e| CliError::Usage(format!("calibrate --zero: {e}")))?;
+    let file = match existing {
+        Some(mut file) => {
+            let moved = zero::rezero(&mut file, &z)
+                .map_err(|e| CliError::Usage(format!("calibrate --zero: {out}: {e}")))?;
+            for m in moved {
+                let [dx, dy, dz] = m.delta_mt;
+                let z = if m.z_kept {
+                    "bz kept (not finite)".to_string()
+                } else {
+                    format!("bz {dz:+.3}")
+                };
+                report(&format!(
+                    "whisker {}: offset moved {:.3} mT (bx {dx:+.3}, by {dy:+.3}, {z})",
+                    m.id,
+                    m.xy_mt()
+                ));
+            }
+            file
+        }
+        None => {
+            for w in &z.whiskers {
+                report(&format!(
+                    "whisker {}: zero ({:.3}, {:.3}, {:.3}) mT",
+                    w.id, w.mean[0], w.mean[1], w.mean[2]
+                ));
+            }
+            zero::zero_only(&z, a.speed)
+        }
+    };
+    let text = zero::render(&file, &zero::header(&z), old.as_deref());
+    // What is written must read back as it was meant (compared as TOML: a
+    // Bz of `nan` is not equal to itself), and a calibration that derived
+    // before still derive.
+    if CalibrationFile::parse(&text, &out)?.to_toml() != file.to_toml() {
+        return Err(CliError::Usage(format!(
+            "calibrate --zero: {out} would not read back"
+        )));
+    }
+    if derived {
+        Calibration::from_file(&file, &config.geometry)?;
+    }
+    crate::io::calibration_file::write_atomic(&a.out, &text).map_err(|source| CliError::Io {
+        path: out.clone(),
+        source,
+    })?;
+    report(&format!("wrote {out} ({} frames over {} s)", z.frames, a.seconds));
+    Ok(())
+}
+
 /// `flowshadow calibrate`.
 pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
-    use crate::io::config::SourceKind;
     if a.from_flight {
         return super::flight_cal::calibrate_from_flight(a);
-    }
-    if a.zero {
-        return Err(CliError::Usage("calibrate --zero: not built yet".into()));
     }
     let Some(config_path) = a.config.as_deref() else {
         return Err(CliError::Usage(
@@ -147,6 +292,14 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
     let config = load_config(Some(config_path))?;
     if !(a.seconds.is_finite() && a.seconds > 0.0 && a.speed.is_finite() && a.speed > 0.0) {
         return Err(CliError::Usage("--seconds and --speed must be positive".into()));
+    }
+    if a.zero {
+        if a.turntable != 0 {
+            return Err(CliError::Usage(
+                "--turntable is for the bench calibration, not --zero".into(),
+            ));
+        }
+        return calibrate_zero(&a, &config);
     }
     let min_tt = 4 * crate::core::turntable::HARMONICS;
     if a.turntable != 0 && a.turntable < min_tt {
@@ -167,52 +320,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<(), CliError> {
         bar.set_position(k as u64);
     };
     let report = |l: &str| eprintln!("flowshadow calibrate: {l}");
-    let (mut source, rate): (Box<dyn crate::sensor::calibrate::StepSource>, f64) =
-        match config.file.source.kind {
-            SourceKind::Sim => {
-                let s = &config.file.sim;
-                eprintln!(
-                    "flowshadow calibrate: simulated array (seed {}): each step's flow is set automatically",
-                    s.seed
-                );
-                let sim = crate::sim::ArraySim::new(config.geometry.clone(), s.params, s.seed);
-                (
-                    Box::new(crate::sensor::calibrate::SimSteps::new(sim)),
-                    s.params.rate_hz,
-                )
-            }
-            kind => {
-                let rt = runtime()?;
-                let shutdown = crate::service::CancellationToken::new();
-                let (tx, rx) = tokio::sync::mpsc::channel(4096);
-                let (ev_tx, _ev_rx) = tokio::sync::mpsc::channel::<String>(64);
-                let (_state_tx, state_rx) = tokio::sync::watch::channel(None);
-                let mut tasks = vec![];
-                let _guard = rt.enter();
-                crate::service::spawn_source(
-                    &config,
-                    crate::service::Clock::start(),
-                    tx,
-                    ev_tx,
-                    state_rx,
-                    &shutdown,
-                    &mut tasks,
-                )?;
-                let rate = match kind {
-                    SourceKind::I2c => config.file.sensor.i2c.rate_hz,
-                    _ => config.file.source.rate_hz,
-                };
-                drop(_guard);
-                (
-                    Box::new(PromptSteps {
-                        rt,
-                        rx,
-                        _shutdown: shutdown,
-                    }),
-                    rate,
-                )
-            }
-        };
+    let (mut source, rate) = step_source(&config, "each step's flow is set automatically")?;
     let mut file = crate::sensor::calibrate::run(
         source.as_mut(),
         &config.geometry,

@@ -11,6 +11,9 @@
 //! plus_y  = [bx, by, bz]
 //! minus_y = [bx, by, bz]
 //! ```
+//! Comment lines (`# ...`) are allowed. A **zero-only** whisker (`id` and
+//! `zero` alone, written by `flowshadow calibrate --zero`,
+//! `src/sensor/zero.rs`) parses but does not derive ([`CalibrationError::ZeroOnly`]).
 //!
 //! ## What is derived
 //! The offset is the `zero` reading's (bx, by). With `r_d = reading_d - zero`,

@@ -35,6 +35,7 @@ pub mod probe;
 pub mod serial;
 pub mod stuck;
 pub mod tle493d;
+pub mod zero;
 
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
