@@ -19,12 +19,15 @@
 //!   fit1, fit2).
 //! - [`pipeline`]: one [`pipeline::Frame`] in (raw readings of every
 //!   whisker), calibration, filter and estimator, an estimate out.
+//! - [`fault`]: a whisker that reads what the others do not explain
+//!   (turned, its gain or offset changed), from the fit's residuals.
 //! - [`frames`]: rotations between array, body and NED, the wind triangle
 //!   and the WIND_COV fields.
 
 pub mod angle;
 pub mod calibration;
 pub mod estimator;
+pub mod fault;
 pub mod frames;
 pub mod geometry;
 pub mod pipeline;

@@ -22,6 +22,7 @@
 //! simulated array (its own whiskers), calibrated as the paper does.
 
 mod cells;
+pub mod fault;
 mod geometry;
 pub mod markdown;
 mod occlusion;

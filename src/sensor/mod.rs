@@ -303,6 +303,13 @@ pub struct SensorConfig {
     /// Seconds a whisker's reading must stay exactly the same before it is
     /// taken for stuck and sits out ([`stuck`]); 0 turns the check off.
     pub stuck_after_s: f64,
+    /// Watch each whisker's reading against what the others explain, and
+    /// leave out one that turned, or whose gain or offset changed
+    /// ([`crate::core::fault`]). Off by default until its thresholds hold
+    /// against the model's mismatch (docs/reliability.md).
+    pub fault_watch: bool,
+    /// `[sensor.fault]`: the fault watch's thresholds.
+    pub fault: crate::core::fault::FaultOptions,
     /// `[sensor.i2c]`.
     pub i2c: I2cSourceConfig,
     /// `[sensor.serial]`.
@@ -313,6 +320,8 @@ impl Default for SensorConfig {
     fn default() -> Self {
         Self {
             stuck_after_s: stuck::DEFAULT_AFTER_US as f64 / 1e6,
+            fault_watch: false,
+            fault: Default::default(),
             i2c: I2cSourceConfig::default(),
             serial: SerialSourceConfig::default(),
         }
@@ -328,6 +337,7 @@ impl SensorConfig {
                 self.stuck_after_s
             ));
         }
+        self.fault.validate()?;
         self.i2c.validate()?;
         if self.serial.baud == 0 {
             return Err("[sensor.serial] baud must be positive".into());

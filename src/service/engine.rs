@@ -48,6 +48,10 @@ pub struct Snapshot {
     /// not changed for `[sensor] stuck_after_s` (see
     /// [`crate::sensor::stuck`]).
     pub whiskers_stuck: Vec<u32>,
+    /// The ids of the whiskers left out for the rest of the run because
+    /// they read what the others do not explain (turned, their gain or
+    /// offset changed: `[sensor] fault_watch`, see [`crate::core::fault`]).
+    pub whiskers_faulty: Vec<u32>,
     /// STATUSTEXTs sent.
     pub statustexts: Vec<String>,
     /// Latency of each WIND_COV from the acquisition of the frame it
@@ -136,6 +140,14 @@ pub struct Engine {
     live: LiveWatch,
     frame_buf: Frame,
     whisker_ids: Vec<u32>,
+}
+
+/// The STATUSTEXT of a whisker found faulty, within STATUSTEXT's 50
+/// characters: `flowshadow: whisker 2 turned ~17 deg, left out`, `...
+/// gain -31 %, left out`, `... offset ~6 %, left out` (the log line says
+/// more, and what to do: re-calibrate).
+pub fn faulty_text(id: u32, fault: &crate::core::fault::Fault) -> String {
+    format!("flowshadow: whisker {id} {}, left out", fault.kind.short())
 }
 
 /// No array frame for this long, us: the array is down (HEARTBEAT
@@ -469,6 +481,7 @@ impl Engine {
         let mut f = std::mem::replace(&mut self.frame_buf, Frame::new(0));
         f.clone_from(frame);
         self.stuck.observe(&mut f, &mut self.stuck_changes);
+        self.core.leave_out_faulty(&mut f);
         let in_use = f.samples.iter().filter(|s| s.is_some()).count();
         let est = self.core.on_frame(&f);
         self.frame_buf = f;
@@ -512,6 +525,7 @@ impl Engine {
                     MavSeverity::MAV_SEVERITY_INFO,
                     "flowshadow: airflow back in range",
                 ),
+                CoreEvent::Faulty(fault) => self.say_faulty(&fault),
             }
         }
         let now = self.clock.now_us();
@@ -727,6 +741,28 @@ impl Engine {
         self.stuck_changes.clear();
     }
 
+    /// Say a whisker found faulty (the core leaves it out for the rest of
+    /// the run), once: the core finds each whisker at most once.
+    fn say_faulty(&mut self, fault: &crate::core::fault::Fault) {
+        let id = self
+            .whisker_ids
+            .get(fault.index)
+            .copied()
+            .unwrap_or(fault.index as u32 + 1);
+        tracing::warn!(
+            "whisker {id} faulty: {} ({}, chi2 {:.0}): left out until restart; re-calibrate it (flowshadow calibrate, or calibrate --from-flight)",
+            fault.kind.name(),
+            fault.kind.short(),
+            fault.chi2
+        );
+        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &faulty_text(id, fault));
+        let ids: Vec<u32> = (0..self.whisker_ids.len())
+            .filter(|&i| self.core.is_faulty(i))
+            .map(|i| self.whisker_ids[i])
+            .collect();
+        self.snapshot.send_modify(|s| s.whiskers_faulty = ids);
+    }
+
     /// A message from the source (a dead whisker, a source error).
     pub fn on_source_event(&mut self, text: &str) {
         self.statustext(MavSeverity::MAV_SEVERITY_WARNING, text);
@@ -757,5 +793,39 @@ impl Engine {
                 Some(text) = source_events.recv() => self.on_source_event(&text),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::fault::{Fault, FaultKind};
+
+    /// Every kind's STATUSTEXT fits MAVLink's 50 characters, at its largest.
+    #[test]
+    fn faulty_texts_fit_a_statustext() {
+        for kind in [
+            FaultKind::Turned(-179.6),
+            FaultKind::Gain(9.99),
+            FaultKind::Gain(0.01),
+            FaultKind::Offset(nalgebra::Vector2::new(9.0, 0.0)),
+        ] {
+            let f = Fault {
+                index: 0,
+                kind,
+                chi2: 1e9,
+            };
+            let t = faulty_text(254, &f);
+            assert!(t.len() <= 50, "{t} ({} characters)", t.len());
+        }
+        let f = Fault {
+            index: 1,
+            kind: FaultKind::Turned(16.8),
+            chi2: 40.0,
+        };
+        assert_eq!(
+            faulty_text(2, &f),
+            "flowshadow: whisker 2 turned ~17 deg, left out"
+        );
     }
 }

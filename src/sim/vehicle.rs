@@ -121,6 +121,87 @@ pub struct VehicleHandle {
 
 const G: f64 = 9.81;
 
+/// The vehicle's flight, stepped by the caller: the legs of a
+/// [`VehicleConfig`] (repeated), a first-order approach to each leg's
+/// velocity (time constant 1.5 s), the nose turning toward the course at
+/// up to 1.5 rad/s, and the tilt that the acceleration and the airframe's
+/// drag ask for. The UDP vehicle runs it on the wall clock; tests that
+/// need no link step it themselves, as fast as they like.
+#[derive(Debug, Clone)]
+pub struct Flight {
+    legs: Vec<Leg>,
+    total_s: f64,
+    wind: Vector3<f64>,
+    drag: f64,
+    v: Vector3<f64>,
+    pos: Vector3<f64>,
+    yaw: f64,
+}
+
+impl Flight {
+    /// At rest at the origin, nose north.
+    pub fn new(cfg: &VehicleConfig) -> Self {
+        Self {
+            legs: cfg.legs.clone(),
+            total_s: cfg.legs.iter().map(|l| l.seconds).sum::<f64>().max(1e-3),
+            wind: Vector3::new(cfg.wind_ned[0], cfg.wind_ned[1], 0.0),
+            drag: cfg.drag,
+            v: Vector3::zeros(),
+            pos: Vector3::zeros(),
+            yaw: 0.0,
+        }
+    }
+
+    /// The position, NED from the start, m.
+    pub fn position(&self) -> Vector3<f64> {
+        self.pos
+    }
+
+    /// Advance by `h` seconds to `t_s` seconds into the flight.
+    pub fn step(&mut self, t_s: f64, h: f64) -> Truth {
+        // The current leg.
+        let mut tt = t_s.max(0.0) % self.total_s;
+        let leg = self
+            .legs
+            .iter()
+            .find(|l| {
+                if tt < l.seconds {
+                    true
+                } else {
+                    tt -= l.seconds;
+                    false
+                }
+            })
+            .copied()
+            .unwrap_or(self.legs[0]);
+        let c = leg.course_deg.to_radians();
+        let target = Vector3::new(c.cos(), c.sin(), 0.0) * leg.speed_mps;
+        let dv = (target - self.v) * (h / 1.5).min(1.0);
+        let acc = if h > 0.0 { dv / h } else { Vector3::zeros() };
+        self.v += dv;
+        self.pos += self.v * h;
+        if leg.speed_mps > 0.0 {
+            let err = crate::core::angle::wrap_rad(c - self.yaw);
+            self.yaw = crate::core::angle::wrap_rad(self.yaw + err.clamp(-h * 1.5, h * 1.5));
+        }
+        let rel = self.v - self.wind;
+        let f = acc + rel * (self.drag * rel.norm());
+        let (s, co) = self.yaw.sin_cos();
+        let fwd = f.x * co + f.y * s;
+        let right = -f.x * s + f.y * co;
+        Truth {
+            t_s,
+            v_ned: self.v,
+            attitude: Attitude {
+                roll: (right / G).atan(),
+                pitch: -(fwd / G).atan(),
+                yaw: self.yaw,
+            },
+            wind_ne: Vector2::new(self.wind.x, self.wind.y),
+        }
+    }
+}
+
 struct Streams {
     interval_s: [f64; 3],
     next_s: [f64; 3],
@@ -162,9 +243,7 @@ async fn run(
     let mut peer: Option<SocketAddr> = None;
     let mut buf = vec![0u8; 65_536];
     let mut seq = 0u8;
-    let mut v = Vector3::<f64>::zeros();
-    let mut pos = Vector3::<f64>::zeros();
-    let mut yaw = 0.0f64;
+    let mut flight = Flight::new(&cfg);
     let mut last_t = 0.0;
     let mut next_hb = 0.0;
     let period = 1.0 / cfg.default_rate_hz;
@@ -172,8 +251,6 @@ async fn run(
         interval_s: [period; 3],
         next_s: [0.0; 3],
     };
-    let wind = Vector3::new(cfg.wind_ned[0], cfg.wind_ned[1], 0.0);
-    let total: f64 = cfg.legs.iter().map(|l| l.seconds).sum::<f64>().max(1e-3);
     loop {
         tokio::select! {
             _ = shutdown.cancelled() => return,
@@ -211,25 +288,9 @@ async fn run(
                 let t = start.elapsed().as_secs_f64();
                 let h = (t - last_t).clamp(0.0, 0.1);
                 last_t = t;
-                // The current leg.
-                let mut tt = t % total;
-                let leg = cfg.legs.iter().find(|l| { if tt < l.seconds { true } else { tt -= l.seconds; false } }).copied().unwrap_or(cfg.legs[0]);
-                let c = leg.course_deg.to_radians();
-                let target = Vector3::new(c.cos(), c.sin(), 0.0) * leg.speed_mps;
-                let dv = (target - v) * (h / 1.5).min(1.0);
-                let acc = if h > 0.0 { dv / h } else { Vector3::zeros() };
-                v += dv;
-                pos += v * h;
-                if leg.speed_mps > 0.0 {
-                    let err = crate::core::angle::wrap_rad(c - yaw);
-                    yaw = crate::core::angle::wrap_rad(yaw + err.clamp(-h * 1.5, h * 1.5));
-                }
-                let rel = v - wind;
-                let f = acc + rel * (cfg.drag * rel.norm());
-                let fwd = f.x * yaw.cos() + f.y * yaw.sin();
-                let right = -f.x * yaw.sin() + f.y * yaw.cos();
-                let att = Attitude { roll: (right / G).atan(), pitch: -(fwd / G).atan(), yaw };
-                truth_tx.send_replace(Truth { t_s: t, v_ned: v, attitude: att, wind_ne: Vector2::new(wind.x, wind.y) });
+                let truth = flight.step(t, h);
+                let (v, pos, att) = (truth.v_ned, flight.position(), truth.attitude);
+                truth_tx.send_replace(truth);
                 let (Some(to), false) = (peer, control.borrow().silent) else { continue };
                 let mut out: Vec<Msg> = vec![];
                 if t >= next_hb {
@@ -263,7 +324,7 @@ async fn run(
                             vx: (v.x * 100.0) as i16,
                             vy: (v.y * 100.0) as i16,
                             vz: (v.z * 100.0) as i16,
-                            hdg: (yaw.to_degrees().rem_euclid(360.0) * 100.0) as u16,
+                            hdg: (att.yaw.to_degrees().rem_euclid(360.0) * 100.0) as u16,
                         }),
                     });
                 }

@@ -38,6 +38,10 @@ impl Core {
     /// The wind of a fit1 estimate: flow 2, rotated to NED.
     pub(super) fn fit1_wind(&mut self, t: u64, e: &Estimate, att: &Attitude) -> Option<WindEstimate> {
         let (phi2, v2) = (e.phi2_deg?, e.v2_mps?);
+        self.fault_flows = Some(crate::core::fault::Flows {
+            fixed: e.phi1_deg.zip(e.v1_mps).map(|(p, v)| (p.to_radians(), v)),
+            free: (phi2.to_radians(), v2),
+        });
         let w_a = crate::core::angle::unit(phi2.to_radians()) * v2;
         let w = self.rotate(att, &w_a, &Vector3::zeros())?;
         Some(WindEstimate {
@@ -200,6 +204,10 @@ impl Core {
         v: &Vector3<f64>,
     ) -> Option<WindEstimate> {
         let (phi, speed) = (e.phi1_deg?, e.v1_mps?);
+        self.fault_flows = Some(crate::core::fault::Flows {
+            fixed: None,
+            free: (phi.to_radians(), speed),
+        });
         let r_a = crate::core::angle::unit(phi.to_radians()) * speed;
         let w = self.rotate(att, &r_a, v)?;
         Some(WindEstimate {

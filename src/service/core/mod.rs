@@ -56,6 +56,7 @@ use crate::core::calibration::Calibration;
 use crate::core::estimator::{
     Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, Reading,
 };
+use crate::core::fault::{Fault, FaultWatch, Flows};
 use crate::core::frames::{flow1_array, wind_ned, Attitude};
 use crate::core::pipeline::{Frame, Front};
 use crate::io::config::{Config, ServiceMethod};
@@ -192,6 +193,9 @@ pub enum CoreEvent {
     },
     /// The airflow is back in range.
     InRange,
+    /// A whisker reads what the others do not explain
+    /// ([`crate::core::fault`]): to be left out.
+    Faulty(Fault),
 }
 
 /// What the core has counted.
@@ -272,6 +276,12 @@ pub struct Core {
     /// reading comes only from past the response's zero (infinite without
     /// compression).
     big_reading: f64,
+    /// The fault watch (`[sensor] fault_watch`), and the flows of this
+    /// frame's estimate for it (the triangle's or fit1's).
+    fault: Option<FaultWatch>,
+    fault_flows: Option<Flows>,
+    /// Whiskers found faulty, out for the rest of the run.
+    faulty: Vec<bool>,
 }
 
 impl Core {
@@ -305,6 +315,13 @@ impl Core {
             bz_seen: VecDeque::new(),
             rail_seen: VecDeque::new(),
             big_reading,
+            fault: config
+                .file
+                .sensor
+                .fault_watch
+                .then(|| FaultWatch::new(config.file.sensor.fault)),
+            fault_flows: None,
+            faulty: vec![false; config.geometry.len()],
             rule_stat: 0.0,
             track0: None,
             last_full0: None,
@@ -484,6 +501,7 @@ impl Core {
         }
         let usable = self.usable_telemetry(t);
         let state = usable.map(|u| u.0);
+        self.fault_flows = None;
         let est = match (self.method, state) {
             (ServiceMethod::Triangle, Some(s)) => {
                 self.set_in_use(InUse::Triangle, "telemetry fresh");
@@ -572,6 +590,7 @@ impl Core {
                 if let Some(a) = e.airflow_mps {
                     self.last_airflow = Some(a);
                 }
+                self.watch_faults(t, &readings);
                 if let Some(w) = e.wind_ne {
                     self.last_wind = Some(w);
                     self.recent.push_back(e);
@@ -584,6 +603,42 @@ impl Core {
                 None
             }
         }
+    }
+
+    /// The fault watch on this frame's readings and its estimate's flows.
+    fn watch_faults(&mut self, t: u64, readings: &[Reading]) {
+        let (Some(w), Some(flows)) = (self.fault.as_mut(), self.fault_flows) else {
+            return;
+        };
+        if let Some(f) = w.observe(t, readings, &self.forward, flows) {
+            if let Some(out) = self.faulty.get_mut(f.index) {
+                *out = true;
+            }
+            self.events.push(CoreEvent::Faulty(f));
+        }
+    }
+
+    /// Whether whisker `i` (geometry order) was found faulty.
+    pub fn is_faulty(&self, i: usize) -> bool {
+        self.faulty.get(i).copied().unwrap_or(false)
+    }
+
+    /// Take the samples of the whiskers found faulty out of a frame, before
+    /// it is fed ([`Core::on_frame`]): they sit out as a whisker out does.
+    pub fn leave_out_faulty(&self, frame: &mut Frame) {
+        for (i, _) in self.faulty.iter().enumerate().filter(|(_, out)| **out) {
+            if let Some(s) = frame.samples.get_mut(i) {
+                *s = None;
+            }
+            if let Some(s) = frame.full_scale.get_mut(i) {
+                *s = None;
+            }
+        }
+    }
+
+    /// The fault watch's judgements so far (0 when it is off).
+    pub fn fault_steps(&self) -> u64 {
+        self.fault.as_ref().map_or(0, |w| w.steps())
     }
 
     /// Whether the rule is due at `t` (at `[service] rule_hz`).

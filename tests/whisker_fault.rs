@@ -1,0 +1,147 @@
+//! A whisker that goes wrong in flight, caught (issue 19, item 5): the
+//! service's core over the simulated array on a flying vehicle
+//! ([`flowshadow::eval::fault`]), one whisker turned, weakened or drifted
+//! mid-flight, and a healthy array in strong gusts.
+//!
+//! `cargo test --release --test whisker_fault -- --nocapture` prints the
+//! numbers of docs/reliability.md ("A whisker that goes wrong");
+//! `-- --ignored` runs the simulated hour too.
+
+use flowshadow::core::fault::FaultKind;
+use flowshadow::eval::fault::{fly, varied_vehicle, FlightSpec, Injection};
+use flowshadow::io::config::Config;
+use flowshadow::sim::vehicle::VehicleConfig;
+use flowshadow::sim::SimParams;
+
+const SEED: u64 = 21;
+
+/// The default config with the fault watch on.
+fn watching() -> Config {
+    let mut c = Config::default_config();
+    c.file.sensor.fault_watch = true;
+    c
+}
+const FAULT_AT_S: f64 = 90.0;
+const SECONDS: f64 = 150.0;
+
+fn spec(fault: Option<(f64, usize, Injection)>) -> FlightSpec {
+    FlightSpec {
+        seed: SEED,
+        params: SimParams::default(),
+        vehicle: VehicleConfig::default(),
+        seconds: SECONDS,
+        fault,
+    }
+}
+
+/// Each kind of fault, in one whisker at 90 s (in the flight's second
+/// round of legs): found within 10 s, the right
+/// whisker and kind; the wind after it is left out within twice the
+/// healthy flight's error over the same span.
+#[test]
+#[ignore = "not there yet: a gain drop is named on the wrong whisker (docs/reliability.md)"]
+fn each_fault_kind_is_found_within_10_s_and_the_wind_goes_on() {
+    let config = watching();
+    let healthy = fly(&config, &spec(None));
+    assert!(healthy.found.is_empty(), "{:?}", healthy.found);
+    let cases = [
+        (1, Injection::Turn(15.0), "heading turned"),
+        (2, Injection::Gain(0.7), "gain dropped"),
+        (0, Injection::Offset(0.05), "offset drifted"),
+        (3, Injection::Turn(-15.0), "heading turned"),
+    ];
+    let mut failed = vec![];
+    for (i, inj, kind) in cases {
+        let out = fly(&config, &spec(Some((FAULT_AT_S, i, inj))));
+        let Some(&(t, f)) = out.found.first() else {
+            eprintln!("{inj:?} of whisker {}: not found", i + 1);
+            failed.push(format!("{inj:?} of whisker {}: not found", i + 1));
+            continue;
+        };
+        let after = healthy.mean_error(t + 1.0, SECONDS);
+        let faulty = out.mean_error(t + 1.0, SECONDS);
+        let before = out.mean_error(FAULT_AT_S, t);
+        let size = match f.kind {
+            FaultKind::Turned(d) => format!("{d:.1} deg"),
+            FaultKind::Gain(g) => format!("x{g:.2}"),
+            FaultKind::Offset(c) => format!("{:.3}", c.norm()),
+        };
+        eprintln!(
+            "{inj:?} of whisker {}: found after {:.1} s: whisker {}, {} ({size}, chi2 {:.0}); wind error {:.2} m/s until then, {:.2} after it was left out (healthy flight {:.2}); {} found in all",
+            i + 1,
+            t - FAULT_AT_S,
+            f.index + 1,
+            f.kind.name(),
+            f.chi2,
+            before,
+            faulty,
+            after,
+            out.found.len()
+        );
+        let ok = out.found.len() == 1
+            && (f.index, f.kind.name()) == (i, kind)
+            && t - FAULT_AT_S <= 10.0
+            && faulty <= 2.0 * after;
+        if !ok {
+            failed.push(format!("{inj:?} of whisker {}: {:?}", i + 1, out.found));
+        }
+    }
+    assert!(failed.is_empty(), "{failed:#?}");
+}
+
+/// `flights` healthy flights of 150 s: none names a fault.
+fn no_alarm(flights: u64) {
+    let start = std::time::Instant::now();
+    let (frames, steps, found) = healthy_in_gusts(flights, 150.0);
+    eprintln!(
+        "healthy, gusts x2: {:.0} s of flight ({steps} judgements), {} faults, in {:.1} s",
+        frames as f64 / 100.0,
+        found.len(),
+        start.elapsed().as_secs_f64()
+    );
+    assert!(found.is_empty(), "{found:#?}");
+}
+
+/// Healthy arrays in twice the gusts, varied flights: what was found.
+fn healthy_in_gusts(flights: u64, seconds: f64) -> (u64, u64, Vec<String>) {
+    let config = watching();
+    let params = SimParams {
+        gust_intensity: 2.0 * SimParams::default().gust_intensity,
+        heading_wobble_deg: 1.5 * SimParams::default().heading_wobble_deg,
+        ..SimParams::default()
+    };
+    let (mut steps, mut frames, mut found) = (0, 0, vec![]);
+    for k in 0..flights {
+        let out = fly(
+            &config,
+            &FlightSpec {
+                seed: 100 + k,
+                params,
+                vehicle: varied_vehicle(200 + k),
+                seconds,
+                fault: None,
+            },
+        );
+        steps += out.steps;
+        frames += out.frames;
+        found.extend(
+            out.found
+                .iter()
+                .map(|(t, f)| format!("flight {k} at {t:.1} s: {f:?}")),
+        );
+    }
+    (frames, steps, found)
+}
+
+#[test]
+#[ignore = "not there yet: false faults (docs/reliability.md)"]
+fn a_healthy_array_in_gusts_does_not_alarm() {
+    no_alarm(4);
+}
+
+/// The simulated hour: 24 flights of 150 s.
+#[test]
+#[ignore = "an hour of flight: run with --release -- --ignored"]
+fn a_healthy_array_in_gusts_does_not_alarm_in_an_hour() {
+    no_alarm(24);
+}
