@@ -21,12 +21,16 @@
 //!   whisker), calibration, filter and estimator, an estimate out.
 //! - [`flight_cal`]: the calibration and the wind solved together from a
 //!   flight's telemetry (`calibrate --from-flight`).
+//! - [`fault`]: a whisker that reads what the others do not explain
+//!   (turned, its gain or offset changed), from the fit's residuals
+//!   (opt-in: `[sensor] fault_watch`).
 //! - [`frames`]: rotations between array, body and NED, the wind triangle
 //!   and the WIND_COV fields.
 
 pub mod angle;
 pub mod calibration;
 pub mod estimator;
+pub mod fault;
 pub mod flight_cal;
 pub mod frames;
 pub mod geometry;

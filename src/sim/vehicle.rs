@@ -119,6 +119,65 @@ pub struct VehicleHandle {
     pub task: tokio::task::JoinHandle<()>,
 }
 
+/// The vehicle's flight, stepped by the caller: the legs of a
+/// [`VehicleConfig`] (repeated), a first-order approach to each leg's
+/// velocity (time constant 1.5 s), the nose turning toward the course at
+/// up to 1.5 rad/s, and the tilt that the acceleration and the airframe's
+/// drag ask for. The UDP vehicle runs it on the wall clock; tests that
+/// need no link step it themselves, as fast as they like.
+#[derive(Debug, Clone)]
+pub struct Flight {
+    legs: Vec<Leg>,
+    total_s: f64,
+    wind: Vector3<f64>,
+    drag: f64,
+    kin: super::flight::Kinematics,
+}
+
+impl Flight {
+    /// At rest at the origin, nose north.
+    pub fn new(cfg: &VehicleConfig) -> Self {
+        Self {
+            legs: cfg.legs.clone(),
+            total_s: cfg.legs.iter().map(|l| l.seconds).sum::<f64>().max(1e-3),
+            wind: Vector3::new(cfg.wind_ned[0], cfg.wind_ned[1], 0.0),
+            drag: cfg.drag,
+            kin: Default::default(),
+        }
+    }
+
+    /// The position, NED from the start, m.
+    pub fn position(&self) -> Vector3<f64> {
+        self.kin.pos
+    }
+
+    /// Advance by `h` seconds to `t_s` seconds into the flight (the legs
+    /// repeat).
+    pub fn step(&mut self, t_s: f64, h: f64) -> Truth {
+        let mut tt = t_s.max(0.0) % self.total_s;
+        let leg = self
+            .legs
+            .iter()
+            .find(|l| {
+                if tt < l.seconds {
+                    true
+                } else {
+                    tt -= l.seconds;
+                    false
+                }
+            })
+            .copied()
+            .unwrap_or(self.legs[0]);
+        let attitude = self.kin.step(&leg, None, h, &self.wind, self.drag);
+        Truth {
+            t_s,
+            v_ned: self.kin.v,
+            attitude,
+            wind_ne: Vector2::new(self.wind.x, self.wind.y),
+        }
+    }
+}
+
 struct Streams {
     interval_s: [f64; 3],
     next_s: [f64; 3],
@@ -160,7 +219,7 @@ async fn run(
     let mut peer: Option<SocketAddr> = None;
     let mut buf = vec![0u8; 65_536];
     let mut seq = 0u8;
-    let mut kin = super::flight::Kinematics::default();
+    let mut flight = Flight::new(&cfg);
     let mut last_t = 0.0;
     let mut next_hb = 0.0;
     let period = 1.0 / cfg.default_rate_hz;
@@ -168,8 +227,6 @@ async fn run(
         interval_s: [period; 3],
         next_s: [0.0; 3],
     };
-    let wind = Vector3::new(cfg.wind_ned[0], cfg.wind_ned[1], 0.0);
-    let total: f64 = cfg.legs.iter().map(|l| l.seconds).sum::<f64>().max(1e-3);
     loop {
         tokio::select! {
             _ = shutdown.cancelled() => return,
@@ -207,12 +264,9 @@ async fn run(
                 let t = start.elapsed().as_secs_f64();
                 let h = (t - last_t).clamp(0.0, 0.1);
                 last_t = t;
-                // The current leg.
-                let mut tt = t % total;
-                let leg = cfg.legs.iter().find(|l| { if tt < l.seconds { true } else { tt -= l.seconds; false } }).copied().unwrap_or(cfg.legs[0]);
-                let att = kin.step(&leg, None, h, &wind, cfg.drag);
-                let (v, pos) = (kin.v, kin.pos);
-                truth_tx.send_replace(Truth { t_s: t, v_ned: v, attitude: att, wind_ne: Vector2::new(wind.x, wind.y) });
+                let truth = flight.step(t, h);
+                let (v, pos, att) = (truth.v_ned, flight.position(), truth.attitude);
+                truth_tx.send_replace(truth);
                 let (Some(to), false) = (peer, control.borrow().silent) else { continue };
                 let mut out: Vec<Msg> = vec![];
                 if t >= next_hb {
