@@ -6,7 +6,6 @@
 //! (a yaw turn); the tilt is what it takes to accelerate and to hold
 //! against the air's drag `k (v - w) |v - w|`.
 
-use super::vehicle::Leg;
 use super::{ArraySim, Flow};
 use crate::core::angle::wrap_rad;
 use crate::core::frames::Attitude;
@@ -14,6 +13,17 @@ use crate::core::pipeline::Frame;
 use nalgebra::Vector3;
 
 const G: f64 = 9.81;
+
+/// One leg of the flight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Leg {
+    /// Course, deg from north (ignored when the speed is 0).
+    pub course_deg: f64,
+    /// Ground speed, m/s.
+    pub speed_mps: f64,
+    /// Duration, s.
+    pub seconds: f64,
+}
 
 /// The vehicle's motion: velocity, position and yaw.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

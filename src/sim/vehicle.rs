@@ -19,16 +19,7 @@ use std::net::SocketAddr;
 use tokio::net::UdpSocket;
 use tokio::sync::{mpsc, watch};
 
-/// One leg of the flight.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Leg {
-    /// Course, deg from north (ignored when the speed is 0).
-    pub course_deg: f64,
-    /// Ground speed, m/s.
-    pub speed_mps: f64,
-    /// Duration, s.
-    pub seconds: f64,
-}
+pub use super::flight::Leg;
 
 /// The default flight: a hover, then legs N, E, SW, W, SE at 3-8 m/s, with
 /// hovers between (repeated as long as the run lasts).

@@ -10,8 +10,8 @@
 //!   whiskers unsaturated);
 //! - at least [`MIN_BINS`] of the 12 heading sectors of 30 deg, each with
 //!   at least [`MIN_BIN_SHARE`] of the usable samples;
-//! - at least [`MIN_FAST_SHARE`] of them at [`FAST_MPS`] or more and as
-//!   many under [`SLOW_MPS`].
+//! - at least [`MIN_FAST_SHARE`] of them at [`FAST_MPS`] or more, and
+//!   speeds spanning [`MIN_SPEED_SPAN`].
 //!
 //! After the solve ([`check_solution`]) the answer must be determined: each
 //! whisker's response matrix to [`MAX_RESPONSE_SIGMA`] (relative), its
@@ -33,7 +33,9 @@ pub const MIN_BIN_SHARE: f64 = 0.01;
 pub const FAST_MPS: f64 = 7.0;
 /// A slow sample, m/s.
 pub const SLOW_MPS: f64 = 5.0;
-/// Share of the samples that must be fast, and as many slow.
+/// The smallest span of airflow speeds, m/s.
+pub const MIN_SPEED_SPAN: f64 = 3.0;
+/// Share of the samples that must be fast.
 pub const MIN_FAST_SHARE: f64 = 0.1;
 /// Largest 1-sigma of a response matrix, relative.
 pub const MAX_RESPONSE_SIGMA: f64 = 0.02;
@@ -43,9 +45,8 @@ pub const MAX_SCALE_SIGMA: f64 = 0.03;
 pub const MAX_WIND_SIGMA: f64 = 0.3;
 
 /// What to fly, said whenever the flight falls short.
-pub const ADVICE: &str =
-    "in a steady wind of 3 m/s or more: yaw a full turn slowly (20 s or more) in hover, \
-then fly legs at 6-8 m/s in four directions at right angles, 15 s each";
+pub const ADVICE: &str = "in a steady wind of 3 m/s or more: yaw a full turn slowly (20 s or more) in hover, \
+then, holding the nose in one direction, fly legs at 7-9 m/s in four directions at right angles, 10 s or more each";
 
 /// The headings and speeds a flight showed.
 #[derive(Debug, Clone, PartialEq)]
@@ -188,11 +189,14 @@ impl Coverage {
                 need.max(1)
             ));
         }
-        if self.slow < need.max(1) {
+        let span = if self.usable > 0 {
+            self.speed_range.1 - self.speed_range.0
+        } else {
+            0.0
+        };
+        if span < MIN_SPEED_SPAN {
             why.push(format!(
-                "only {} samples under {SLOW_MPS} m/s of airflow (need {})",
-                self.slow,
-                need.max(1)
+                "the airflow spanned {span:.1} m/s of speed only (need {MIN_SPEED_SPAN} m/s): hover and fly fast"
             ));
         }
         if why.is_empty() {

@@ -311,8 +311,6 @@ pub fn solve(
     let n_windows = windows.iter().copied().max().unwrap_or(0) + 1;
     // 1. The starting wind, and the starting whiskers.
     let (w0, fits0) = start_point(fm, samples, start, opts);
-    let cov = coverage::Coverage::of(fm, samples, &[w0], &vec![0; samples.len()], opts);
-    cov.check()?;
     let mut p = Params::new(&fits0, &vec![w0; n_windows]);
     let prior: Option<Vec<Vector2<f64>>> = match start {
         Start::Nothing => None,
@@ -790,6 +788,7 @@ fn finish(
         condition,
         coverage,
     };
+    sol.coverage.check()?;
     coverage::check_solution(&sol)?;
     Ok(sol)
 }
