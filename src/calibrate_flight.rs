@@ -14,7 +14,8 @@
 //! - The answer is written as the calibration file format: each whisker's
 //!   readings as a bench would have taken them (`zero`, `plus_x`, ... at
 //!   `speed_mps`) and its `speed_scale`, under a comment block saying where
-//!   it came from.
+//!   it came from; the caller writes it atomically
+//!   ([`crate::io::calibration_file::write_atomic`]).
 
 use crate::core::calibration::{Calibration, CalibrationFile, WhiskerReadings};
 use crate::core::estimator::forward::ForwardModel;
@@ -44,14 +45,6 @@ pub enum FlightCalError {
     /// The flight cannot determine the calibration.
     #[error(transparent)]
     Solve(#[from] SolveError),
-    /// Writing the answer.
-    #[error("{path}: {source}")]
-    Write {
-        /// The file.
-        path: String,
-        /// The cause.
-        source: std::io::Error,
-    },
 }
 
 /// What to calibrate from.
@@ -214,8 +207,7 @@ pub fn samples(
 pub fn start_of(path: &Path, config: &Config) -> Result<(Start, f64), FlightCalError> {
     let p = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|e| FlightCalError::Start(format!("{p}: {e}")))?;
-    let file: CalibrationFile =
-        toml::from_str(&text).map_err(|e| FlightCalError::Start(format!("{p}: {e}")))?;
+    let file = CalibrationFile::parse(&text, &p).map_err(|e| FlightCalError::Start(e.to_string()))?;
     if file.whisker.iter().all(|w| w.plus_x.is_none()) {
         let mut offsets = vec![];
         for i in 0..config.geometry.len() {
@@ -369,20 +361,4 @@ pub fn run(opts: &FlightCalOptions) -> Result<FlightCalReport, FlightCalError> {
         file,
         text,
     })
-}
-
-/// Write `text` to `path` atomically: a temporary file beside it, then a
-/// rename.
-pub fn write_atomic(path: &Path, text: &str) -> Result<(), FlightCalError> {
-    let err = |source| FlightCalError::Write {
-        path: path.display().to_string(),
-        source,
-    };
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    std::fs::write(&tmp, text).map_err(err)?;
-    std::fs::rename(&tmp, path).map_err(err)
 }

@@ -195,7 +195,7 @@ fn recovers_the_true_calibration_and_the_wind() {
         .text
         .starts_with("# flowshadow calibrate --from-flight\n# tlog: "));
     let out = dir.join("cal.toml");
-    calibrate_flight::write_atomic(&out, &report.text).unwrap();
+    flowshadow::io::calibration_file::write_atomic(&out, &report.text).unwrap();
     Calibration::load(&out, &g).unwrap();
     // The wind that replay estimates with it, and with the stale bench one.
     let stale = dir.join("bench.toml");

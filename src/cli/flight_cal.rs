@@ -46,7 +46,10 @@ pub fn calibrate_from_flight(a: CalibrateArgs) -> Result<(), CliError> {
     for l in calibrate_flight::whisker_lines(s) {
         println!("{l}");
     }
-    calibrate_flight::write_atomic(&a.out, &report.text).map_err(|e| CliError::Usage(e.to_string()))?;
+    crate::io::calibration_file::write_atomic(&a.out, &report.text).map_err(|source| CliError::Io {
+        path: a.out.display().to_string(),
+        source,
+    })?;
     println!("wrote {}", a.out.display());
     Ok(())
 }

@@ -18,7 +18,6 @@
 //! speed scale to [`MAX_SCALE_SIGMA`], every wind to [`MAX_WIND_SIGMA`].
 
 use super::{Options, Sample, Solution, SolveError};
-use crate::core::estimator::forward::ForwardModel;
 use nalgebra::Vector2;
 
 /// Fewest usable samples (about 0.1 s each: a minute of flight).
@@ -73,13 +72,7 @@ pub struct Coverage {
 
 impl Coverage {
     /// The coverage at the given winds (`windows[i]` is sample `i`'s).
-    pub fn of(
-        _fm: &ForwardModel,
-        samples: &[Sample],
-        winds: &[Vector2<f64>],
-        windows: &[usize],
-        opts: &Options,
-    ) -> Self {
+    pub fn of(samples: &[Sample], winds: &[Vector2<f64>], windows: &[usize], opts: &Options) -> Self {
         let mut c = Coverage {
             samples: samples.len(),
             usable: 0,

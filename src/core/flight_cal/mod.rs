@@ -327,21 +327,14 @@ pub fn solve(
             active: vec![true; n],
         })
         .collect();
-    let mut last_h = None;
     for round in 0..opts.rounds {
         select(fm, &p, &mut used, &sigma, opts, round > 0);
-        let (np, h) = levenberg_marquardt(fm, &p, &used, &sigma, prior.as_deref(), opts);
-        p = np;
+        p = levenberg_marquardt(fm, &p, &used, &sigma, prior.as_deref(), opts);
         sigma = spread(fm, &p, &used);
-        last_h = Some(h);
     }
+    // The covariance on the final set (a non-finite one is refused).
     select(fm, &p, &mut used, &sigma, opts, true);
     let (_, h) = normal_equations(fm, &p, &used, &sigma, prior.as_deref(), opts);
-    let h = if h.iter().all(|v| v.is_finite()) {
-        h
-    } else {
-        last_h.unwrap_or(h)
-    };
     finish(fm, &p, &used, &sigma, &h, samples, opts)
 }
 
@@ -663,7 +656,7 @@ fn normal_equations(
     ((cost, g), h)
 }
 
-/// Levenberg-Marquardt from `p`; the new point and its normal matrix.
+/// Levenberg-Marquardt from `p`: the new point.
 fn levenberg_marquardt(
     fm: &ForwardModel,
     p: &Params,
@@ -671,7 +664,7 @@ fn levenberg_marquardt(
     sigma: &[f64],
     prior: Option<&[Vector2<f64>]>,
     opts: &Options,
-) -> (Params, DMatrix<f64>) {
+) -> Params {
     let mut p = p.clone();
     let ((mut cost, mut g), mut h) = normal_equations(fm, &p, used, sigma, prior, opts);
     let mut lambda = 1e-3;
@@ -709,7 +702,7 @@ fn levenberg_marquardt(
             }
         }
     }
-    (p, h)
+    p
 }
 
 /// The answer, its covariance and its Bz fits.
@@ -780,7 +773,7 @@ fn finish(
         .collect::<Vec<_>>();
     let windows: Vec<usize> = used.iter().map(|u| u.window).collect();
     let wind_values: Vec<Vector2<f64>> = winds.iter().map(|w| w.wind_ne).collect();
-    let coverage = coverage::Coverage::of(fm, samples, &wind_values, &windows, opts);
+    let coverage = coverage::Coverage::of(samples, &wind_values, &windows, opts);
     let sol = Solution {
         samples_used: used.iter().filter(|u| u.active.iter().any(|&a| a)).count(),
         whiskers,
