@@ -17,15 +17,16 @@
 //!   it came from; the caller writes it atomically
 //!   ([`crate::io::calibration_file::write_atomic`]).
 
-use crate::core::calibration::{Calibration, CalibrationFile, WhiskerReadings};
+use crate::core::calibration::{Calibration, CalibrationFile};
 use crate::core::estimator::forward::ForwardModel;
+use crate::core::flight_cal::stretch::{Stretch, Stretches};
 use crate::core::flight_cal::{self, Sample, Solution, SolveError, Start, WhiskerFit};
 use crate::core::frames::Attitude;
 use crate::core::pipeline::Frame;
 use crate::io::config::Config;
 use crate::link::codec::{decode, Incoming};
 use crate::replay::ReplayError;
-use nalgebra::{Vector2, Vector3};
+use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
 
 /// Length of a sample, us.
@@ -139,19 +140,10 @@ pub fn samples(
         crate::io::recording::ArrayReader::new(std::io::BufReader::new(file), &p, geometry, true)
             .map_err(ReplayError::from)?;
     let mut frame = Frame::new(geometry.len());
-    let n = geometry.len();
+    let mut stretches = Stretches::new(geometry.len(), SAMPLE_US);
     let mut out = vec![];
-    // The stretch being summed: its index, frames, and per whisker the sum
-    // and whether every frame had a usable reading.
-    let mut cur: Option<i64> = None;
-    let mut count = 0usize;
-    let mut sum = vec![[0.0f64; 3]; n];
-    let mut ok = vec![true; n];
-    let close = |k: i64, count: usize, sum: &[[f64; 3]], ok: &[bool], out: &mut Vec<Sample>| {
-        if count < 3 {
-            return;
-        }
-        let mid = k * SAMPLE_US as i64 + SAMPLE_US as i64 / 2;
+    let close = |s: Stretch, out: &mut Vec<Sample>| {
+        let mid = s.middle_us(SAMPLE_US);
         let a = interpolate(&att, mid, |a, b, f| Attitude {
             roll: a.roll + (b.roll - a.roll) * f,
             pitch: a.pitch + (b.pitch - a.pitch) * f,
@@ -161,9 +153,7 @@ pub fn samples(
         let (Some(a), Some(v)) = (a, v) else { return };
         out.push(Sample {
             time_us: mid.max(0) as u64,
-            raw: (0..n)
-                .map(|j| ok[j].then(|| sum[j].map(|x| x / count as f64)))
-                .collect(),
+            raw: s.raw,
             r_an: a.r_na(mount).transpose(),
             v_ned: v,
         });
@@ -173,31 +163,12 @@ pub fn samples(
         if t < 0 {
             continue;
         }
-        let k = t / SAMPLE_US as i64;
-        if cur != Some(k) {
-            if let Some(c) = cur {
-                close(c, count, &sum, &ok, &mut out);
-            }
-            cur = Some(k);
-            count = 0;
-            sum.iter_mut().for_each(|s| *s = [0.0; 3]);
-            ok.iter_mut().for_each(|o| *o = true);
-        }
-        count += 1;
-        for j in 0..n {
-            let full = frame.full_scale.get(j).is_some_and(|f| f.is_some());
-            match frame.samples[j] {
-                Some(s) if !full && s[0].is_finite() && s[1].is_finite() => {
-                    for a in 0..3 {
-                        sum[j][a] += s[a];
-                    }
-                }
-                _ => ok[j] = false,
-            }
+        if let Some(s) = stretches.push(t, &frame) {
+            close(s, &mut out);
         }
     }
-    if let Some(c) = cur {
-        close(c, count, &sum, &ok, &mut out);
+    if let Some(s) = stretches.finish() {
+        close(s, &mut out);
     }
     Ok((out, alignment))
 }
@@ -221,51 +192,21 @@ pub fn start_of(path: &Path, config: &Config) -> Result<(Start, f64), FlightCalE
     }
     let cal = Calibration::from_file(&file, &config.geometry)
         .map_err(|e| FlightCalError::Start(format!("{p}: {e}")))?;
-    let fits =
-        cal.whiskers
-            .iter()
-            .map(|w| {
-                let response = w.matrix.try_inverse().ok_or_else(|| {
-                    FlightCalError::Start(format!("{p}: whisker {}: singular matrix", w.id))
-                })?;
-                Ok(WhiskerFit {
-                    offset: w.offset,
-                    response,
-                    speed_scale: w.speed_scale,
-                    bz0: w.z.map_or(f64::NAN, |z| z.offset_mt),
-                    z_gain: w.z.map(|z| z.gain_mt),
-                })
-            })
-            .collect::<Result<Vec<_>, FlightCalError>>()?;
+    let fits = cal
+        .whiskers
+        .iter()
+        .map(|w| {
+            WhiskerFit::of_cal(w)
+                .ok_or_else(|| FlightCalError::Start(format!("{p}: whisker {}: singular matrix", w.id)))
+        })
+        .collect::<Result<Vec<_>, FlightCalError>>()?;
     Ok((Start::Calibration(fits), cal.speed_mps))
 }
 
 /// The calibration file of a solution: each whisker's readings as a bench
 /// at `speed_mps` would have seen them.
 pub fn to_file(sol: &Solution, speed_mps: f64) -> CalibrationFile {
-    let whisker = sol
-        .whiskers
-        .iter()
-        .map(|w| {
-            let f = &w.fit;
-            let bz0 = if f.bz0.is_finite() { f.bz0 } else { 0.0 };
-            let bz = bz0 + f.z_gain.unwrap_or(0.0);
-            let at = |b: Vector2<f64>| {
-                let r = f.offset + f.response * b;
-                Some([r.x, r.y, bz])
-            };
-            WhiskerReadings {
-                id: w.id,
-                zero: [f.offset.x, f.offset.y, bz0],
-                plus_x: at(Vector2::new(1.0, 0.0)),
-                minus_x: at(Vector2::new(-1.0, 0.0)),
-                plus_y: at(Vector2::new(0.0, 1.0)),
-                minus_y: at(Vector2::new(0.0, -1.0)),
-                turntable: None,
-                speed_scale: Some(f.speed_scale),
-            }
-        })
-        .collect();
+    let whisker = sol.whiskers.iter().map(|w| w.fit.readings(w.id)).collect();
     CalibrationFile { speed_mps, whisker }
 }
 

@@ -240,6 +240,13 @@ pub struct DemoArgs {
     /// Seed of the simulated array.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Refining the calibration in flight, shown: the same flight flown
+    /// as fast as the machine goes with the array's bench calibration,
+    /// with a nominal one refined in flight (`[calibration]
+    /// refine_in_flight`), and with the nominal one as it is; the wind
+    /// error of each over time (use `--seconds 150` for the whole curve).
+    #[arg(long)]
+    pub refine: bool,
 }
 
 /// `flowshadow monitor`.

@@ -118,9 +118,69 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
     v[((v.len() - 1) as f64 * p).round() as usize]
 }
 
+/// `flowshadow demo --refine`: the curve of the live refinement.
+fn demo_refine(a: &DemoArgs) -> Result<(), CliError> {
+    let config = Config::default_config();
+    let vehicle = crate::sim::vehicle::VehicleConfig {
+        wind_ned: a.wind_ned,
+        ..Default::default()
+    };
+    let w = nalgebra::Vector2::new(a.wind_ned[0], a.wind_ned[1]);
+    println!(
+        "flowshadow demo --refine: the demo's flight, {} s, wind {:.1} m/s from {:.0} deg, array seed {}; the calibration refined in flight from a nominal one (ground zero, design axes and gain), max change {} of the response per minute",
+        a.seconds,
+        w.norm(),
+        crate::core::frames::from_deg(&w),
+        a.seed,
+        config.file.calibration.max_change_per_min
+    );
+    let out = crate::eval::refine::fly(&config, &vehicle, a.seed, a.seconds as f64);
+    println!("wind error (|estimate - truth|, mean over 10 s; direction error median)");
+    println!("   span       bench calibration     nominal, refined in flight    nominal as it is");
+    for r in out.curve(10.0) {
+        println!(
+            "{:4.0}-{:3.0} s    {:.2} m/s {:4.1} deg       {:.2} m/s {:4.1} deg              {:.2} m/s",
+            r.from_s, r.to_s, r.bench_mps, r.bench_deg, r.refining_mps, r.refining_deg, r.nominal_mps
+        );
+    }
+    let (b, r, n) = out.means_from(60.0);
+    if b.is_finite() {
+        println!(
+            "from 60 s on: bench {b:.2} m/s; refined {r:.2} m/s ({:.2}x the bench); nominal {n:.2} m/s ({:.2}x)",
+            r / b,
+            n / b
+        );
+    }
+    for (i, (n, r)) in out.matrix_error.iter().enumerate() {
+        println!(
+            "whisker {}: matrix off the bench's by {:.1} % nominal, {:.1} % refined",
+            config.geometry.id(i),
+            100.0 * n,
+            100.0 * r
+        );
+    }
+    let s = out.stats;
+    println!(
+        "refinement: {} stretches learnt from, {} paused (whisker out {}, stale {}, no wind yet {}, airflow out of range {}, tilt {}), {} gusts left out, calibration moved {} times",
+        s.updates,
+        s.paused.iter().sum::<u64>(),
+        s.paused[0],
+        s.paused[1],
+        s.paused[2],
+        s.paused[3],
+        s.paused[4],
+        s.gusts,
+        s.applied
+    );
+    Ok(())
+}
+
 /// `flowshadow demo`.
 pub fn demo(a: DemoArgs) -> Result<(), CliError> {
     use crate::link::codec::Incoming;
+    if a.refine {
+        return demo_refine(&a);
+    }
     runtime()?.block_on(async {
         let shutdown = signals();
         let vcfg = crate::sim::vehicle::VehicleConfig {

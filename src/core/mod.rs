@@ -21,6 +21,8 @@
 //!   whisker), calibration, filter and estimator, an estimate out.
 //! - [`flight_cal`]: the calibration and the wind solved together from a
 //!   flight's telemetry (`calibrate --from-flight`).
+//! - [`refine`]: the same model refined live in flight, a Kalman filter
+//!   (`[calibration] refine_in_flight`).
 //! - [`fault`]: a whisker that reads what the others do not explain
 //!   (turned, its gain or offset changed), from the fit's residuals
 //!   (opt-in: `[sensor] fault_watch`).
@@ -35,6 +37,7 @@ pub mod flight_cal;
 pub mod frames;
 pub mod geometry;
 pub mod pipeline;
+pub mod refine;
 pub mod shadow;
 pub mod signal;
 pub mod turntable;

@@ -181,6 +181,15 @@ impl Front {
     pub fn calibration(&self) -> &Calibration {
         &self.calibration
     }
+
+    /// Use another calibration of the same whiskers from the next frame
+    /// on (the live refinement's); the filter window keeps the readings
+    /// it holds.
+    pub fn set_calibration(&mut self, calibration: Calibration) {
+        if calibration.whiskers.len() == self.calibration.whiskers.len() {
+            self.calibration = calibration;
+        }
+    }
 }
 
 /// Calibration, filter and estimator.

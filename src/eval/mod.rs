@@ -26,6 +26,7 @@ pub mod fault;
 mod geometry;
 pub mod markdown;
 mod occlusion;
+pub mod refine;
 mod sensor;
 mod spacing;
 mod table1;

@@ -36,6 +36,7 @@
 //! Every table and key is optional; the defaults are the values above.
 //! Unknown keys are errors.
 
+pub mod calibration;
 use crate::core::calibration::Calibration;
 use crate::core::estimator::{ArrayModel, Method, MethodOptions};
 use crate::core::geometry::{Geometry, GeometryError, WhiskerPos};
@@ -341,7 +342,8 @@ pub struct ServiceConfig {
     /// default `[model]`).
     pub max_airflow_mps: f64,
     /// Calibration file (not needed with the sim source, which calibrates
-    /// its own simulated whiskers).
+    /// its own simulated whiskers; given with it, the simulated whiskers
+    /// are read through this file instead).
     pub calibration: Option<String>,
 }
 
@@ -525,6 +527,9 @@ pub struct ConfigFile {
     /// `[sensor]`: the hardware.
     #[serde(default)]
     pub sensor: crate::sensor::SensorConfig,
+    /// `[calibration]`: refining it in flight.
+    #[serde(default)]
+    pub calibration: calibration::CalibrationConfig,
 }
 
 /// A validated config.
@@ -663,6 +668,9 @@ impl Config {
         }
         file.sim.params.validate().map_err(|e| value(e.to_string()))?;
         file.sensor.validate().map_err(value)?;
+        file.calibration
+            .validate(file.service.calibration.as_deref())
+            .map_err(value)?;
         if file.estimator.refine > 100 {
             return Err(value(format!(
                 "[estimator] refine must be at most 100, got {}",

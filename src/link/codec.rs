@@ -345,6 +345,8 @@ pub enum Incoming {
         component: u8,
         /// Its kind.
         kind: AutopilotKind,
+        /// MAV_MODE_FLAG_SAFETY_ARMED of its base mode.
+        armed: bool,
     },
     /// Any other HEARTBEAT (a ground station, a camera, ourselves).
     OtherHeartbeat,
@@ -503,6 +505,9 @@ pub fn decode(raw: &Raw) -> Incoming {
                 system,
                 component,
                 kind,
+                armed: h
+                    .base_mode
+                    .contains(dialect::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
             }
         }
         Msg::ATTITUDE(a) => Incoming::Attitude(Attitude {
@@ -747,8 +752,20 @@ mod tests {
             Incoming::Autopilot {
                 system: 3,
                 component: 1,
-                kind: AutopilotKind::Px4
+                kind: AutopilotKind::Px4,
+                // The crate's default base mode is MAV_MODE_FLAG_SAFETY_ARMED.
+                armed: true
             }
         );
+        let disarmed = Msg::HEARTBEAT(dialect::HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            ..Default::default()
+        });
+        assert!(matches!(
+            decode(&encode(h, &disarmed)),
+            Incoming::Autopilot { armed: false, .. }
+        ));
     }
 }

@@ -283,7 +283,9 @@ mod tests {
             Incoming::Autopilot {
                 system: 1,
                 component: 1,
-                kind: codec::AutopilotKind::ArduPilot
+                kind: codec::AutopilotKind::ArduPilot,
+                // The crate's default base mode: MAV_MODE_FLAG_SAFETY_ARMED.
+                armed: true
             }
         );
         assert_eq!(t.held(), Some(vehicle.local_addr().unwrap()));

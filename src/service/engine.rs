@@ -54,6 +54,13 @@ pub struct Snapshot {
     pub whiskers_faulty: Vec<u32>,
     /// STATUSTEXTs sent.
     pub statustexts: Vec<String>,
+    /// Stretches the live refinement learnt from (`[calibration]
+    /// refine_in_flight`), and times the calibration in use moved.
+    pub refine_updates: u64,
+    /// See [`Snapshot::refine_updates`].
+    pub refine_applied: u64,
+    /// Refined calibrations written.
+    pub refined_saves: u64,
     /// Latency of each WIND_COV from the acquisition of the frame it
     /// carries, us (the newest few hundred).
     pub latencies_us: Vec<u64>,
@@ -142,6 +149,8 @@ pub struct Engine {
     whisker_ids: Vec<u32>,
     /// Sees every frame taken in (`run --record-array`).
     array_tap: Option<Box<dyn super::recorder::FrameTap>>,
+    /// Writes the calibration refined in flight.
+    refined: Option<super::refined::RefinedSaver>,
 }
 
 /// The STATUSTEXT of a whisker found faulty, within STATUSTEXT's 50
@@ -189,7 +198,11 @@ impl Engine {
             id,
             ..Default::default()
         };
+        let refined = core
+            .refining()
+            .and_then(|_| super::refined::RefinedSaver::new(config));
         let e = Self {
+            refined,
             core,
             clock,
             out,
@@ -312,9 +325,15 @@ impl Engine {
         let msg = codec::decode(raw);
         let from = (raw.system_id() as u8, raw.component_id());
         self.snapshot.send_modify(|s| s.frames_in += 1);
-        if let Incoming::Autopilot { kind, .. } = &msg {
+        if let Incoming::Autopilot { kind, armed, .. } = &msg {
             if self.autopilot.is_none() && self.wanted(from) {
                 self.hold(from, *kind);
+            }
+            if self.autopilot.is_some_and(|a| (a.0, a.1) == from) {
+                let now = self.clock.now_us();
+                if let Some(why) = self.refined.as_mut().and_then(|r| r.on_heartbeat(*armed, now)) {
+                    self.save_refined(why);
+                }
             }
         }
         if let Incoming::Command {
@@ -587,10 +606,45 @@ impl Engine {
         });
     }
 
+    /// Write the calibration refined in flight (`why`: disarmed,
+    /// periodic, shutdown), and say so.
+    fn save_refined(&mut self, why: &str) {
+        let now = self.clock.now_us();
+        let (Some(saver), Some(refining)) = (self.refined.as_mut(), self.core.refining()) else {
+            return;
+        };
+        match saver.save(refining, why, now) {
+            Ok(true) => {
+                tracing::info!("refined calibration saved to {} ({why})", saver.path().display());
+                let saves = saver.saves();
+                self.snapshot.send_modify(|s| s.refined_saves = saves);
+                self.statustext(MavSeverity::MAV_SEVERITY_INFO, super::refined::SAVED_TEXT);
+            }
+            Ok(false) => tracing::debug!("refined calibration: nothing new to save ({why})"),
+            Err(e) => {
+                tracing::error!(
+                    "refined calibration NOT saved to {} ({why}): {e}",
+                    saver.path().display()
+                );
+                self.statustext(MavSeverity::MAV_SEVERITY_WARNING, super::refined::NOT_SAVED_TEXT);
+            }
+        }
+    }
+
     /// Once a second: streams, the external wind estimate.
     pub fn housekeeping(&mut self) {
         self.say_method();
         let now = self.clock.now_us();
+        if let Some(why) = self.refined.as_ref().and_then(|r| r.due(now)) {
+            self.save_refined(why);
+        }
+        if let Some(r) = self.core.refining() {
+            let st = r.stats();
+            self.snapshot.send_modify(|s| {
+                s.refine_updates = st.updates;
+                s.refine_applied = st.applied;
+            });
+        }
         if let Some((sys, comp, _)) = self.autopilot {
             let mut requests = vec![];
             // After a refusal nothing more is asked.
@@ -827,6 +881,7 @@ impl Engine {
             }
             t.flush();
         }
+        self.save_refined("shutdown");
     }
 }
 

@@ -23,6 +23,7 @@ pub mod hardware;
 pub mod link_task;
 pub mod monitor;
 pub mod recorder;
+pub mod refined;
 pub mod source;
 pub mod telemetry;
 pub mod whiskers;
@@ -220,7 +221,8 @@ pub struct SourceStart<'a> {
 
 /// Start the service on any transport with any array source: `source`
 /// starts it, and returns the calibration of its whiskers when it knows
-/// it (the sim); otherwise `[service] calibration` is loaded. Tests run
+/// it (the sim); `[service] calibration` is loaded otherwise, or when it
+/// is given (with the sim too). Tests run
 /// the I2C source over a mocked bus this way
 /// ([`hardware::spawn_i2c_with`]).
 pub fn spawn_with_source<T, F, Fut, S>(
@@ -271,9 +273,15 @@ where
         shutdown: &shutdown,
         tasks: &mut tasks,
     })?;
-    let calibration = match started {
-        Some(c) => c,
-        None => {
+    let calibration = match (started, &config.file.service.calibration) {
+        // The sim's own calibration, unless a file is given: a calibration
+        // to try on the simulated array (a nominal one to refine).
+        (Some(c), None) => c,
+        (Some(_), Some(path)) => {
+            tracing::info!("the sim source's whiskers read through [service] calibration {path}, not their own bench calibration");
+            Calibration::load(std::path::Path::new(path), &config.geometry)?
+        }
+        (None, _) => {
             let path = config.file.service.calibration.as_ref().ok_or_else(|| {
                 ServiceError::Config("[service] calibration is needed with a non-sim source".into())
             })?;

@@ -94,6 +94,9 @@ pub struct Truth {
 pub struct Control {
     /// Send nothing at all (a link loss).
     pub silent: bool,
+    /// Say disarmed in the HEARTBEAT (it flies on: the flight is a
+    /// script), as after landing.
+    pub disarmed: bool,
 }
 
 /// A running vehicle.
@@ -269,6 +272,12 @@ async fn run(
                             _ => dialect::MavAutopilot::MAV_AUTOPILOT_PX4,
                         },
                         system_status: dialect::MavState::MAV_STATE_ACTIVE,
+                        base_mode: if control.borrow().disarmed {
+                            dialect::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                        } else {
+                            dialect::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                                | dialect::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                        },
                         mavlink_version: 3,
                         ..Default::default()
                     }));

@@ -40,15 +40,17 @@
 //!    is a linear fit on the model's z ([`ForwardModel::z_of`]).
 
 pub mod coverage;
+pub mod stretch;
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
 
 use crate::core::angle::unit;
+use crate::core::calibration::{WhiskerCal, WhiskerReadings};
 use crate::core::estimator::forward::ForwardModel;
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Vector2, Vector3};
 
 /// Parameters per whisker: offset (2), response matrix (4), speed scale.
-const PER_WHISKER: usize = 7;
+pub const PER_WHISKER: usize = 7;
 
 /// One stretch of flight (about 0.1 s): the mean raw reading of every
 /// whisker and the vehicle's state at its middle.
@@ -90,6 +92,40 @@ pub struct WhiskerFit {
 }
 
 impl WhiskerFit {
+    /// A derived calibration in the solver's terms (`None` when its matrix
+    /// is singular).
+    pub fn of_cal(w: &WhiskerCal) -> Option<Self> {
+        Some(Self {
+            offset: w.offset,
+            response: w.matrix.try_inverse()?,
+            speed_scale: w.speed_scale,
+            bz0: w.z.map_or(f64::NAN, |z| z.offset_mt),
+            z_gain: w.z.map(|z| z.gain_mt),
+        })
+    }
+
+    /// The file's readings of whisker `id` with this calibration, as a
+    /// bench at the calibration speed would have taken them (`zero`,
+    /// `plus_x`, ...), and its `speed_scale`.
+    pub fn readings(&self, id: u32) -> WhiskerReadings {
+        let bz0 = if self.bz0.is_finite() { self.bz0 } else { 0.0 };
+        let bz = bz0 + self.z_gain.unwrap_or(0.0);
+        let at = |b: Vector2<f64>| {
+            let r = self.offset + self.response * b;
+            Some([r.x, r.y, bz])
+        };
+        WhiskerReadings {
+            id,
+            zero: [self.offset.x, self.offset.y, bz0],
+            plus_x: at(Vector2::new(1.0, 0.0)),
+            minus_x: at(Vector2::new(-1.0, 0.0)),
+            plus_y: at(Vector2::new(0.0, 1.0)),
+            minus_y: at(Vector2::new(0.0, -1.0)),
+            turntable: None,
+            speed_scale: Some(self.speed_scale),
+        }
+    }
+
     /// Nominal: zero offset, unit axes, nominal law.
     pub fn nominal() -> Self {
         Self {
@@ -230,6 +266,31 @@ fn local_speed(fm: &ForwardModel, j: usize, r: &Vector2<f64>) -> f64 {
     fm.factor(j, r.y.atan2(r.x)).0 * v
 }
 
+/// A whisker's parameters in the solvers' order: the offset (x, y), the
+/// response column by column, the speed scale.
+pub fn pack(f: &WhiskerFit) -> [f64; PER_WHISKER] {
+    let a = &f.response;
+    [
+        f.offset.x,
+        f.offset.y,
+        a[(0, 0)],
+        a[(1, 0)],
+        a[(0, 1)],
+        a[(1, 1)],
+        f.speed_scale,
+    ]
+}
+
+/// The inverse of [`pack`]: offset, response and speed scale of `x`'s
+/// first seven values.
+pub fn unpack(x: &[f64]) -> (Vector2<f64>, Matrix2<f64>, f64) {
+    (
+        Vector2::new(x[0], x[1]),
+        Matrix2::new(x[2], x[4], x[3], x[5]),
+        x[6],
+    )
+}
+
 /// The parameter vector and its layout.
 #[derive(Debug, Clone)]
 struct Params {
@@ -243,13 +304,7 @@ impl Params {
         let mut theta = DVector::zeros(n * PER_WHISKER + 2 * winds.len());
         for (j, f) in fits.iter().enumerate() {
             let b = j * PER_WHISKER;
-            theta[b] = f.offset.x;
-            theta[b + 1] = f.offset.y;
-            theta[b + 2] = f.response[(0, 0)];
-            theta[b + 3] = f.response[(1, 0)];
-            theta[b + 4] = f.response[(0, 1)];
-            theta[b + 5] = f.response[(1, 1)];
-            theta[b + 6] = f.speed_scale;
+            theta.rows_mut(b, PER_WHISKER).copy_from_slice(&pack(f));
         }
         for (i, w) in winds.iter().enumerate() {
             theta[n * PER_WHISKER + 2 * i] = w.x;
@@ -543,13 +598,20 @@ pub const WAKE_TRUST: f64 = 0.5;
 /// The weight of a whisker's residual: its sensor-and-turbulence spread
 /// `sigma` (mT) and the wake model's doubt about a shadowed prediction.
 fn weight(fm: &ForwardModel, j: usize, r: &Vector2<f64>, pred: &Vector2<f64>, sigma: f64) -> f64 {
+    let doubt = wake_doubt(fm, j, r, pred);
+    1.0 / (sigma * sigma + doubt * doubt)
+}
+
+/// The wake model's doubt (1-sigma, mT) about whisker `j`'s predicted
+/// reading `pred` (its raw response part, mT) in relative airflow `r`:
+/// [`WAKE_TRUST`] times its deficit `(1 - F)` times its size.
+pub fn wake_doubt(fm: &ForwardModel, j: usize, r: &Vector2<f64>, pred: &Vector2<f64>) -> f64 {
     let f = if r.norm() > 1e-9 {
         fm.factor(j, r.y.atan2(r.x)).0
     } else {
         1.0
     };
-    let doubt = WAKE_TRUST * (1.0 - f).max(0.0) * pred.norm();
-    1.0 / (sigma * sigma + doubt * doubt)
+    WAKE_TRUST * (1.0 - f).max(0.0) * pred.norm()
 }
 
 /// Each whisker's RMS residual per axis, mT, over its active samples that

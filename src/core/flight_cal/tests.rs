@@ -8,7 +8,8 @@ use crate::core::frames::Attitude;
 use crate::core::geometry::Geometry;
 use crate::core::signal::SpeedLaw;
 
-fn model() -> ForwardModel {
+/// The default array's forward model.
+pub(crate) fn model() -> ForwardModel {
     ForwardModel::new(
         Geometry::default_2x2(),
         ModelParams::default(),
@@ -16,7 +17,9 @@ fn model() -> ForwardModel {
     )
 }
 
-fn truth() -> Vec<WhiskerFit> {
+/// Four whiskers unlike the nominal: gains, turned axes, cross-talk,
+/// offsets and speed scales.
+pub(crate) fn truth() -> Vec<WhiskerFit> {
     let rot = |deg: f64, g: f64| {
         let (s, c) = deg.to_radians().sin_cos();
         Matrix2::new(c, -s, s, c) * g
@@ -40,7 +43,12 @@ fn truth() -> Vec<WhiskerFit> {
 
 /// A hover yaw turn then four legs at right angles, in a wind toward the
 /// east at 5 m/s: samples every 0.1 s, readings from the model itself.
-fn flight(truth: &[WhiskerFit], wind: Vector2<f64>, legs: &[(f64, f64)], turn: bool) -> Vec<Sample> {
+pub(crate) fn flight(
+    truth: &[WhiskerFit],
+    wind: Vector2<f64>,
+    legs: &[(f64, f64)],
+    turn: bool,
+) -> Vec<Sample> {
     let fm = model();
     let mut out = vec![];
     let mut t = 0.0;
@@ -88,7 +96,8 @@ fn flight(truth: &[WhiskerFit], wind: Vector2<f64>, legs: &[(f64, f64)], turn: b
     out
 }
 
-const LEGS: [(f64, f64); 4] = [(0.0, 7.0), (90.0, 4.0), (180.0, 8.0), (270.0, 5.0)];
+/// Four legs at right angles, 4-8 m/s.
+pub(crate) const LEGS: [(f64, f64); 4] = [(0.0, 7.0), (90.0, 4.0), (180.0, 8.0), (270.0, 5.0)];
 
 #[test]
 fn recovers_its_own_model_exactly() {

@@ -67,6 +67,7 @@ use std::collections::VecDeque;
 
 mod methods;
 mod range;
+pub mod refining;
 
 /// The method behind one estimate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -282,6 +283,8 @@ pub struct Core {
     fault_flows: Option<Flows>,
     /// Whiskers found faulty, out for the rest of the run.
     faulty: Vec<bool>,
+    /// The live refinement (`[calibration] refine_in_flight`).
+    refining: Option<refining::Refining>,
 }
 
 impl Core {
@@ -296,7 +299,27 @@ impl Core {
             p if p.is_finite() => 2.0 * forward.curve(p).0,
             _ => f64::INFINITY,
         };
+        let refining = config.file.calibration.refine_in_flight.then(|| {
+            let opts = crate::core::refine::RefineOptions {
+                max_change_per_min: config.file.calibration.max_change_per_min,
+                ..Default::default()
+            };
+            let r = refining::Refining::new(
+                forward.clone(),
+                &calibration,
+                opts,
+                s.mount_yaw_deg.to_radians(),
+                (s.stale_s * 1e6) as u64,
+            );
+            if r.is_none() {
+                tracing::warn!(
+                    "[calibration] refine_in_flight: a whisker's matrix is singular; no refinement"
+                );
+            }
+            r
+        });
         let mut core = Self {
+            refining: refining.flatten(),
             m1: Method1::new(model.clone(), opts),
             m2: Method2::new(model.clone(), opts),
             fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
@@ -494,6 +517,11 @@ impl Core {
         // Before the filter: a sample left out for full scale never
         // reaches the readings.
         self.note_full_scale(t, frame);
+        if let Some(r) = self.refining.as_mut() {
+            if let Some(c) = r.on_frame(frame, &self.telemetry, self.last_wind) {
+                self.front.set_calibration(c);
+            }
+        }
         let readings: Vec<Reading> = self.front.push(frame)?.to_vec();
         if readings.len() < 2 {
             self.stats.too_few_whiskers += 1;
@@ -616,6 +644,16 @@ impl Core {
             }
             self.events.push(CoreEvent::Faulty(f));
         }
+    }
+
+    /// The live refinement, when on.
+    pub fn refining(&self) -> Option<&refining::Refining> {
+        self.refining.as_ref()
+    }
+
+    /// The calibration the front applies now.
+    pub fn calibration(&self) -> &Calibration {
+        self.front.calibration()
     }
 
     /// Whether whisker `i` (geometry order) was found faulty.
