@@ -130,14 +130,21 @@ fn write_array(path: &Path, sim: &mut ArraySim, states: &[State]) {
 }
 
 fn replay_score(tlog: &Path, array: &Path, cal: &Path) -> Score {
+    replay_score_with(tlog, array, cal, false, WIND)
+}
+
+/// `replay --array` with `cal`, refining it in flight or not, scored
+/// against `wind`.
+fn replay_score_with(tlog: &Path, array: &Path, cal: &Path, refine: bool, wind: [f64; 2]) -> Score {
     let mut config = Config::default_config();
     config.file.service.calibration = Some(cal.display().to_string());
+    config.file.calibration.refine_in_flight = refine;
     let r = flowshadow::replay::run(ReplayOptions {
         tlog: tlog.into(),
         array: Some(array.into()),
         array_offset_s: None,
         record_array: None,
-        wind_ned: Some(WIND),
+        wind_ned: Some(wind),
         config,
     })
     .unwrap();
@@ -259,4 +266,131 @@ fn a_flight_too_narrow_is_refused_with_what_to_fly() {
         "{err}"
     );
     assert!(!out.exists());
+}
+
+/// The vehicle's states from a log: ATTITUDE (yaw unwrapped) and
+/// LOCAL_POSITION_NED interpolated at 100 Hz over the armed part, times
+/// in s from the log's first vehicle record; that record's UNIX us.
+fn states_of_log(path: &Path) -> (Vec<State>, u64) {
+    use flowshadow::link::codec::{decode, Incoming};
+    let flight = flowshadow::replay::load(path).unwrap();
+    let (t0, _) = flight.span().unwrap();
+    let (a0, a1) = flight.armed().unwrap();
+    let (mut att, mut vel) = (vec![], vec![]);
+    for r in flight.vehicle() {
+        let t = (r.time_us - t0) as f64 / 1e6;
+        for raw in flowshadow::link::parse_frames(&r.raw).0 {
+            match decode(&raw) {
+                Incoming::Attitude(mut a) => {
+                    if let Some(&(_, p)) = att.last() {
+                        let p: flowshadow::core::frames::Attitude = p;
+                        a.yaw = p.yaw + flowshadow::core::angle::wrap_rad(a.yaw - p.yaw);
+                    }
+                    att.push((t, a));
+                }
+                Incoming::LocalVelocity(v) => vel.push((t, v)),
+                _ => {}
+            }
+        }
+    }
+    fn at<T>(s: &[(f64, T)], t: f64) -> usize {
+        s.partition_point(|x| x.0 <= t)
+    }
+    let mut out = vec![];
+    let (from, to) = ((a0 - t0) as f64 / 1e6, (a1 - t0) as f64 / 1e6);
+    let mut t = from;
+    while t < to {
+        let (i, j) = (at(&att, t), at(&vel, t));
+        if i > 0 && i < att.len() && j > 0 && j < vel.len() {
+            let (ta, a) = att[i - 1];
+            let (tb, b) = att[i];
+            let f = (t - ta) / (tb - ta);
+            let (tu, u) = vel[j - 1];
+            let (tv, v) = vel[j];
+            let g = (t - tu) / (tv - tu);
+            out.push(State {
+                t_s: t,
+                v_ned: u + (v - u) * g,
+                attitude: flowshadow::core::frames::Attitude {
+                    roll: a.roll + (b.roll - a.roll) * f,
+                    pitch: a.pitch + (b.pitch - a.pitch) * f,
+                    yaw: a.yaw + (b.yaw - a.yaw) * f,
+                },
+            });
+        }
+        t += 0.01;
+    }
+    (out, t0)
+}
+
+/// The ArduPilot fixture (a real ArduCopter SITL flight: five legs nose
+/// first, in 5 m/s of wind toward the east): its logged attitude and
+/// velocity drive the simulated array with the perturbed calibration.
+/// `cargo test --test flight_calibration on_the_ardupilot -- --nocapture`
+/// prints the refusal and the three replays.
+#[test]
+fn on_the_ardupilot_fixture() {
+    let dir = tmp("fixture");
+    let log =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ardupilot-copter-wind5-from270.tlog");
+    let (states, t0) = states_of_log(&log);
+    let (mut sim, bench, _) = perturbed_array();
+    let wind = [0.0, 5.0];
+    let frames = flight::array_frames(&mut sim, &states, wind, 0.0, t0);
+    let array = dir.join("rec.csv");
+    let mut w = flowshadow::io::recording::ArrayWriter::new(
+        std::io::BufWriter::new(std::fs::File::create(&array).unwrap()),
+        sim.geometry(),
+    )
+    .unwrap();
+    w.comment(flowshadow::io::recording::UNIX_CLOCK_COMMENT).unwrap();
+    for f in &frames {
+        w.write(f).unwrap();
+    }
+    w.flush().unwrap();
+    drop(w);
+    let opts = FlightCalOptions {
+        tlog: log.clone(),
+        array: array.clone(),
+        start: None,
+        config: Config::default_config(),
+        solve: Default::default(),
+    };
+    // Flown nose first, with no yaw turn: the flight cannot determine
+    // the calibration, and the command says so and what to fly.
+    let e = calibrate_flight::run(&opts).unwrap_err().to_string();
+    eprintln!("calibrate --from-flight: {e}");
+    assert!(
+        e.contains("missing headings") && e.contains("yaw a full turn"),
+        "{e}"
+    );
+    // The live refinement on the same flight, from the stale bench
+    // calibration, against that calibration left as it is and the array's
+    // true one (the bench calibration it would have now).
+    let mut now = sim.clone();
+    let true_file = dir.join("true.toml");
+    std::fs::write(&true_file, now.calibrate(400).to_toml()).unwrap();
+    let stale = dir.join("bench.toml");
+    std::fs::write(&stale, bench.to_toml()).unwrap();
+    let t = replay_score_with(&log, &array, &true_file, false, wind);
+    let s = replay_score_with(&log, &array, &stale, false, wind);
+    let r = replay_score_with(&log, &array, &stale, true, wind);
+    eprintln!("replay --array on the fixture (direction median, p90 deg; speed median m/s):");
+    for (name, x) in [
+        ("true calibration", &t),
+        ("stale bench", &s),
+        ("stale bench, refined in flight", &r),
+    ] {
+        eprintln!(
+            "  {name:<32} {:5.2} {:5.2} {:5.2}",
+            x.dir_median, x.dir_p90, x.speed_median
+        );
+    }
+    // Refined in flight, the stale calibration gives a better wind, short
+    // of the true one's (it refines offsets and matrices, not the speed
+    // scales, and learns over the flight it is scored on).
+    assert!(
+        r.dir_median < s.dir_median && r.dir_p90 < s.dir_p90,
+        "{r:?} vs {s:?}"
+    );
 }
