@@ -155,6 +155,7 @@ fn replay_score_with(tlog: &Path, array: &Path, cal: &Path, refine: bool, wind: 
 fn recovers_the_true_calibration_and_the_wind() {
     let dir = tmp("sim");
     let (mut sim, bench, truth) = perturbed_array();
+    let mut fresh_bench = sim.clone();
     let states = flight::fly(&flight::calibration_flight(), WIND, 0.03, 100.0);
     let (tlog, array) = (dir.join("flight.tlog"), dir.join("rec.csv"));
     write_tlog(&tlog, &states);
@@ -175,14 +176,18 @@ fn recovers_the_true_calibration_and_the_wind() {
     }
     let g = flowshadow::core::geometry::Geometry::default_2x2();
     let cal = Calibration::from_file(&report.file, &g).unwrap();
+    // For scale: a bench calibration taken now, on the changed array (four
+    // directions at 5.5 m/s, the drag's heading harmonics aliased in).
+    let fresh = Calibration::from_file(&fresh_bench.calibrate(2000), &g).unwrap();
     for (i, (m, k)) in truth.iter().enumerate() {
         let w = &cal.whiskers[i];
         let rel = (w.matrix - m).norm() / m.norm();
         eprintln!(
-            "whisker {}: matrix off by {:.2} % (Frobenius), speed scale {:.3} (true {k})",
+            "whisker {}: matrix off by {:.2} % (Frobenius), speed scale {:.3} (true {k}); a fresh bench calibration's matrix: off by {:.2} %",
             w.id,
             100.0 * rel,
-            w.speed_scale
+            w.speed_scale,
+            100.0 * (fresh.whiskers[i].matrix - m).norm() / m.norm()
         );
         assert!(rel < 0.04, "whisker {}: matrix off by {:.2} %", w.id, 100.0 * rel);
         assert!(
