@@ -43,8 +43,18 @@ fn perturbed_array() -> (
     flowshadow::core::calibration::CalibrationFile,
     Vec<(Matrix2<f64>, f64)>,
 ) {
+    perturbed_array_with(SimParams::default())
+}
+
+/// [`perturbed_array`] with other physics.
+fn perturbed_array_with(
+    p: SimParams,
+) -> (
+    ArraySim,
+    flowshadow::core::calibration::CalibrationFile,
+    Vec<(Matrix2<f64>, f64)>,
+) {
     let g = flowshadow::core::geometry::Geometry::default_2x2();
-    let p = SimParams::default();
     let mut sim = ArraySim::new(g, p, SEED);
     let bench = sim.calibrate(400);
     let mut truth = vec![];
@@ -398,4 +408,66 @@ fn on_the_ardupilot_fixture() {
         r.dir_median < s.dir_median && r.dir_p90 < s.dir_p90,
         "{r:?} vs {s:?}"
     );
+}
+
+/// Where the recovery's error comes from: the same flight with the air
+/// calm (no gusts, wobble, jitter or shedding), with whiskers that point
+/// along their flow (no drag harmonics), and with both.
+/// `cargo test --test flight_calibration error_budget -- --ignored --nocapture`
+#[test]
+#[ignore = "a diagnostic: prints the error budget"]
+fn error_budget() {
+    let calm = |p: &mut SimParams| {
+        p.gust_intensity = 0.0;
+        p.heading_wobble_deg = 0.0;
+        p.jitter = 0.0;
+        p.wake_jitter = 0.0;
+        p.shedding = 0.0;
+        p.wake_shedding = 0.0;
+    };
+    let straight = |p: &mut SimParams| p.drag_harmonic_deg = 0.0;
+    let variants: [(&str, &dyn Fn(&mut SimParams)); 4] = [
+        ("as simulated", &|_| {}),
+        ("calm air", &calm),
+        ("no drag harmonics", &straight),
+        ("calm, no harmonics", &|p| {
+            calm(p);
+            straight(p);
+        }),
+    ];
+    for (name, change) in variants {
+        let mut p = SimParams::default();
+        change(&mut p);
+        let (mut sim, _, truth) = perturbed_array_with(p);
+        let dir = tmp(&format!("budget-{}", name.replace([' ', ','], "")));
+        let states = flight::fly(&flight::calibration_flight(), WIND, 0.03, 100.0);
+        let (tlog, array) = (dir.join("flight.tlog"), dir.join("rec.csv"));
+        write_tlog(&tlog, &states);
+        write_array(&array, &mut sim, &states);
+        let opts = FlightCalOptions {
+            tlog,
+            array,
+            start: None,
+            config: Config::default_config(),
+            solve: Default::default(),
+        };
+        let report = calibrate_flight::run(&opts).unwrap();
+        let g = flowshadow::core::geometry::Geometry::default_2x2();
+        let cal = Calibration::from_file(&report.file, &g).unwrap();
+        let cells: Vec<String> = truth
+            .iter()
+            .zip(&cal.whiskers)
+            .map(|((m, k), w)| {
+                format!(
+                    "{:.2} % / {:+.1} %",
+                    100.0 * (w.matrix - m).norm() / m.norm(),
+                    100.0 * (w.speed_scale - k) / k
+                )
+            })
+            .collect();
+        eprintln!(
+            "{name:<20} matrix / speed scale error per whisker: {}",
+            cells.join(", ")
+        );
+    }
 }
