@@ -417,20 +417,23 @@ fn on_the_ardupilot_fixture() {
 #[test]
 #[ignore = "a diagnostic: prints the error budget"]
 fn error_budget() {
-    let calm = |p: &mut SimParams| {
+    fn calm(p: &mut SimParams) {
         p.gust_intensity = 0.0;
         p.heading_wobble_deg = 0.0;
         p.jitter = 0.0;
         p.wake_jitter = 0.0;
         p.shedding = 0.0;
         p.wake_shedding = 0.0;
-    };
-    let straight = |p: &mut SimParams| p.drag_harmonic_deg = 0.0;
-    let variants: [(&str, &dyn Fn(&mut SimParams)); 4] = [
-        ("as simulated", &|_| {}),
-        ("calm air", &calm),
-        ("no drag harmonics", &straight),
-        ("calm, no harmonics", &|p| {
+    }
+    fn straight(p: &mut SimParams) {
+        p.drag_harmonic_deg = 0.0;
+    }
+    type Change = fn(&mut SimParams);
+    let variants: [(&str, Change); 4] = [
+        ("as simulated", |_| {}),
+        ("calm air", calm),
+        ("no drag harmonics", straight),
+        ("calm, no harmonics", |p| {
             calm(p);
             straight(p);
         }),
