@@ -220,7 +220,7 @@ pub fn whisker_lines(sol: &Solution) -> Vec<String> {
             let ax = a[(1, 0)].atan2(a[(0, 0)]).to_degrees();
             let ay = (a[(1, 1)].atan2(a[(0, 1)]).to_degrees() - 90.0 + 180.0).rem_euclid(360.0) - 180.0;
             format!(
-                "whisker {}: offset ({:.2}, {:.2}) mT +-{:.3}; response x {gx:.3} mT at {ax:+.1} deg, y {gy:.3} mT at {ay:+.1} deg (+-{:.2} %); speed scale {:.3} +-{:.3}; Bz {}; residual {:.3} mT rms ({:.1} % of full response) over {} samples",
+                "whisker {}: offset ({:.2}, {:.2}) mT +-{:.3}; response x {gx:.3} mT at {ax:+.1} deg, y {gy:.3} mT at {ay:+.1} deg (+-{:.2} %); speed scale {:.3} +-{:.3}; heading harmonics 3rd {:.1} deg, 4th {:.1} deg; Bz {}; residual {:.3} mT rms ({:.1} % of full response) over {} samples",
                 w.id,
                 w.fit.offset.x,
                 w.fit.offset.y,
@@ -228,6 +228,8 @@ pub fn whisker_lines(sol: &Solution) -> Vec<String> {
                 100.0 * w.response_sigma_rel,
                 w.fit.speed_scale,
                 w.speed_scale_sigma,
+                w.fit.heading[0].hypot(w.fit.heading[1]).to_degrees(),
+                w.fit.heading[2].hypot(w.fit.heading[3]).to_degrees(),
                 match w.fit.z_gain {
                     Some(g) => format!("{g:+.2} mT at the calibration speed"),
                     None => "not used".into(),

@@ -199,9 +199,9 @@ fn recovers_the_true_calibration_and_the_wind() {
             w.speed_scale,
             100.0 * (fresh.whiskers[i].matrix - m).norm() / m.norm()
         );
-        assert!(rel < 0.04, "whisker {}: matrix off by {:.2} %", w.id, 100.0 * rel);
+        assert!(rel < 0.03, "whisker {}: matrix off by {:.2} %", w.id, 100.0 * rel);
         assert!(
-            (w.speed_scale - k).abs() / k < 0.06,
+            (w.speed_scale - k).abs() / k < 0.05,
             "whisker {}: scale {} vs {k}",
             w.id,
             w.speed_scale

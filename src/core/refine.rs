@@ -32,7 +32,7 @@
 
 use crate::core::calibration::{Calibration, CalibrationFile, MAX_SPEED_SCALE, MIN_SPEED_SCALE};
 use crate::core::estimator::forward::ForwardModel;
-use crate::core::flight_cal::{model_reading, pack, unpack, wake_doubt, WhiskerFit, PER_WHISKER as PER};
+use crate::core::flight_cal::{model_reading, pack, unpack, wake_doubt, WhiskerFit, CAL_PARAMS as PER};
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Vector2, Vector3};
 
 /// A whisker's innovation this far out (normalised, 2 degrees of

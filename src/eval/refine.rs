@@ -165,6 +165,7 @@ pub fn nominal_calibration(sim: &mut ArraySim) -> CalibrationFile {
                 speed_scale: 1.0,
                 bz0: sum[i][2],
                 z_gain: None,
+                heading: [0.0; 4],
             }
             .readings(sim.geometry().id(i));
             // The nominal law: no speed scale of its own.

@@ -49,8 +49,19 @@ use crate::core::calibration::{WhiskerCal, WhiskerReadings};
 use crate::core::estimator::forward::ForwardModel;
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Vector2, Vector3};
 
-/// Parameters per whisker: offset (2), response matrix (4), speed scale.
-pub const PER_WHISKER: usize = 7;
+/// Calibration parameters per whisker: offset (2), response matrix (4),
+/// speed scale.
+pub const CAL_PARAMS: usize = 7;
+/// Parameters per whisker in the solve: [`CAL_PARAMS`] and the heading
+/// harmonics (4).
+const PER_WHISKER: usize = CAL_PARAMS + HEADING_TERMS;
+/// The heading harmonics fitted: the 3rd and 4th (cos, sin), the ones a
+/// 2x2 matrix cannot hold (it holds a constant turn and the 2nd).
+pub const HEADING_TERMS: usize = 4;
+/// The largest amplitude of each heading harmonic, rad (4 deg): with both
+/// at it the correction's slope, 3 + 4 times it, stays under the 0.5 rad
+/// per rad a calibration file accepts.
+pub const MAX_HEADING_RAD: f64 = 0.07;
 
 /// One stretch of flight (about 0.1 s): the mean raw reading of every
 /// whisker and the vehicle's state at its middle.
@@ -89,6 +100,11 @@ pub struct WhiskerFit {
     /// Bz change at the calibration speed, mT (None: not fitted or too
     /// small to use).
     pub z_gain: Option<f64>,
+    /// The reading's heading error, rad, in the local flow's heading `h`:
+    /// `a3 cos 3h + b3 sin 3h + a4 cos 4h + b4 sin 4h`, as `[a3, b3, a4,
+    /// b4]` (the turntable correction's terms,
+    /// [`crate::core::turntable`]).
+    pub heading: [f64; HEADING_TERMS],
 }
 
 impl WhiskerFit {
@@ -101,6 +117,7 @@ impl WhiskerFit {
             speed_scale: w.speed_scale,
             bz0: w.z.map_or(f64::NAN, |z| z.offset_mt),
             z_gain: w.z.map(|z| z.gain_mt),
+            heading: [0.0; HEADING_TERMS],
         })
     }
 
@@ -121,7 +138,10 @@ impl WhiskerFit {
             minus_x: at(Vector2::new(-1.0, 0.0)),
             plus_y: at(Vector2::new(0.0, 1.0)),
             minus_y: at(Vector2::new(0.0, -1.0)),
-            turntable: None,
+            turntable: self.heading.iter().any(|&h| h != 0.0).then(|| {
+                let [a3, b3, a4, b4] = self.heading;
+                vec![0.0, 0.0, 0.0, 0.0, 0.0, a3, b3, a4, b4]
+            }),
             speed_scale: Some(self.speed_scale),
         }
     }
@@ -134,6 +154,7 @@ impl WhiskerFit {
             speed_scale: 1.0,
             bz0: f64::NAN,
             z_gain: None,
+            heading: [0.0; HEADING_TERMS],
         }
     }
 }
@@ -257,6 +278,30 @@ pub fn model_reading(fm: &ForwardModel, j: usize, r: &Vector2<f64>, k: f64) -> V
     unit(phi) * (fm.curve(k * s).0 / norm)
 }
 
+/// The heading terms' basis at heading `phi`: cos 3, sin 3, cos 4, sin 4.
+fn heading_basis(phi: f64) -> [f64; HEADING_TERMS] {
+    let (s3, c3) = (3.0 * phi).sin_cos();
+    let (s4, c4) = (4.0 * phi).sin_cos();
+    [c3, s3, c4, s4]
+}
+
+/// [`model_reading`] turned by the whisker's heading error `heading`.
+pub fn reading(
+    fm: &ForwardModel,
+    j: usize,
+    r: &Vector2<f64>,
+    k: f64,
+    heading: &[f64; HEADING_TERMS],
+) -> Vector2<f64> {
+    let b = model_reading(fm, j, r, k);
+    if heading.iter().all(|&h| h == 0.0) || r.norm() < 1e-9 {
+        return b;
+    }
+    let basis = heading_basis(r.y.atan2(r.x));
+    let e: f64 = heading.iter().zip(&basis).map(|(c, f)| c * f).sum();
+    nalgebra::Rotation2::new(e) * b
+}
+
 /// The local speed whisker `j` sees in relative airflow `r` (for Bz).
 fn local_speed(fm: &ForwardModel, j: usize, r: &Vector2<f64>) -> f64 {
     let v = r.norm();
@@ -268,7 +313,7 @@ fn local_speed(fm: &ForwardModel, j: usize, r: &Vector2<f64>) -> f64 {
 
 /// A whisker's parameters in the solvers' order: the offset (x, y), the
 /// response column by column, the speed scale.
-pub fn pack(f: &WhiskerFit) -> [f64; PER_WHISKER] {
+pub fn pack(f: &WhiskerFit) -> [f64; CAL_PARAMS] {
     let a = &f.response;
     [
         f.offset.x,
@@ -304,7 +349,10 @@ impl Params {
         let mut theta = DVector::zeros(n * PER_WHISKER + 2 * winds.len());
         for (j, f) in fits.iter().enumerate() {
             let b = j * PER_WHISKER;
-            theta.rows_mut(b, PER_WHISKER).copy_from_slice(&pack(f));
+            theta.rows_mut(b, CAL_PARAMS).copy_from_slice(&pack(f));
+            theta
+                .rows_mut(b + CAL_PARAMS, HEADING_TERMS)
+                .copy_from_slice(&f.heading);
         }
         for (i, w) in winds.iter().enumerate() {
             theta[n * PER_WHISKER + 2 * i] = w.x;
@@ -330,6 +378,16 @@ impl Params {
 
     fn scale(&self, j: usize) -> f64 {
         self.theta[j * PER_WHISKER + 6]
+    }
+
+    fn heading(&self, j: usize) -> [f64; HEADING_TERMS] {
+        let b = j * PER_WHISKER + CAL_PARAMS;
+        [
+            self.theta[b],
+            self.theta[b + 1],
+            self.theta[b + 2],
+            self.theta[b + 3],
+        ]
     }
 
     fn wind_index(&self, w: usize) -> usize {
@@ -473,7 +531,7 @@ fn cost_with(
         }
         for (j, f) in fits.iter().enumerate() {
             if let Some(raw) = s.raw[j] {
-                let pred = f.offset + f.response * model_reading(fm, j, &r, f.speed_scale);
+                let pred = f.offset + f.response * reading(fm, j, &r, f.speed_scale, &f.heading);
                 c += (Vector2::new(raw[0], raw[1]) - pred).norm_squared();
                 k += 1;
             }
@@ -584,7 +642,7 @@ fn select(fm: &ForwardModel, p: &Params, used: &mut [Used], sigma: &[f64], opts:
 
 /// Raw (bx, by) minus the prediction.
 fn residual(fm: &ForwardModel, p: &Params, j: usize, raw: &[f64; 3], r: &Vector2<f64>) -> Vector2<f64> {
-    Vector2::new(raw[0], raw[1]) - p.offset(j) - p.response(j) * model_reading(fm, j, r, p.scale(j))
+    Vector2::new(raw[0], raw[1]) - p.offset(j) - p.response(j) * reading(fm, j, r, p.scale(j), &p.heading(j))
 }
 
 /// How much less the wake model is trusted than the sensor: a shadowed
@@ -670,22 +728,31 @@ fn normal_equations(
             let raw = u.sample.raw[j].expect("active has a reading");
             let k = p.scale(j);
             let a = p.response(j);
-            let b = model_reading(fm, j, &r, k);
+            let hd = p.heading(j);
+            let b = reading(fm, j, &r, k, &hd);
             let e = Vector2::new(raw[0], raw[1]) - p.offset(j) - a * b;
             let wt = weight(fm, j, &r, &(a * b), sigma[j]);
             cost += wt * e.norm_squared();
-            // Jacobian of the prediction (2 x 9): offset, A, k, wind.
-            let bx = model_reading(fm, j, &(r + Vector2::new(s0, 0.0)), k);
-            let bxm = model_reading(fm, j, &(r - Vector2::new(s0, 0.0)), k);
-            let by = model_reading(fm, j, &(r + Vector2::new(0.0, s0)), k);
-            let bym = model_reading(fm, j, &(r - Vector2::new(0.0, s0)), k);
+            // Jacobian of the prediction (2 x 13): offset, A, k, heading
+            // terms, wind.
+            let bx = reading(fm, j, &(r + Vector2::new(s0, 0.0)), k, &hd);
+            let bxm = reading(fm, j, &(r - Vector2::new(s0, 0.0)), k, &hd);
+            let by = reading(fm, j, &(r + Vector2::new(0.0, s0)), k, &hd);
+            let bym = reading(fm, j, &(r - Vector2::new(0.0, s0)), k, &hd);
             let db_dr = Matrix2::from_columns(&[(bx - bxm) / (2.0 * s0), (by - bym) / (2.0 * s0)]);
             let kh = 1e-4;
-            let db_dk = (model_reading(fm, j, &r, k + kh) - model_reading(fm, j, &r, k - kh)) / (2.0 * kh);
+            let db_dk = (reading(fm, j, &r, k + kh, &hd) - reading(fm, j, &r, k - kh, &hd)) / (2.0 * kh);
             let dw = a * db_dr * dr_dw;
             let dk = a * db_dk;
+            // Turning b by de: d(A b) = A (J b) de, J the quarter turn.
+            let turned = a * Vector2::new(-b.y, b.x);
+            let basis = if r.norm() > 1e-9 {
+                heading_basis(r.y.atan2(r.x))
+            } else {
+                [0.0; HEADING_TERMS]
+            };
             let base = j * PER_WHISKER;
-            let mut cols: [(usize, Vector2<f64>); 9] = [(0, Vector2::zeros()); 9];
+            let mut cols: [(usize, Vector2<f64>); 13] = [(0, Vector2::zeros()); 13];
             cols[0] = (base, Vector2::new(1.0, 0.0));
             cols[1] = (base + 1, Vector2::new(0.0, 1.0));
             cols[2] = (base + 2, Vector2::new(b.x, 0.0));
@@ -693,8 +760,11 @@ fn normal_equations(
             cols[4] = (base + 4, Vector2::new(b.y, 0.0));
             cols[5] = (base + 5, Vector2::new(0.0, b.y));
             cols[6] = (base + 6, dk);
-            cols[7] = (wi, dw.column(0).into());
-            cols[8] = (wi + 1, dw.column(1).into());
+            for (m, f) in basis.iter().enumerate() {
+                cols[7 + m] = (base + CAL_PARAMS + m, turned * *f);
+            }
+            cols[11] = (wi, dw.column(0).into());
+            cols[12] = (wi + 1, dw.column(1).into());
             for &(ia, ja) in &cols {
                 g[ia] += wt * ja.dot(&e);
                 for &(ib, jb) in &cols {
@@ -745,6 +815,16 @@ fn levenberg_marquardt(
         for j in 0..trial.whiskers {
             let k = &mut trial.theta[j * PER_WHISKER + 6];
             *k = k.clamp(0.5, 2.0);
+            // Each harmonic at most MAX_HEADING_RAD: the correction must
+            // stay a whisker's bias (the turntable's slope limit).
+            for h in 0..2 {
+                let i = j * PER_WHISKER + CAL_PARAMS + 2 * h;
+                let m = trial.theta[i].hypot(trial.theta[i + 1]);
+                if m > MAX_HEADING_RAD {
+                    trial.theta[i] *= MAX_HEADING_RAD / m;
+                    trial.theta[i + 1] *= MAX_HEADING_RAD / m;
+                }
+            }
         }
         let ((c, tg), th) = normal_equations(fm, &trial, used, sigma, prior, opts);
         if c.is_finite() && c < cost {
@@ -811,6 +891,7 @@ fn finish(
                 speed_scale: p.scale(j),
                 bz0,
                 z_gain,
+                heading: p.heading(j),
             },
             rms_mt: sigma[j],
             rms_rel: sigma[j] / (size / std::f64::consts::SQRT_2).max(1e-12),

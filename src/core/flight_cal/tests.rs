@@ -37,6 +37,7 @@ pub(crate) fn truth() -> Vec<WhiskerFit> {
         speed_scale: k,
         bz0: 20.0,
         z_gain: Some(-1.5),
+        heading: [0.0; 4],
     })
     .collect()
 }
@@ -70,7 +71,7 @@ pub(crate) fn flight(
             .iter()
             .enumerate()
             .map(|(j, f)| {
-                let b = model_reading(&fm, j, &r, f.speed_scale);
+                let b = reading(&fm, j, &r, f.speed_scale, &f.heading);
                 let xy = f.offset + f.response * b;
                 let z = f.bz0 + f.z_gain.unwrap() * fm.z_of(local_speed(&fm, j, &r));
                 Some([xy.x, xy.y, z])
@@ -167,4 +168,42 @@ fn a_flight_without_the_turn_or_speed_is_refused_with_what_to_fly() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("100 samples"), "{e}");
+}
+
+#[test]
+fn recovers_the_heading_harmonics_and_writes_them_as_the_turntables() {
+    let mut t = truth();
+    t[0].heading = [0.03, -0.02, 0.0, 0.04];
+    t[3].heading = [-0.04, 0.0, 0.025, 0.01];
+    let wind = Vector2::new(-1.0, 5.0);
+    let s = flight(&t, wind, &LEGS, true);
+    let sol = solve(&model(), &s, &Start::Nothing, &Options::default()).unwrap();
+    for (got, want) in sol.whiskers.iter().zip(&t) {
+        for (g, w) in got.fit.heading.iter().zip(&want.heading) {
+            assert!(
+                (g - w).abs() < 1e-3,
+                "whisker {}: {:?} vs {:?}",
+                got.id,
+                got.fit.heading,
+                want.heading
+            );
+        }
+        let rel = (got.fit.response - want.response).norm() / want.response.norm();
+        assert!(rel < 1e-3, "whisker {}: response off by {rel}", got.id);
+    }
+    // Into the file as the turntable's 3rd and 4th terms, which load.
+    let r = sol.whiskers[0].fit.readings(1);
+    let tt = r.turntable.clone().unwrap();
+    assert_eq!(tt.len(), 9);
+    assert!(
+        (tt[5] - 0.03).abs() < 1e-3 && (tt[8] - 0.04).abs() < 1e-3,
+        "{tt:?}"
+    );
+    assert!(tt[..5].iter().all(|&c| c == 0.0));
+    let file = crate::core::calibration::CalibrationFile {
+        speed_mps: 5.5,
+        whisker: sol.whiskers.iter().map(|w| w.fit.readings(w.id)).collect(),
+    };
+    let cal = crate::core::calibration::Calibration::from_file(&file, model().geometry()).unwrap();
+    assert!(cal.turntable.is_some());
 }
