@@ -65,11 +65,7 @@ pub enum ReplayError {
         log: String,
     },
     /// The array recording and the log do not overlap.
-    #[error(
-        "{path}: the recording ({rec}) does not overlap the log ({log}), both on the log's clock (UNIX time): \
-         was it recorded in another flight? Record both together with `flowshadow run --record-tlog flight.tlog --record-array rec.csv`, \
-         or say where the recording starts in the log with --array-offset SECONDS"
-    )]
+    #[error("{path}: the recording ({rec}) does not overlap the log ({log}), both on the log's clock (UNIX time): {hint}")]
     ArrayOutside {
         /// The recording.
         path: String,
@@ -77,6 +73,8 @@ pub enum ReplayError {
         rec: String,
         /// The log's span, s.
         log: String,
+        /// What to do.
+        hint: String,
     },
     /// The array recording has no frames.
     #[error("{0}: the array recording has no frames")]
@@ -462,10 +460,20 @@ pub fn align_array(
     };
     let (a, b) = (first + shift_us, last + shift_us);
     if b < 0 || a > t1 - t0 {
+        let hint = match offset_s {
+            Some(o) => format!(
+                "--array-offset {o} puts it there; the log is {:.1} s long",
+                (t1 - t0) as f64 / 1e6
+            ),
+            None => "was it recorded in another flight? Record both together with `flowshadow run --record-tlog flight.tlog --record-array rec.csv`, \
+                 or say where the recording starts in the log with --array-offset SECONDS"
+                .into(),
+        };
         return Err(ReplayError::ArrayOutside {
             path: p,
             rec: span_s(a + t0, b + t0),
             log,
+            hint,
         });
     }
     Ok(Alignment {

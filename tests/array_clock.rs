@@ -271,6 +271,12 @@ fn recordings_off_the_log_clock_are_refused_saying_why() {
     assert_eq!((a.shift_us, a.start_s, a.by_stamps), (0, 0.0, false));
     let a = replay::align_array(&flight, &rec, g, Some(-0.02)).unwrap();
     assert_eq!(a.shift_us, -20_000);
+    // An offset past the log's end: said as such, no advice to give one.
+    let e = replay::align_array(&flight, &rec, g, Some(100_000.0)).unwrap_err();
+    assert!(matches!(e, ReplayError::ArrayOutside { .. }), "{e}");
+    let m = e.to_string();
+    assert!(m.contains("--array-offset 100000 puts it there"), "{m}");
+    assert!(!m.contains("SECONDS"), "{m}");
     // No clock stated, but stamps within the log's: taken as UNIX.
     let inside: Vec<u64> = (0..5).map(|i| t0 + 5_000_000 + i * 10_000).collect();
     small_recording(&rec, &config, None, &inside);
