@@ -13,11 +13,9 @@
 use crate::core::calibration::Calibration;
 use crate::core::fault::Fault;
 use crate::core::pipeline::Frame;
-use crate::io::config::{Config, SimMode};
+use crate::io::config::Config;
 use crate::link::codec::Incoming;
 use crate::service::core::{Core, CoreEvent};
-use crate::service::source::sim_flows;
-use crate::service::telemetry::VehicleState;
 use crate::sim::vehicle::{Flight, VehicleConfig};
 use crate::sim::{ArraySim, SimParams, WhiskerBuild};
 use nalgebra::{Rotation2, Vector2, Vector3};
@@ -126,15 +124,7 @@ pub fn fly(config: &Config, spec: &FlightSpec) -> FlightOutcome {
                 sim.set_build(i, b);
             }
         }
-        let state = VehicleState {
-            attitude: truth.attitude,
-            v_ned: truth.v_ned,
-            alt_amsl_m: None,
-            newest_us: t_us,
-        };
-        let flows = sim_flows(SimMode::Flight, Some(&state), &wind, mount_yaw);
-        sim.step_into(&flows, &mut frame);
-        frame.time_us = t_us;
+        super::flying::array_frame(&mut sim, &truth, &wind, mount_yaw, t_us, &mut frame);
         core.leave_out_faulty(&mut frame);
         core.on_frame(&frame);
         for ev in core.take_events() {

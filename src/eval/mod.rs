@@ -23,6 +23,7 @@
 
 mod cells;
 pub mod fault;
+mod flying;
 mod geometry;
 pub mod markdown;
 mod occlusion;

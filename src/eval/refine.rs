@@ -15,11 +15,9 @@
 use crate::core::calibration::{Calibration, CalibrationFile};
 use crate::core::flight_cal::WhiskerFit;
 use crate::core::pipeline::Frame;
-use crate::io::config::{Config, SimMode};
+use crate::io::config::Config;
 use crate::link::codec::Incoming;
 use crate::service::core::Core;
-use crate::service::source::sim_flows;
-use crate::service::telemetry::VehicleState;
 use crate::sim::vehicle::{Flight, VehicleConfig};
 use crate::sim::ArraySim;
 use nalgebra::{Matrix2, Vector2, Vector3};
@@ -208,15 +206,7 @@ pub fn fly(config: &Config, vehicle: &VehicleConfig, seed: u64, seconds: f64) ->
         let t_us = k * 10_000;
         let t_s = k as f64 / 100.0;
         let truth = flight.step(t_s, 0.01);
-        let state = VehicleState {
-            attitude: truth.attitude,
-            v_ned: truth.v_ned,
-            alt_amsl_m: None,
-            newest_us: t_us,
-        };
-        let flows = sim_flows(SimMode::Flight, Some(&state), &wind, mount_yaw);
-        sim.step_into(&flows, &mut frame);
-        frame.time_us = t_us;
+        super::flying::array_frame(&mut sim, &truth, &wind, mount_yaw, t_us, &mut frame);
         let mut errs = [(f64::NAN, f64::NAN); 3];
         for (c, e) in cores.iter_mut().zip(errs.iter_mut()) {
             if k % 4 == 0 {
