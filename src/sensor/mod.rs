@@ -306,8 +306,9 @@ pub struct SensorConfig {
     pub stuck_after_s: f64,
     /// Watch each whisker's reading against what the others explain, and
     /// leave out one that turned, or whose gain or offset changed
-    /// ([`crate::core::fault`]). Off by default until its thresholds hold
-    /// against the model's mismatch (docs/reliability.md).
+    /// ([`crate::core::fault`]). Off by default: it does not false-alarm
+    /// in a simulated hour of gusts, but a 5 % offset takes it about 16 s
+    /// (docs/reliability.md).
     pub fault_watch: bool,
     /// `[sensor.fault]`: the fault watch's thresholds.
     pub fault: crate::core::fault::FaultOptions,
