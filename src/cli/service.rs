@@ -161,7 +161,7 @@ fn demo_refine(a: &DemoArgs) -> Result<(), CliError> {
     }
     let s = out.stats;
     println!(
-        "refinement: {} stretches learnt from, {} paused (whisker out {}, stale {}, no wind yet {}, airflow out of range {}, tilt {}), {} gusts left out, calibration moved {} times",
+        "refinement: {} stretches learnt from, {} paused (whisker out {}, stale {}, no wind yet {}, airflow out of range {}, tilt {}, every whisker gated {}), {} readings left out as gusts, calibration moved {} times",
         s.updates,
         s.paused.iter().sum::<u64>(),
         s.paused[0],
@@ -169,6 +169,7 @@ fn demo_refine(a: &DemoArgs) -> Result<(), CliError> {
         s.paused[2],
         s.paused[3],
         s.paused[4],
+        s.paused[5],
         s.gusts,
         s.applied
     );

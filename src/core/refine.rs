@@ -33,6 +33,7 @@
 use crate::core::calibration::{Calibration, CalibrationFile, MAX_SPEED_SCALE, MIN_SPEED_SCALE};
 use crate::core::estimator::forward::ForwardModel;
 use crate::core::flight_cal::{model_reading, pack, unpack, wake_doubt, WhiskerFit, CAL_PARAMS as PER};
+use crate::core::turntable::Turntable;
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Vector2, Vector3};
 
 /// A whisker's innovation this far out (normalised, 2 degrees of
@@ -115,7 +116,16 @@ pub enum Pause {
     OutOfRange,
     /// The array tilted past 60 deg.
     Tilt,
+    /// Every whisker's reading past its noise (a gust, a bump, or the
+    /// filter's wind left behind by a change of the wind: after
+    /// [`LOCKED_OUT`] such stretches in a row the wind starts again from
+    /// the service's).
+    Gust,
 }
+
+/// Stretches in a row with every whisker gated before the filter's wind
+/// starts again from the service's (1 s).
+pub const LOCKED_OUT: u32 = 10;
 
 /// The refinement's counts.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -123,7 +133,7 @@ pub struct RefineStats {
     /// Stretches learnt from.
     pub updates: u64,
     /// Stretches paused, by [`Pause`] in declaration order.
-    pub paused: [u64; 5],
+    pub paused: [u64; 6],
     /// Whisker readings left out as gusts.
     pub gusts: u64,
     /// Times the calibration in use moved.
@@ -156,6 +166,13 @@ pub struct Refiner {
     noise: Vec<f64>,
     applied: Vec<WhiskerFit>,
     seeded: bool,
+    /// The service's newest wind (a re-start for the filter's).
+    hint: Option<Vector2<f64>>,
+    /// Stretches in a row with every whisker gated.
+    gated_in_a_row: u32,
+    /// The loaded calibration's heading correction: the filter predicts
+    /// readings as the whiskers give them, before it.
+    turntable: Option<Turntable>,
     last_us: Option<u64>,
     last_applied_us: Option<u64>,
     changed: bool,
@@ -205,10 +222,30 @@ impl Refiner {
             p,
             applied: start.to_vec(),
             seeded: false,
+            hint: None,
+            gated_in_a_row: 0,
+            turntable: None,
             last_us: None,
             last_applied_us: None,
             changed: false,
             stats: RefineStats::default(),
+        }
+    }
+
+    /// The loaded calibration's heading correction, which the fits apply
+    /// after the matrix: the filter's prediction turns by it too.
+    pub fn with_turntable(mut self, turntable: Option<Turntable>) -> Self {
+        self.turntable = turntable;
+        self
+    }
+
+    /// The forward model's reading of whisker `j`, turned by the loaded
+    /// heading correction.
+    fn read(&self, j: usize, r: &Vector2<f64>, k: f64) -> Vector2<f64> {
+        let m = model_reading(&self.fm, j, r, k);
+        match &self.turntable {
+            Some(t) if r.norm() > 1e-9 => nalgebra::Rotation2::new(t.error(j, r.y.atan2(r.x))) * m,
+            _ => m,
         }
     }
 
@@ -232,9 +269,14 @@ impl Refiner {
         })
     }
 
-    /// Start the filter's wind from an estimate (the service's own), once.
+    /// The service's wind estimate: the filter's wind starts from the
+    /// first, and again from the newest after [`LOCKED_OUT`].
     pub fn seed_wind(&mut self, w_ne: Vector2<f64>) {
-        if self.seeded || !w_ne.iter().all(|v| v.is_finite()) {
+        if !w_ne.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        self.hint = Some(w_ne);
+        if self.seeded {
             return;
         }
         let i = self.wind_at();
@@ -291,7 +333,8 @@ impl Refiner {
             Some(l) if t_us > l => ((t_us - l) as f64 / 1e6).min(MAX_STEP_S),
             _ => 0.0,
         };
-        self.last_us = Some(self.last_us.map_or(t_us, |l| l.max(t_us)));
+        // A step back (a recording's clock) starts the count again there.
+        self.last_us = Some(t_us);
         if dt == 0.0 {
             return;
         }
@@ -366,7 +409,7 @@ impl Refiner {
             let Some(z) = z else { continue };
             let f = self.fit(j);
             let k = f.speed_scale;
-            let m = model_reading(&self.fm, j, &r, k);
+            let m = self.read(j, &r, k);
             let pred = f.offset + f.response * m;
             let nu = Vector2::new(z[0], z[1]) - pred;
             let mut h = Jacobian::zeros(dim);
@@ -379,16 +422,13 @@ impl Refiner {
             h[(1, b + 5)] = m.y;
             if self.opts.speed_scale {
                 let dk = 1e-4;
-                let dm_dk = (model_reading(&self.fm, j, &r, k + dk) - model_reading(&self.fm, j, &r, k - dk))
-                    / (2.0 * dk);
+                let dm_dk = (self.read(j, &r, k + dk) - self.read(j, &r, k - dk)) / (2.0 * dk);
                 let col = f.response * dm_dk;
                 h[(0, b + 6)] = col.x;
                 h[(1, b + 6)] = col.y;
             }
-            let dn = f.response * (model_reading(&self.fm, j, &rn, k) - model_reading(&self.fm, j, &rn2, k))
-                / (2.0 * dw);
-            let de = f.response * (model_reading(&self.fm, j, &re, k) - model_reading(&self.fm, j, &re2, k))
-                / (2.0 * dw);
+            let dn = f.response * (self.read(j, &rn, k) - self.read(j, &rn2, k)) / (2.0 * dw);
+            let de = f.response * (self.read(j, &re, k) - self.read(j, &re2, k)) / (2.0 * dw);
             h[(0, wi)] = dn.x;
             h[(1, wi)] = dn.y;
             h[(0, wi + 1)] = de.x;
@@ -417,8 +457,21 @@ impl Refiner {
             rows.push(Row { nu, h, var });
         }
         if rows.is_empty() {
-            return Ok(());
+            self.gated_in_a_row += 1;
+            if self.gated_in_a_row >= LOCKED_OUT {
+                // The wind moved on: start it again from the service's.
+                self.gated_in_a_row = 0;
+                if let Some(h) = self.hint {
+                    self.x[wi] = h.x;
+                    self.x[wi + 1] = h.y;
+                }
+                for k in 0..2 {
+                    self.p[(wi + k, wi + k)] += 1.0;
+                }
+            }
+            return self.pause(Pause::Gust);
         }
+        self.gated_in_a_row = 0;
         let m = 2 * rows.len();
         let mut hm = DMatrix::zeros(m, dim);
         let mut nu = DVector::zeros(m);
@@ -469,8 +522,12 @@ impl Refiner {
         let state = self.state();
         // Every whisker together or none: a calibration half refined reads
         // the whiskers against each other worse than the start did.
+        // And only to a calibration the file would accept (axes apart, a
+        // response of some size): the refined file must load next time.
         let determined = state.iter().all(|s| {
-            s.response_sigma_rel <= self.opts.apply_sigma && s.fit.response.determinant().abs() > 1e-12
+            s.response_sigma_rel <= self.opts.apply_sigma
+                && s.fit.response.determinant().abs() > 1e-12
+                && crate::core::calibration::derive(&s.fit.readings(0)).is_ok()
         });
         if !determined {
             return;

@@ -1,13 +1,14 @@
 //! The live refinement in simulated flight (`flowshadow demo --refine`):
 //! the service's core fed the simulated array on the demo's vehicle, as
-//! fast as the machine goes, twice over the same frames and telemetry:
+//! fast as the machine goes, three times over the same frames and telemetry:
 //!
 //! - **bench**: the array's own bench calibration (the paper's, taken on
 //!   the simulated array before the flight), no refinement;
 //! - **refining**: a nominal calibration, what an owner without a wind
 //!   tunnel has (each whisker's zero taken on the ground, as `calibrate
 //!   --zero` does, and the design's axes and gain), with `[calibration]
-//!   refine_in_flight`.
+//!   refine_in_flight`;
+//! - **nominal**: the nominal calibration as it is.
 //!
 //! The wind out ([`Core::wind_out`], 5 Hz) of each is scored against the
 //! vehicle's true wind.

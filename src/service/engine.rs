@@ -610,10 +610,14 @@ impl Engine {
     /// periodic, shutdown), and say so.
     fn save_refined(&mut self, why: &str) {
         let now = self.clock.now_us();
+        let faulty: Vec<u32> = (0..self.whisker_ids.len())
+            .filter(|&i| self.core.is_faulty(i))
+            .map(|i| self.whisker_ids[i])
+            .collect();
         let (Some(saver), Some(refining)) = (self.refined.as_mut(), self.core.refining()) else {
             return;
         };
-        match saver.save(refining, why, now) {
+        match saver.save(refining, why, now, &faulty) {
             Ok(true) => {
                 tracing::info!("refined calibration saved to {} ({why})", saver.path().display());
                 let saves = saver.saves();

@@ -3,7 +3,9 @@
 //! ([`crate::io::config::calibration::CalibrationConfig::refined_path`]),
 //! atomically (a temporary file, then a rename), on disarm, every
 //! `save_every_min` while armed, and at shutdown; only once the
-//! calibration in use has moved.
+//! calibration in use has moved. Each write replaces the last refined
+//! file: a run refines what it loaded, so load the refined file to build
+//! on it.
 
 use super::core::refining::Refining;
 use crate::io::config::Config;
@@ -99,7 +101,15 @@ impl RefinedSaver {
 
     /// Write the calibration in use, when it moved since the last save:
     /// `Ok(false)` when there was nothing new to write.
-    pub fn save(&mut self, refining: &Refining, why: &str, now_us: u64) -> std::io::Result<bool> {
+    /// `faulty`: the whiskers found faulty in flight (said in the file:
+    /// their values are from before the verdict).
+    pub fn save(
+        &mut self,
+        refining: &Refining,
+        why: &str,
+        now_us: u64,
+        faulty: &[u32],
+    ) -> std::io::Result<bool> {
         self.since_us = Some(now_us);
         let stats = refining.stats();
         if stats.applied == self.saved_at {
@@ -125,6 +135,11 @@ impl RefinedSaver {
                 "# the filter's wind: {:.2} m/s from {:.0} deg (+-{s:.2} m/s)\n",
                 w.norm(),
                 crate::core::frames::from_deg(&w)
+            ));
+        }
+        if !faulty.is_empty() {
+            text.push_str(&format!(
+                "# whiskers found faulty in this flight: {faulty:?}; their values are from before, and need a new calibration\n"
             ));
         }
         for (w, r) in whiskers.iter().zip(&file.whisker) {

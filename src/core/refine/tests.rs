@@ -5,6 +5,7 @@
 use super::*;
 use crate::core::flight_cal::tests::{flight, model, truth, LEGS};
 use crate::core::flight_cal::Sample;
+use crate::core::turntable::Turntable;
 
 /// A small deterministic noise, mT.
 fn noisy(s: &mut [Sample], mt: f64) {
@@ -136,7 +137,7 @@ fn it_pauses_without_telemetry_a_whisker_or_a_wind() {
         r.observe(x.time_us, &x.raw, Some((&x.r_an, &still))),
         Err(Pause::OutOfRange)
     );
-    assert_eq!(r.stats().paused, [1, 1, 1, 1, 0]);
+    assert_eq!(r.stats().paused, [1, 1, 1, 1, 0, 0]);
     assert_eq!(r.stats().updates, 0);
     assert_eq!(r.applied(), &nominal(&t)[..]);
 }
@@ -161,4 +162,78 @@ fn the_file_keeps_the_templates_bz_and_turntable() {
     }
     assert_eq!(back.whiskers[1].z, template.whiskers[1].z);
     assert_eq!(back.whiskers[0].z, None);
+}
+
+#[test]
+fn the_loaded_heading_correction_is_in_the_prediction() {
+    let mut t = truth();
+    let h = [0.04, -0.03, 0.02, 0.05];
+    for f in t.iter_mut() {
+        f.heading = h;
+    }
+    let wind = Vector2::new(-1.0, 5.0);
+    let s = flight(&t, wind, &LEGS, true);
+    let start: Vec<WhiskerFit> = t
+        .iter()
+        .map(|f| WhiskerFit {
+            heading: [0.0; 4],
+            ..*f
+        })
+        .collect();
+    let turntable = Turntable {
+        whiskers: vec![Some(vec![0.0, 0.0, 0.0, 0.0, 0.0, h[0], h[1], h[2], h[3]]); 4],
+    };
+    let opts = RefineOptions {
+        speed_scale: true,
+        correlated_stretches: 1.0,
+        ..RefineOptions::default()
+    };
+    // Started at the truth: with the correction it stays there; without
+    // it the harmonics pull the matrices away.
+    let mut with = Refiner::new(model(), &start, opts).with_turntable(Some(turntable));
+    let mut without = Refiner::new(model(), &start, opts);
+    run(&mut with, &s, wind);
+    run(&mut without, &s, wind);
+    let off = |r: &Refiner| {
+        r.state()
+            .iter()
+            .zip(&t)
+            .map(|(s, w)| (s.fit.response - w.response).norm() / w.response.norm())
+            .fold(0.0, f64::max)
+    };
+    assert!(off(&with) < 2e-3, "with the correction: {}", off(&with));
+    assert!(
+        off(&without) > 5.0 * off(&with),
+        "{} vs {}",
+        off(&without),
+        off(&with)
+    );
+}
+
+#[test]
+fn a_step_in_the_wind_starts_the_filters_wind_again() {
+    let t = truth();
+    let w1 = Vector2::new(0.0, 5.0);
+    let w2 = Vector2::new(2.5, 3.0);
+    let mut s = flight(&t, w1, &LEGS, true);
+    let second = flight(&t, w2, &LEGS, true);
+    let t_end = s.last().unwrap().time_us + 100_000;
+    let split = s.len();
+    s.extend(second.into_iter().map(|x| Sample {
+        time_us: x.time_us + t_end,
+        ..x
+    }));
+    let mut r = Refiner::new(model(), &t, RefineOptions::default());
+    for (i, x) in s.iter().enumerate() {
+        // The service's own wind follows the change.
+        r.seed_wind(if i < split { w1 } else { w2 });
+        let _ = r.observe(x.time_us, &x.raw, Some((&x.r_an, &x.v_ned)));
+    }
+    let (w, _) = r.wind().unwrap();
+    assert!((w - w2).norm() < 0.2, "{w:?}: {:?}", r.stats());
+    assert!(
+        r.stats().paused[Pause::Gust as usize] >= LOCKED_OUT as u64,
+        "{:?}",
+        r.stats()
+    );
 }

@@ -15,8 +15,8 @@ pub struct CalibrationConfig {
     /// file, then a rename). Default: beside `[service] calibration`, its
     /// name with `.refined` before the extension. Never the same file.
     pub refined_file: Option<String>,
-    /// Write it every this many minutes while armed (0: only on disarm
-    /// and at shutdown).
+    /// Write it every this many minutes while armed, 1 or more (0: only
+    /// on disarm and at shutdown).
     pub save_every_min: f64,
     /// The most the calibration in use moves per minute, as a share of a
     /// whisker's response at the calibration speed.
@@ -76,9 +76,9 @@ impl CalibrationConfig {
             ));
         }
         let s = self.save_every_min;
-        if !(s.is_finite() && (0.0..=1440.0).contains(&s)) {
+        if !(s.is_finite() && (s == 0.0 || (1.0..=1440.0).contains(&s))) {
             return Err(format!(
-                "[calibration] save_every_min must be in 0..=1440, got {s}"
+                "[calibration] save_every_min must be 0 (on disarm and at shutdown only) or 1..=1440, got {s}"
             ));
         }
         if let (Some(r), Some(o)) = (self.refined_path(original), original) {
@@ -121,5 +121,10 @@ mod tests {
             ..Default::default()
         };
         assert!(fast.validate(None).unwrap_err().contains("max_change_per_min"));
+        let often = CalibrationConfig {
+            save_every_min: 0.01,
+            ..Default::default()
+        };
+        assert!(often.validate(None).unwrap_err().contains("save_every_min"));
     }
 }

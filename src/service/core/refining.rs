@@ -40,7 +40,7 @@ impl Refining {
     ) -> Option<Self> {
         let start: Option<Vec<WhiskerFit>> = calibration.whiskers.iter().map(WhiskerFit::of_cal).collect();
         Some(Self {
-            refiner: Refiner::new(forward, &start?, opts),
+            refiner: Refiner::new(forward, &start?, opts).with_turntable(calibration.turntable.clone()),
             stretches: Stretches::new(calibration.whiskers.len(), STRETCH_US),
             template: calibration.clone(),
             mount_yaw,
