@@ -126,7 +126,13 @@ fn write_tlog(path: &Path, states: &[State]) {
 }
 
 fn write_array(path: &Path, sim: &mut ArraySim, states: &[State]) {
-    let frames = flight::array_frames(sim, states, WIND, 0.0, T0_US);
+    write_array_in(path, sim, states, WIND, T0_US);
+}
+
+/// The array's recording over `states` in `wind`, stamped `t0_us + t` on
+/// the UNIX clock, as `run --record-array` writes it.
+fn write_array_in(path: &Path, sim: &mut ArraySim, states: &[State], wind: [f64; 2], t0_us: u64) {
+    let frames = flight::array_frames(sim, states, wind, 0.0, t0_us);
     let mut w = flowshadow::io::recording::ArrayWriter::new(
         std::io::BufWriter::new(std::fs::File::create(path).unwrap()),
         sim.geometry(),
@@ -351,19 +357,8 @@ fn on_the_ardupilot_fixture() {
     let (states, t0) = states_of_log(&log);
     let (mut sim, bench, _) = perturbed_array();
     let wind = [0.0, 5.0];
-    let frames = flight::array_frames(&mut sim, &states, wind, 0.0, t0);
     let array = dir.join("rec.csv");
-    let mut w = flowshadow::io::recording::ArrayWriter::new(
-        std::io::BufWriter::new(std::fs::File::create(&array).unwrap()),
-        sim.geometry(),
-    )
-    .unwrap();
-    w.comment(flowshadow::io::recording::UNIX_CLOCK_COMMENT).unwrap();
-    for f in &frames {
-        w.write(f).unwrap();
-    }
-    w.flush().unwrap();
-    drop(w);
+    write_array_in(&array, &mut sim, &states, wind, t0);
     let opts = FlightCalOptions {
         tlog: log.clone(),
         array: array.clone(),

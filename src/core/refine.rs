@@ -165,8 +165,8 @@ pub struct Refiner {
     size: Vec<f64>,
     noise: Vec<f64>,
     applied: Vec<WhiskerFit>,
-    seeded: bool,
-    /// The service's newest wind (a re-start for the filter's).
+    /// The service's newest wind: the filter's is seeded once it is
+    /// known, and restarts from it after [`LOCKED_OUT`].
     hint: Option<Vector2<f64>>,
     /// Stretches in a row with every whisker gated.
     gated_in_a_row: u32,
@@ -221,7 +221,6 @@ impl Refiner {
             x,
             p,
             applied: start.to_vec(),
-            seeded: false,
             hint: None,
             gated_in_a_row: 0,
             turntable: None,
@@ -261,7 +260,7 @@ impl Refiner {
     /// axis), once seeded.
     pub fn wind(&self) -> Option<(Vector2<f64>, f64)> {
         let i = self.wind_at();
-        self.seeded.then(|| {
+        self.hint.is_some().then(|| {
             (
                 Vector2::new(self.x[i], self.x[i + 1]),
                 self.p[(i, i)].max(self.p[(i + 1, i + 1)]).sqrt(),
@@ -275,14 +274,11 @@ impl Refiner {
         if !w_ne.iter().all(|v| v.is_finite()) {
             return;
         }
-        self.hint = Some(w_ne);
-        if self.seeded {
-            return;
+        if self.hint.replace(w_ne).is_none() {
+            let i = self.wind_at();
+            self.x[i] = w_ne.x;
+            self.x[i + 1] = w_ne.y;
         }
-        let i = self.wind_at();
-        self.x[i] = w_ne.x;
-        self.x[i + 1] = w_ne.y;
-        self.seeded = true;
     }
 
     fn fit(&self, j: usize) -> WhiskerFit {
@@ -371,7 +367,7 @@ impl Refiner {
         let Some((r_an, v_ned)) = vehicle else {
             return self.pause(Pause::Stale);
         };
-        if !self.seeded {
+        if self.hint.is_none() {
             return self.pause(Pause::NoWind);
         }
         let n = self.whiskers();

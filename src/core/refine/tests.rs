@@ -151,8 +151,14 @@ fn the_file_keeps_the_templates_bz_and_turntable() {
         offset_mt: 30.0,
         gain_mt: -1.5,
     });
+    let coeffs = vec![0.01, 0.0, 0.0, 0.0, 0.0, 0.02, -0.01, 0.0, 0.03];
+    template.turntable = Some(Turntable {
+        whiskers: vec![None, Some(coeffs.clone()), None, None],
+    });
     let r = Refiner::new(model(), &t, RefineOptions::default());
     let file = r.file(&template);
+    assert_eq!(file.whisker[1].turntable.as_ref(), Some(&coeffs));
+    assert_eq!(file.whisker[0].turntable, None);
     let back = Calibration::from_file(&file, &g).unwrap();
     for (j, (w, want)) in back.whiskers.iter().zip(&t).enumerate() {
         let a = w.matrix.try_inverse().unwrap();
