@@ -96,6 +96,58 @@ fn interpolate<T: Copy>(series: &[(i64, T)], t: i64, lerp: impl Fn(&T, &T, f64) 
     Some(lerp(&a.1, &b.1, f))
 }
 
+/// The vehicle's attitude (yaw unwrapped) and NED velocity
+/// (LOCAL_POSITION_NED, else GLOBAL_POSITION_INT) over a log, times in us
+/// from `t0_us`.
+#[derive(Debug, Clone, Default)]
+pub struct Track {
+    att: Vec<(i64, Attitude)>,
+    vel: Vec<(i64, Vector3<f64>)>,
+}
+
+impl Track {
+    /// The track of `flight`'s vehicle records.
+    pub fn of(flight: &crate::replay::Flight, t0_us: u64) -> Self {
+        let mut att: Vec<(i64, Attitude)> = vec![];
+        let mut local: Vec<(i64, Vector3<f64>)> = vec![];
+        let mut global: Vec<(i64, Vector3<f64>)> = vec![];
+        for r in flight.vehicle() {
+            let t = r.time_us as i64 - t0_us as i64;
+            for raw in crate::link::parse_frames(&r.raw).0 {
+                match decode(&raw) {
+                    Incoming::Attitude(a) if a.is_finite() => {
+                        // Unwrap the yaw so that it interpolates across +-pi.
+                        let mut a = a;
+                        if let Some(&(_, prev)) = att.last() {
+                            a.yaw = prev.yaw + crate::core::angle::wrap_rad(a.yaw - prev.yaw);
+                        }
+                        att.push((t, a));
+                    }
+                    Incoming::LocalVelocity(v) if v.iter().all(|x| x.is_finite()) => local.push((t, v)),
+                    Incoming::GlobalPosition { v_ned, .. } if v_ned.iter().all(|x| x.is_finite()) => {
+                        global.push((t, v_ned))
+                    }
+                    _ => {}
+                }
+            }
+        }
+        let vel = if local.is_empty() { global } else { local };
+        Self { att, vel }
+    }
+
+    /// Attitude and velocity interpolated to `t_us`; `None` more than
+    /// [`MAX_TELEMETRY_GAP_US`] from a record on either side.
+    pub fn at(&self, t_us: i64) -> Option<(Attitude, Vector3<f64>)> {
+        let a = interpolate(&self.att, t_us, |a, b, f| Attitude {
+            roll: a.roll + (b.roll - a.roll) * f,
+            pitch: a.pitch + (b.pitch - a.pitch) * f,
+            yaw: a.yaw + (b.yaw - a.yaw) * f,
+        })?;
+        let v = interpolate(&self.vel, t_us, |a, b, f| a + (b - a) * f)?;
+        Some((a, v))
+    }
+}
+
 /// The flight's samples: the array's frames on the log's clock with the
 /// vehicle's state. Times are us from the log's first vehicle record.
 pub fn samples(
@@ -109,30 +161,7 @@ pub fn samples(
     let (t0, _) = flight
         .span()
         .ok_or_else(|| ReplayError::Empty("no vehicle records".into()))?;
-    let mut att: Vec<(i64, Attitude)> = vec![];
-    let mut local: Vec<(i64, Vector3<f64>)> = vec![];
-    let mut global: Vec<(i64, Vector3<f64>)> = vec![];
-    for r in flight.vehicle() {
-        let t = r.time_us as i64 - t0 as i64;
-        for raw in crate::link::parse_frames(&r.raw).0 {
-            match decode(&raw) {
-                Incoming::Attitude(a) if a.is_finite() => {
-                    // Unwrap the yaw so that it interpolates across +-pi.
-                    let mut a = a;
-                    if let Some(&(_, prev)) = att.last() {
-                        a.yaw = prev.yaw + crate::core::angle::wrap_rad(a.yaw - prev.yaw);
-                    }
-                    att.push((t, a));
-                }
-                Incoming::LocalVelocity(v) if v.iter().all(|x| x.is_finite()) => local.push((t, v)),
-                Incoming::GlobalPosition { v_ned, .. } if v_ned.iter().all(|x| x.is_finite()) => {
-                    global.push((t, v_ned))
-                }
-                _ => {}
-            }
-        }
-    }
-    let vel = if local.is_empty() { global } else { local };
+    let track = Track::of(&flight, t0);
     let mount = config.file.service.mount_yaw_deg.to_radians();
     let p = array.display().to_string();
     let file = std::fs::File::open(array).map_err(|e| ReplayError::Io(format!("{p}: {e}")))?;
@@ -144,13 +173,7 @@ pub fn samples(
     let mut out = vec![];
     let close = |s: Stretch, out: &mut Vec<Sample>| {
         let mid = s.middle_us(SAMPLE_US);
-        let a = interpolate(&att, mid, |a, b, f| Attitude {
-            roll: a.roll + (b.roll - a.roll) * f,
-            pitch: a.pitch + (b.pitch - a.pitch) * f,
-            yaw: a.yaw + (b.yaw - a.yaw) * f,
-        });
-        let v = interpolate(&vel, mid, |a, b, f| a + (b - a) * f);
-        let (Some(a), Some(v)) = (a, v) else { return };
+        let Some((a, v)) = track.at(mid) else { return };
         out.push(Sample {
             time_us: mid.max(0) as u64,
             raw: s.raw,

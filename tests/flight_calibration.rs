@@ -293,54 +293,21 @@ fn a_flight_too_narrow_is_refused_with_what_to_fly() {
 /// LOCAL_POSITION_NED interpolated at 100 Hz over the armed part, times
 /// in s from the log's first vehicle record; that record's UNIX us.
 fn states_of_log(path: &Path) -> (Vec<State>, u64) {
-    use flowshadow::link::codec::{decode, Incoming};
     let flight = flowshadow::replay::load(path).unwrap();
     let (t0, _) = flight.span().unwrap();
     let (a0, a1) = flight.armed().unwrap();
-    let (mut att, mut vel) = (vec![], vec![]);
-    for r in flight.vehicle() {
-        let t = (r.time_us - t0) as f64 / 1e6;
-        for raw in flowshadow::link::parse_frames(&r.raw).0 {
-            match decode(&raw) {
-                Incoming::Attitude(mut a) => {
-                    if let Some(&(_, p)) = att.last() {
-                        let p: flowshadow::core::frames::Attitude = p;
-                        a.yaw = p.yaw + flowshadow::core::angle::wrap_rad(a.yaw - p.yaw);
-                    }
-                    att.push((t, a));
-                }
-                Incoming::LocalVelocity(v) => vel.push((t, v)),
-                _ => {}
-            }
-        }
-    }
-    fn at<T>(s: &[(f64, T)], t: f64) -> usize {
-        s.partition_point(|x| x.0 <= t)
-    }
-    let mut out = vec![];
-    let (from, to) = ((a0 - t0) as f64 / 1e6, (a1 - t0) as f64 / 1e6);
-    let mut t = from;
-    while t < to {
-        let (i, j) = (at(&att, t), at(&vel, t));
-        if i > 0 && i < att.len() && j > 0 && j < vel.len() {
-            let (ta, a) = att[i - 1];
-            let (tb, b) = att[i];
-            let f = (t - ta) / (tb - ta);
-            let (tu, u) = vel[j - 1];
-            let (tv, v) = vel[j];
-            let g = (t - tu) / (tv - tu);
-            out.push(State {
-                t_s: t,
-                v_ned: u + (v - u) * g,
-                attitude: flowshadow::core::frames::Attitude {
-                    roll: a.roll + (b.roll - a.roll) * f,
-                    pitch: a.pitch + (b.pitch - a.pitch) * f,
-                    yaw: a.yaw + (b.yaw - a.yaw) * f,
-                },
-            });
-        }
-        t += 0.01;
-    }
+    let track = calibrate_flight::Track::of(&flight, t0);
+    let out = (a0 - t0..a1 - t0)
+        .step_by(10_000)
+        .filter_map(|t| {
+            let (attitude, v_ned) = track.at(t as i64)?;
+            Some(State {
+                t_s: t as f64 / 1e6,
+                v_ned,
+                attitude,
+            })
+        })
+        .collect();
     (out, t0)
 }
 
