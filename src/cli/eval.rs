@@ -1,7 +1,7 @@
 //! The simulator's commands: `flowshadow simulate` (a simulated recording)
 //! and `flowshadow eval` (the paper's experiments).
 
-use super::{load_config, CliError, EvalArgs, SimulateArgs, EVAL_GEOMETRY_TRIALS, EVAL_SEED, EVAL_TRIALS};
+use super::{load_config, BlindArgs, CliError, EvalArgs, SimulateArgs, EVAL_GEOMETRY_TRIALS, EVAL_SEED, EVAL_TRIALS};
 use crate::eval::markdown::{self, Commands, Has};
 use std::path::Path;
 
@@ -149,4 +149,33 @@ fn commands(a: &EvalArgs) -> Commands {
         run,
         eval,
     }
+}
+
+/// `flowshadow blind`.
+pub fn blind(a: BlindArgs) -> Result<(), CliError> {
+    let physics = crate::eval::blind::Physics::parse(&a.physics).ok_or_else(|| {
+        CliError::Usage(format!(
+            "unknown --physics {:?}: expected default, wide or gusty",
+            a.physics
+        ))
+    })?;
+    if a.flights == 0 {
+        return Err(CliError::Usage("--flights must be at least 1".into()));
+    }
+    let mut config = load_config(a.config.as_deref())?;
+    config.geometry = crate::core::geometry::Geometry::default_2x2();
+    eprintln!(
+        "flowshadow: blind, physics {}, seed {}, {} flights, {} passes over Table I",
+        physics.name(),
+        a.seed,
+        a.flights,
+        a.repeats
+    );
+    let r = crate::eval::blind::run(&config, physics, a.seed, a.flights, a.repeats);
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+    } else {
+        print!("{}", crate::eval::blind::text(&r));
+    }
+    Ok(())
 }

@@ -50,6 +50,9 @@ pub enum Command {
     Simulate(SimulateArgs),
     /// Reproduce the paper's experiments on the simulator.
     Eval(EvalArgs),
+    /// The estimators when flow 1 is not known: a seeded flight and Table
+    /// I cold, on the simulator or a variant of its physics.
+    Blind(BlindArgs),
     /// The companion service: MAVLink to the autopilot, WIND_COV out.
     Run(RunArgs),
     /// A simulated vehicle, the service and a monitor, in one process.
@@ -335,6 +338,30 @@ pub struct EvalArgs {
     pub markdown: Option<PathBuf>,
 }
 
+/// `flowshadow blind`.
+#[derive(Debug, Args)]
+pub struct BlindArgs {
+    /// Seed of the simulation (printed with the results).
+    #[arg(long, default_value_t = EVAL_SEED)]
+    pub seed: u64,
+    /// Seeded flights (80 s each).
+    #[arg(long, default_value_t = 4)]
+    pub flights: usize,
+    /// Passes over Table I's 48 set points, 1 s each.
+    #[arg(long, default_value_t = 2)]
+    pub repeats: usize,
+    /// The simulator's physics: default, wide (wider, shallower wakes) or
+    /// gusty (gusts 15 %, wobble 8 deg, jitter x2).
+    #[arg(long, default_value = "default")]
+    pub physics: String,
+    /// Estimator settings and the simulator's base physics, as for `eval`.
+    #[arg(long, value_name = "cfg.toml")]
+    pub config: Option<PathBuf>,
+    /// Print the report as JSON instead of tables.
+    #[arg(long)]
+    pub json: bool,
+}
+
 /// `eval --trials`'s default.
 const EVAL_TRIALS: usize = 20;
 /// `eval --seed`'s default.
@@ -357,8 +384,9 @@ pub struct EstimateArgs {
     /// Flow 1 headings: time_us,phi1_deg[,v1_mps].
     #[arg(long, value_name = "phi1.csv")]
     pub phi1: Option<PathBuf>,
-    /// auto | single | method1 | method2 | fit0 | fit1 | fit2 (default: the
-    /// config's, else auto). method1 and fit1 need --phi1.
+    /// auto | single | method1 | method2 | fit0 | fit1 | fit2 | track2
+    /// (default: the config's, else auto). method1 and fit1 need --phi1;
+    /// track2 takes it while a row gives flow 1 and tracks on without.
     #[arg(long, value_parser = parse_method)]
     pub method: Option<Method>,
     /// Where to write the estimates (default: standard output).
@@ -374,7 +402,7 @@ pub struct EstimateArgs {
 
 fn parse_method(s: &str) -> Result<Method, String> {
     Method::parse(s).ok_or_else(|| {
-        format!("unknown method {s:?}: expected auto, single, method1, method2, fit0, fit1 or fit2")
+        format!("unknown method {s:?}: expected auto, single, method1, method2, fit0, fit1, fit2 or track2")
     })
 }
 
@@ -461,6 +489,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Estimate(a) => estimate(a),
         Command::Simulate(a) => simulate(a),
         Command::Eval(a) => eval(a),
+        Command::Blind(a) => eval::blind(a),
         Command::Run(a) => run_service(a),
         Command::Demo(a) => demo(a),
         Command::Monitor(a) => monitor(a),

@@ -226,7 +226,7 @@ impl Pipeline {
     pub fn push(&mut self, frame: &Frame, flow1: Option<Flow1>) -> Step {
         match self.front.push(frame) {
             None => Step::Warming,
-            Some(readings) => match self.estimator.estimate(readings, flow1) {
+            Some(readings) => match self.estimator.estimate_at(frame.time_us, readings, flow1) {
                 Ok(e) => Step::Estimate(e),
                 Err(e) => Step::NoEstimate(e),
             },

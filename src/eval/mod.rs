@@ -21,6 +21,7 @@
 //! frames) before its 50 scored samples. Each experiment has its own
 //! simulated array (its own whiskers), calibrated as the paper does.
 
+pub mod blind;
 mod cells;
 pub mod fault;
 mod flying;

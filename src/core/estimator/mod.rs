@@ -11,6 +11,8 @@
 //! - [`method2`]: the paper's Method 2, blind, with its refinement step.
 //! - [`fit`]: beyond the paper, `fit0` / `fit1` / `fit2`: nonlinear least
 //!   squares on the physical [`forward`] model, with a covariance.
+//! - [`track2`]: the two flows tracked over time: with flow 1 known it
+//!   holds the wind; when flow 1 goes away it carries on from it.
 //!
 //! `auto` is method1 when flow 1 is known for the sample, else method2.
 
@@ -19,6 +21,7 @@ pub mod forward;
 pub mod method1;
 pub mod method2;
 pub mod single;
+pub mod track2;
 
 use crate::core::geometry::{Geometry, WhiskerSet};
 use crate::core::shadow::ShadowModel;
@@ -31,6 +34,7 @@ pub use forward::{ForwardModel, ModelParams, SpeedPoint, WakePoint};
 pub use method1::Method1;
 pub use method2::Method2;
 pub use single::Single;
+pub use track2::{Track2, TrackOptions};
 
 /// One whisker's calibrated, averaged in-plane vector.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -80,6 +84,9 @@ pub enum Method {
     Fit1,
     /// Model fit, blind: one or two flows, flow 1 the weaker.
     Fit2,
+    /// The two flows tracked over time: fit1 while flow 1 is known, then
+    /// the wind held and flow 1 tracked ([`track2`]).
+    Track2,
 }
 
 impl Method {
@@ -93,11 +100,12 @@ impl Method {
             Method::Fit0 => "fit0",
             Method::Fit1 => "fit1",
             Method::Fit2 => "fit2",
+            Method::Track2 => "track2",
         }
     }
 
     /// Every method, in the order the docs list them.
-    pub const ALL: [Method; 7] = [
+    pub const ALL: [Method; 8] = [
         Method::Auto,
         Method::Single,
         Method::Method1,
@@ -105,6 +113,7 @@ impl Method {
         Method::Fit0,
         Method::Fit1,
         Method::Fit2,
+        Method::Track2,
     ];
 
     /// Whether the method needs flow 1's heading.
@@ -248,6 +257,18 @@ pub trait Estimator: Send {
     fn method(&self) -> Method;
     /// Estimate from the usable whiskers' readings.
     fn estimate(&mut self, readings: &[Reading], flow1: Option<Flow1>) -> Result<Estimate, EstimateError>;
+    /// The same, for readings whose window ends at `t_us` (microseconds):
+    /// estimators with a memory over time ([`Track2`]) use it; the others
+    /// ignore it.
+    fn estimate_at(
+        &mut self,
+        t_us: u64,
+        readings: &[Reading],
+        flow1: Option<Flow1>,
+    ) -> Result<Estimate, EstimateError> {
+        let _ = t_us;
+        self.estimate(readings, flow1)
+    }
 }
 
 /// Method 1 when flow 1 is known, else Method 2.
@@ -282,6 +303,7 @@ pub fn build(method: Method, model: ArrayModel, options: MethodOptions) -> Box<d
         Method::Fit0 => Box::new(Fit::new(FitKind::Zero, model)),
         Method::Fit1 => Box::new(Fit::new(FitKind::One, model)),
         Method::Fit2 => Box::new(Fit::new(FitKind::Two, model)),
+        Method::Track2 => Box::new(Track2::new(model)),
     }
 }
 

@@ -65,6 +65,7 @@ use crate::service::telemetry::{Telemetry, VehicleState, VelocitySource};
 use nalgebra::{Vector2, Vector3};
 use std::collections::VecDeque;
 
+mod blind;
 mod methods;
 mod range;
 pub mod refining;
@@ -82,6 +83,13 @@ pub enum InUse {
     Fit1,
     /// The model fit, blind.
     Fit2,
+    /// The two flows tracked from the last known state (two sources,
+    /// the ground velocity lost): [`crate::core::estimator::track2`].
+    Track2,
+    /// The last wind held (one air mass, the ground velocity lost: the
+    /// array's one relative airflow cannot tell the wind from the
+    /// motion), its accuracy growing with the time since the loss.
+    Held,
 }
 
 /// The fewest estimates with a wind in the output window for a wind to go
@@ -121,6 +129,8 @@ impl InUse {
             InUse::Method2 => "method2",
             InUse::Fit1 => "fit1",
             InUse::Fit2 => "fit2",
+            InUse::Track2 => "track2",
+            InUse::Held => "held",
         }
     }
 
@@ -132,6 +142,8 @@ impl InUse {
             InUse::Method2,
             InUse::Fit1,
             InUse::Fit2,
+            InUse::Track2,
+            InUse::Held,
         ]
         .into_iter()
         .find(|m| m.code() == code)
@@ -145,6 +157,8 @@ impl InUse {
             InUse::Method2 => 3.0,
             InUse::Fit1 => 4.0,
             InUse::Fit2 => 5.0,
+            InUse::Track2 => 6.0,
+            InUse::Held => 7.0,
         }
     }
 }
@@ -285,6 +299,9 @@ pub struct Core {
     faulty: Vec<bool>,
     /// The live refinement (`[calibration] refine_in_flight`).
     refining: Option<refining::Refining>,
+    /// The blind fallback after a loss of the ground velocity
+    /// ([`blind`]).
+    blind: blind::Blind,
 }
 
 impl Core {
@@ -320,6 +337,7 @@ impl Core {
         });
         let mut core = Self {
             refining: refining.flatten(),
+            blind: blind::Blind::new(crate::core::estimator::Track2::new(model.clone())),
             m1: Method1::new(model.clone(), opts),
             m2: Method2::new(model.clone(), opts),
             fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
@@ -529,6 +547,7 @@ impl Core {
         }
         let usable = self.usable_telemetry(t);
         let state = usable.map(|u| u.0);
+        self.note_loss(t, state.as_ref());
         self.fault_flows = None;
         let est = match (self.method, state) {
             (ServiceMethod::Triangle, Some(s)) => {
@@ -578,19 +597,34 @@ impl Core {
             }
             (ServiceMethod::Auto | ServiceMethod::Fit, None) => {
                 // Without the ground velocity the rule cannot ask; it holds
-                // its last verdict.
+                // its last verdict. Two sources: the flows tracked from the
+                // last state; one air mass: the last wind held; with
+                // neither, the blind methods of one window.
                 if self.rule_two {
-                    self.set_in_use(InUse::Fit2, "telemetry stale, two sources");
-                    self.fit2(t, &readings).map(|(w, _)| w)
+                    match self.track2(t, &readings) {
+                        Some(w) => Some(w),
+                        None => {
+                            self.set_in_use(InUse::Fit2, "telemetry stale, two sources");
+                            self.fit2(t, &readings).map(|(w, _)| w)
+                        }
+                    }
                 } else {
-                    self.set_in_use(InUse::Method2, "telemetry stale");
-                    self.method2(t, &readings)
+                    match self.held(t) {
+                        Some(w) => Some(w),
+                        None => {
+                            self.set_in_use(InUse::Method2, "telemetry stale");
+                            self.method2(t, &readings)
+                        }
+                    }
                 }
             }
-            (ServiceMethod::Fit1, None) => {
-                self.set_in_use(InUse::Fit2, "telemetry stale");
-                self.fit2(t, &readings).map(|(w, _)| w)
-            }
+            (ServiceMethod::Fit1, None) => match self.track2(t, &readings) {
+                Some(w) => Some(w),
+                None => {
+                    self.set_in_use(InUse::Fit2, "telemetry stale");
+                    self.fit2(t, &readings).map(|(w, _)| w)
+                }
+            },
             (_, None) => {
                 self.set_in_use(InUse::Method2, "telemetry stale");
                 self.method2(t, &readings)

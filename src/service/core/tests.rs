@@ -947,25 +947,35 @@ fn the_rule_without_telemetry() {
     let mut core = run_flows_for(ServiceMethod::Auto, att, v, &sources, 12, 600, 300);
     let (two, share) = core.rule();
     assert!(two, "share {share}");
-    assert_eq!(core.in_use(), Some(InUse::Fit2));
+    assert_eq!(core.in_use(), Some(InUse::Track2));
     let ev = core.take_events();
     assert!(
         ev.contains(&CoreEvent::Method {
-            to: InUse::Fit2,
-            reason: "telemetry stale, two sources"
+            to: InUse::Track2,
+            reason: "velocity lost, two sources: tracked"
         }),
         "{ev:?}"
     );
     let w = core.wind_out(5_990_000).unwrap();
     let err = (Vector2::new(w.north, w.east) - Vector2::new(0.0, 7.5)).norm();
     eprintln!("blind two sources: wind {w:?}, error {err:.2} m/s");
-    assert!(err < 3.0, "{w:?}");
+    // The tracker carries the wind fit1 measured (fit2 alone was within
+    // 3 m/s here), and says how well.
+    assert!(err < 2.0, "{w:?}");
+    assert!(w.horiz_accuracy > 0.5 * err && w.horiz_accuracy < 2.0, "{w:?}");
     // One air mass, then the telemetry stops: nothing tells the wind
-    // from the relative airflow, Method 2 with its floor.
+    // from the relative airflow; the last wind is held, its accuracy
+    // growing with the time since the loss.
     let flight = [flow_of(crate::core::frames::relative_array(&r, &wind, &v))];
-    let core = run_flows_for(ServiceMethod::Auto, att, v, &flight, 12, 600, 300);
+    let mut core = run_flows_for(ServiceMethod::Auto, att, v, &flight, 12, 600, 300);
     assert!(!core.rule().0);
-    assert_eq!(core.in_use(), Some(InUse::Method2));
+    assert_eq!(core.in_use(), Some(InUse::Held));
+    let held = core.wind_out(5_990_000).unwrap();
+    let err = (Vector2::new(held.north, held.east) - Vector2::new(0.0, 7.5)).norm();
+    assert!(err < 1.0, "{held:?}");
+    let grown = (held.horiz_accuracy.powi(2) - 0.15f64.powi(2) * 3.0).max(0.0).sqrt();
+    assert!(held.horiz_accuracy > 0.15 * 3f64.sqrt() && grown < held.horiz_accuracy, "{held:?}");
+    assert!((core.blind_since_s(5_990_000).unwrap() - 3.0).abs() < 0.02);
 }
 
 /// Blind, the wind is the flow farther from the drone's last known
@@ -982,13 +992,13 @@ fn blind_two_sources_keep_the_wind_by_continuity() {
     ];
     let mut core = run_flows_for(ServiceMethod::Auto, att, v, &sources, 13, 600, 300);
     assert!(core.rule().0, "{:?}", core.rule());
-    assert_eq!(core.in_use(), Some(InUse::Fit2));
+    assert_eq!(core.in_use(), Some(InUse::Track2));
     let w = core.wind_out(5_990_000).unwrap();
     let err = (Vector2::new(w.north, w.east) - Vector2::new(0.0, 5.0)).norm();
     eprintln!("blind, flying faster than the wind: wind {w:?}, error {err:.2} m/s");
-    // fit2 on the 2x2 is poor (docs/evaluation.md), and says so; but what it sends
-    // is the wind, not the drone's own motion (-v, 8 m/s south), which
-    // fit2's stronger flow would have made of it (10.4 m/s off).
+    // What the tracker sends is the wind, not the drone's own motion (-v,
+    // 8 m/s south), which fit2's stronger flow would have made of it
+    // (10.4 m/s off).
     let from_motion = (Vector2::new(w.north, w.east) - Vector2::new(-8.0, 0.0)).norm();
     assert!(err < 4.0 && from_motion > 2.0 * err, "{w:?}");
     assert!(w.horiz_accuracy > err, "{w:?}");
@@ -1029,3 +1039,4 @@ fn fit2_is_blind_and_reports_its_covariance() {
     let w = core.wind_out(2_990_000).unwrap();
     assert!(w.var_horiz.is_finite() && w.var_horiz > 0.0, "{w:?}");
 }
+

@@ -77,14 +77,45 @@ impl Fit {
         Ok(self.one_flow_estimate(Method::Fit0, &s))
     }
 
+    /// `fit1` with flow 1 known, heading and speed (`known`), from a guess
+    /// of the free flow: Levenberg-Marquardt from `phi_rad`, `v_mps` only,
+    /// without the global search (for a tracker whose free flow moves
+    /// little between frames). Without `known.v1_mps` it is
+    /// [`Estimator::estimate`](crate::core::estimator::Estimator::estimate) as `fit1`.
+    pub fn fit1_near(
+        &mut self,
+        readings: &[Reading],
+        known: Flow1,
+        phi_rad: f64,
+        v_mps: f64,
+    ) -> Result<Estimate, EstimateError> {
+        check(readings)?;
+        if !(phi_rad.is_finite() && v_mps.is_finite() && known.phi1_rad.is_finite()) {
+            return Err(EstimateError::NonFinite);
+        }
+        self.fit1_from(readings, known, Some((phi_rad, v_mps.max(0.0))))
+    }
+
     pub(super) fn fit1(&mut self, readings: &[Reading], f1: Flow1) -> Result<Estimate, EstimateError> {
+        self.fit1_from(readings, f1, None)
+    }
+
+    fn fit1_from(
+        &mut self,
+        readings: &[Reading],
+        f1: Flow1,
+        start: Option<(f64, f64)>,
+    ) -> Result<Estimate, EstimateError> {
         self.prepare(readings);
         let m = self.obs.len();
         let phi1 = f1.phi1_rad;
         let (s, cov, v1) = match f1.v1_mps {
             Some(v1) => {
                 self.subtract(phi1, v1);
-                let s = self.solve_one_with(&SPEED_LADDER);
+                let s = match start {
+                    Some((phi, v)) => self.refine(Vector4::new(phi, v, 0.0, 0.0), 1),
+                    None => self.solve_one_with(&SPEED_LADDER),
+                };
                 let raw = self.raw_cov(&s, 1, 2);
                 let map = [(0usize, 1usize, 180.0 / PI), (1, 3, 1.0)];
                 let c = project(&raw, &map);
