@@ -31,6 +31,11 @@ struct Peer {
     gaps: (f64, f64),
     /// Reboots then: its time_boot_ms starts again from 0, s.
     reboot_at_s: f64,
+    /// No velocity (LOCAL_POSITION_NED, GLOBAL_POSITION_INT) from `.0` to
+    /// `.1` s, the ATTITUDE going on (a GNSS outage).
+    no_velocity: (f64, f64),
+    /// No ATTITUDE from `.0` to `.1` s.
+    no_attitude: (f64, f64),
 }
 
 const VEHICLE: Peer = Peer {
@@ -44,6 +49,8 @@ const VEHICLE: Peer = Peer {
     refuse_intervals: false,
     gaps: (0.0, 0.0),
     reboot_at_s: f64::INFINITY,
+    no_velocity: (0.0, 0.0),
+    no_attitude: (0.0, 0.0),
 };
 
 /// What the service sent: (seconds, sender, message).
@@ -133,20 +140,25 @@ async fn fly_script(
             if t < p.telemetry_until_s && !in_gap && (t / step).round() as u64 % 2 == 0 {
                 let boot = if t >= p.reboot_at_s { t - p.reboot_at_s } else { t };
                 let ms = (boot * 1000.0) as u32;
-                out.push(Msg::ATTITUDE(dialect::ATTITUDE_DATA {
-                    time_boot_ms: ms,
-                    yaw: p.yaw_deg.to_radians(),
-                    ..Default::default()
-                }));
-                out.push(Msg::LOCAL_POSITION_NED(dialect::LOCAL_POSITION_NED_DATA {
-                    time_boot_ms: ms,
-                    ..Default::default()
-                }));
-                out.push(Msg::GLOBAL_POSITION_INT(dialect::GLOBAL_POSITION_INT_DATA {
-                    time_boot_ms: ms,
-                    alt: 600_000,
-                    ..Default::default()
-                }));
+                let within = |(a, b): (f64, f64)| t >= a && t < b;
+                if !within(p.no_attitude) {
+                    out.push(Msg::ATTITUDE(dialect::ATTITUDE_DATA {
+                        time_boot_ms: ms,
+                        yaw: p.yaw_deg.to_radians(),
+                        ..Default::default()
+                    }));
+                }
+                if !within(p.no_velocity) {
+                    out.push(Msg::LOCAL_POSITION_NED(dialect::LOCAL_POSITION_NED_DATA {
+                        time_boot_ms: ms,
+                        ..Default::default()
+                    }));
+                    out.push(Msg::GLOBAL_POSITION_INT(dialect::GLOBAL_POSITION_INT_DATA {
+                        time_boot_ms: ms,
+                        alt: 600_000,
+                        ..Default::default()
+                    }));
+                }
             }
             for m in out {
                 theirs.send(&codec::encode(h, &m)).await.unwrap();
@@ -500,22 +512,88 @@ async fn a_flickering_stream_is_said_at_most_every_10_s() {
     let Flown { sent, snap, .. } = fly(&[v], 30.0, |_| {}).await;
     let said = texts(&sent);
     assert_eq!(snap.statustexts.len(), said.len());
+    // The method's changes, and the telemetry's (lost, back), each kind
+    // with its own bucket.
     let methods: Vec<_> = said
         .iter()
-        .filter(|s| s.2.contains("wind by") || s.2.contains("telemetry"))
+        .filter(|s| s.2.contains("wind by") || s.2.contains("blind"))
+        .collect();
+    let telemetry: Vec<_> = said
+        .iter()
+        .filter(|s| s.2.ends_with("telemetry lost") || s.2.ends_with("telemetry back"))
         .collect();
     assert!(methods.len() >= 3, "the loss was never said: {said:?}");
+    assert!(telemetry.len() >= 2, "the loss was never said: {said:?}");
     // A token bucket: over any stretch, at most 3 plus one per 10 s.
-    for i in 0..methods.len() {
-        for j in i..methods.len() {
-            let n = (j - i + 1) as f64;
-            assert!(
-                n <= 3.0 + (methods[j].0 - methods[i].0) / 10.0 + 1e-9,
-                "{n} in {:.1} s: {methods:?}",
-                methods[j].0 - methods[i].0
-            );
+    for kind in [methods, telemetry] {
+        for i in 0..kind.len() {
+            for j in i..kind.len() {
+                let n = (j - i + 1) as f64;
+                assert!(
+                    n <= 3.0 + (kind[j].0 - kind[i].0) / 10.0 + 1e-9,
+                    "{n} in {:.1} s: {kind:?}",
+                    kind[j].0 - kind[i].0
+                );
+            }
         }
     }
+}
+
+#[tokio::test(start_paused = true)]
+async fn velocity_lost_with_attitude_fresh_is_said_apart_from_telemetry_lost() {
+    // Fresh until 3 s; then only ATTITUDE (a GNSS outage): held through
+    // the gap, then "velocity lost, attitude fresh"; at 6 s the attitude
+    // stops too: "telemetry lost"; both back at 9 s: "telemetry back".
+    // Each said once, beside the method's own texts.
+    let v = Peer {
+        no_velocity: (3.0, 9.0),
+        no_attitude: (6.0, 9.0),
+        ..VEHICLE
+    };
+    let Flown { sent, snap, .. } = fly(&[v], 12.0, |_| {}).await;
+    let said = texts(&sent);
+    let is = |s: &(f64, dialect::MavSeverity, String), text: &str| s.2 == text;
+    let telemetry: Vec<_> = said
+        .iter()
+        .filter(|s| !s.2.contains("wind by") && !s.2.contains("blind"))
+        .collect();
+    use dialect::MavSeverity::{MAV_SEVERITY_INFO as INFO, MAV_SEVERITY_WARNING as WARNING};
+    let kinds: Vec<_> = telemetry.iter().map(|s| (s.1, s.2.as_str())).collect();
+    assert_eq!(
+        kinds,
+        [
+            (WARNING, "flowshadow: velocity lost, attitude fresh"),
+            (WARNING, "flowshadow: telemetry lost"),
+            (INFO, "flowshadow: telemetry back"),
+        ],
+        "{said:?}"
+    );
+    let stale_s = Config::default_config().file.service.stale_s;
+    let bridge = service::core::BRIDGE_MAX_S;
+    let at = |text: &str| said.iter().find(|s| is(s, text)).map_or(f64::NAN, |s| s.0);
+    let lost_v = at("flowshadow: velocity lost, attitude fresh");
+    assert!(lost_v > 3.0 + stale_s && lost_v < 3.0 + bridge + 0.2, "{said:?}");
+    assert!(
+        (at("flowshadow: telemetry lost") - (6.0 + stale_s)).abs() < 0.2,
+        "{said:?}"
+    );
+    assert!((at("flowshadow: telemetry back") - 9.0).abs() < 0.2, "{said:?}");
+    // The method's texts as before: blind in the outage, the triangle after.
+    let methods: Vec<&str> = said
+        .iter()
+        .filter(|s| s.2.contains("wind by") || s.2.contains("blind"))
+        .map(|s| s.2.as_str())
+        .collect();
+    assert_eq!(
+        methods,
+        [
+            "flowshadow: telemetry fresh, wind by triangle",
+            "flowshadow: telemetry stale, Method 2 (blind)",
+            "flowshadow: telemetry fresh, wind by triangle",
+        ],
+        "{said:?}"
+    );
+    assert_eq!(snap.in_use.map(|m| m.name()), Some("triangle"));
 }
 
 #[tokio::test(start_paused = true)]

@@ -171,8 +171,12 @@ async fn telemetry_loss_means_method2_and_back() {
         texts.matches("telemetry fresh, wind by triangle").count() >= 2,
         "{texts}"
     );
+    // The telemetry's own texts: lost (attitude too), then back.
+    assert_eq!(texts.matches("flowshadow: telemetry lost").count(), 1, "{texts}");
+    assert_eq!(texts.matches("flowshadow: telemetry back").count(), 1, "{texts}");
+    assert!(!texts.contains("velocity lost"), "{texts}");
     // Said once per change, not on every frame.
-    assert!(now.statustexts.len() <= 4, "{texts}");
+    assert!(now.statustexts.len() <= 6, "{texts}");
     s.shutdown.cancel();
     s.running.join().await;
     // And the STATUSTEXTs went out on the link.

@@ -14,8 +14,10 @@
 //!   and `flowshadow record`: microseconds from the source's start).
 //!
 //! ## phi1 input (`phi1.csv`)
-//! Header `time_us,phi1_deg` with an optional `v1_mps` column (a field may
-//! be empty). Each row holds until the next one.
+//! Header `time_us,phi1_deg` with an optional `v1_mps` column (`v1_mps`
+//! may be empty). Each row holds until the next one. A row whose
+//! `phi1_deg` is empty says flow 1 is unknown from its time on, until a
+//! later row gives it again (its `v1_mps` must be empty too).
 //!
 //! ## Estimates (`est.csv`)
 //! Header `time_us,method,phi1_deg,phi2_deg,v1_mps,v2_mps`, with an empty
@@ -481,9 +483,10 @@ impl<W: Write> ArrayWriter<W> {
 pub struct Phi1Row {
     /// From this time on.
     pub time_us: u64,
-    /// Flow 1 heading, degrees.
-    pub phi1_deg: f64,
-    /// Flow 1 speed, m/s.
+    /// Flow 1 heading, degrees; `None`: flow 1 is unknown from `time_us`
+    /// on (an empty `phi1_deg` field), until a later row gives it again.
+    pub phi1_deg: Option<f64>,
+    /// Flow 1 speed, m/s (always `None` when `phi1_deg` is).
     pub v1_mps: Option<f64>,
 }
 
@@ -531,8 +534,13 @@ impl Phi1Track {
                 let time_us: u64 = fields[0]
                     .parse()
                     .map_err(|_| format!("time_us {:?} is not a whole number of microseconds", fields[0]))?;
-                let phi1_deg = parse_f64(fields[1])
-                    .ok_or_else(|| format!("phi1_deg {:?} is not a finite number", fields[1]))?;
+                let phi1_deg = if fields[1].is_empty() {
+                    None
+                } else {
+                    let p = parse_f64(fields[1])
+                        .ok_or_else(|| format!("phi1_deg {:?} is not a finite number", fields[1]))?;
+                    Some(p)
+                };
                 let v1_mps = if has_v1 && !fields[2].is_empty() {
                     let v = parse_f64(fields[2])
                         .ok_or_else(|| format!("v1_mps {:?} is not a finite number", fields[2]))?;
@@ -543,6 +551,11 @@ impl Phi1Track {
                 } else {
                     None
                 };
+                if let (None, Some(v)) = (phi1_deg, v1_mps) {
+                    return Err(format!(
+                        "v1_mps {v} with an empty phi1_deg (flow 1 unknown): leave v1_mps empty too"
+                    ));
+                }
                 if let Some(last) = rows.last() {
                     if time_us < last.time_us {
                         return Err(format!("time goes backwards ({time_us} after {})", last.time_us));
@@ -574,15 +587,20 @@ impl Phi1Track {
         Self { rows, cursor: 0 }
     }
 
-    /// Flow 1 at `time_us`: the last row at or before it. Lookups must come
-    /// in non-decreasing time order (the cursor only moves forward).
+    /// Flow 1 at `time_us`: the last row at or before it; `None` before the
+    /// first row, and while the last row says flow 1 is unknown (an empty
+    /// `phi1_deg`). Lookups must come in non-decreasing time order (the
+    /// cursor only moves forward).
     pub fn at(&mut self, time_us: u64) -> Option<Flow1> {
         while self.cursor + 1 < self.rows.len() && self.rows[self.cursor + 1].time_us <= time_us {
             self.cursor += 1;
         }
         let r = self.rows.get(self.cursor)?;
-        (r.time_us <= time_us).then(|| Flow1 {
-            phi1_rad: r.phi1_deg.to_radians(),
+        if r.time_us > time_us {
+            return None;
+        }
+        r.phi1_deg.map(|p| Flow1 {
+            phi1_rad: p.to_radians(),
             v1_mps: r.v1_mps,
         })
     }
@@ -889,5 +907,39 @@ mod tests {
         assert!(e.to_string().starts_with("p.csv: header"), "{e}");
         let e = Phi1Track::read("time_us,phi1_deg\n5,abc\n".as_bytes(), "p.csv", false).unwrap_err();
         assert_eq!(e.to_string(), "p.csv:2: phi1_deg \"abc\" is not a finite number");
+    }
+
+    #[test]
+    fn phi1_track_empty_heading_is_unknown_until_given_again() {
+        // Known from 100, unknown from 300 (both fields empty, with spaces),
+        // known again from 500; a two-column file the same.
+        let text = "time_us,phi1_deg,v1_mps\n100,10,5\n200,20,6\n300, , \n400,,\n500,-30,7\n";
+        let (mut t, s) = Phi1Track::read(text.as_bytes(), "p.csv", false).unwrap();
+        assert_eq!((s.count, t.len()), (0, 5));
+        let deg = |f: Option<Flow1>| f.map(|f| (f.phi1_rad.to_degrees().round(), f.v1_mps));
+        assert_eq!(deg(t.at(99)), None);
+        assert_eq!(deg(t.at(100)), Some((10.0, Some(5.0))));
+        assert_eq!(deg(t.at(299)), Some((20.0, Some(6.0))));
+        assert_eq!(deg(t.at(300)), None);
+        assert_eq!(deg(t.at(450)), None);
+        assert_eq!(deg(t.at(499)), None);
+        assert_eq!(deg(t.at(500)), Some((-30.0, Some(7.0))));
+        assert_eq!(deg(t.at(10_000)), Some((-30.0, Some(7.0))));
+        let text = "time_us,phi1_deg\n0,45\n1000,\n2000,90\n";
+        let (mut t, _) = Phi1Track::read(text.as_bytes(), "p.csv", false).unwrap();
+        assert_eq!(deg(t.at(500)), Some((45.0, None)));
+        assert_eq!(deg(t.at(1500)), None);
+        assert_eq!(deg(t.at(2500)), Some((90.0, None)));
+        // An unknown heading with a speed is an error, and skipped with
+        // --skip-bad (the row before then holds on).
+        let text = "time_us,phi1_deg,v1_mps\n0,45,5\n1000,,5.5\n";
+        let e = Phi1Track::read(text.as_bytes(), "p.csv", false).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "p.csv:3: v1_mps 5.5 with an empty phi1_deg (flow 1 unknown): leave v1_mps empty too"
+        );
+        let (mut t, s) = Phi1Track::read(text.as_bytes(), "p.csv", true).unwrap();
+        assert_eq!((s.count, t.len()), (1, 1));
+        assert_eq!(deg(t.at(1500)), Some((45.0, Some(5.0))));
     }
 }

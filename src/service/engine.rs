@@ -1,6 +1,6 @@
 //! The engine task: the core, the identity, and the schedule of what we send.
 
-use super::core::{Core, CoreEvent, InUse, WindEstimate};
+use super::core::{Core, CoreEvent, InUse, TelemetryState, WindEstimate};
 use super::whiskers::{Level, LiveWatch};
 use super::{CancellationToken, Clock};
 use crate::core::pipeline::Frame;
@@ -123,11 +123,11 @@ pub struct Engine {
     last_external_us: Option<u64>,
     external_pending: super::external::Pending,
     warned: HashSet<String>,
-    /// The method STATUSTEXT last sent, the newest one held back by the
-    /// rate limit, and the limit's tokens (with when they were counted).
-    method_said: Option<String>,
-    method_pending: Option<(MavSeverity, String)>,
-    method_tokens: (u64, f64),
+    /// The method STATUSTEXTs, rate limited.
+    method_text: Limited,
+    /// The telemetry-state STATUSTEXTs ([`telemetry_text`]), limited as
+    /// the method's are, with their own tokens.
+    telemetry_text: Limited,
     /// The link is `udpout`/`udpbcast`: its peer may wait to hear from us
     /// before it sends, so heartbeats go out before the autopilot is heard.
     wake_up: bool,
@@ -174,9 +174,66 @@ pub const HELD_BACK: usize = 16;
 /// Method changes are said at once up to this many in a row; then one per
 /// [`METHOD_TEXT_EVERY_US`] (a token bucket). The newest held back goes out
 /// when a token is due, unless the method is back to the one last said.
+/// The telemetry's changes ([`telemetry_text`]) are limited the same way,
+/// with a bucket of their own.
 pub const METHOD_TEXT_BURST: f64 = 3.0;
 /// See [`METHOD_TEXT_BURST`], us.
 pub const METHOD_TEXT_EVERY_US: u64 = 10_000_000;
+
+/// The STATUSTEXT for a change of the telemetry's state
+/// ([`CoreEvent::Telemetry`]), and its severity: a loss is a WARNING, the
+/// way back INFO. Each fits STATUSTEXT's 50 characters.
+pub fn telemetry_text(state: TelemetryState) -> (MavSeverity, &'static str) {
+    match state {
+        TelemetryState::Fresh => (MavSeverity::MAV_SEVERITY_INFO, "flowshadow: telemetry back"),
+        TelemetryState::VelocityLost => (
+            MavSeverity::MAV_SEVERITY_WARNING,
+            "flowshadow: velocity lost, attitude fresh",
+        ),
+        TelemetryState::Lost => (MavSeverity::MAV_SEVERITY_WARNING, "flowshadow: telemetry lost"),
+    }
+}
+
+/// One kind of STATUSTEXT under a rate limit ([`METHOD_TEXT_BURST`]): the
+/// text last sent, the newest one held back, and the limit's tokens (with
+/// when they were counted).
+#[derive(Debug)]
+struct Limited {
+    said: Option<String>,
+    pending: Option<(MavSeverity, String)>,
+    tokens: (u64, f64),
+}
+
+impl Limited {
+    fn new() -> Self {
+        Self {
+            said: None,
+            pending: None,
+            tokens: (0, METHOD_TEXT_BURST),
+        }
+    }
+
+    /// What to send at `now_us`, if anything: the pending text, when the
+    /// tokens allow and it is not the one last sent.
+    fn due(&mut self, now_us: u64) -> Option<(MavSeverity, String)> {
+        let (at, tokens) = self.tokens;
+        let tokens =
+            (tokens + now_us.saturating_sub(at) as f64 / METHOD_TEXT_EVERY_US as f64).min(METHOD_TEXT_BURST);
+        self.tokens = (now_us, tokens);
+        let (sev, text) = self.pending.take()?;
+        if self.said.as_ref() == Some(&text) {
+            // Back to what was last said: nothing new to say.
+            None
+        } else if tokens >= 1.0 {
+            self.said = Some(text.clone());
+            self.tokens.1 -= 1.0;
+            Some((sev, text))
+        } else {
+            self.pending = Some((sev, text));
+            None
+        }
+    }
+}
 
 impl Engine {
     /// An engine over a core.
@@ -230,9 +287,8 @@ impl Engine {
             last_external_us: None,
             external_pending: Default::default(),
             warned: HashSet::new(),
-            method_said: None,
-            method_pending: None,
-            method_tokens: (0, METHOD_TEXT_BURST),
+            method_text: Limited::new(),
+            telemetry_text: Limited::new(),
             wake_up: l.connect.starts_with("udpout:") || l.connect.starts_with("udpbcast:"),
             held_back: std::collections::VecDeque::new(),
             last_frame_us: None,
@@ -299,24 +355,16 @@ impl Engine {
         });
     }
 
-    /// Send the pending method STATUSTEXT if the rate limit allows.
-    fn say_method(&mut self) {
+    /// Send the pending telemetry and method STATUSTEXTs (in that order:
+    /// the telemetry's change explains the method's) as their rate limits
+    /// allow.
+    fn say_limited(&mut self) {
         let now = self.clock.now_us();
-        let (at, tokens) = self.method_tokens;
-        let tokens =
-            (tokens + now.saturating_sub(at) as f64 / METHOD_TEXT_EVERY_US as f64).min(METHOD_TEXT_BURST);
-        self.method_tokens = (now, tokens);
-        let Some((sev, text)) = self.method_pending.take() else {
-            return;
-        };
-        if self.method_said.as_ref() == Some(&text) {
-            // Back to what was last said: nothing new to say.
-        } else if tokens >= 1.0 {
+        for (sev, text) in [self.telemetry_text.due(now), self.method_text.due(now)]
+            .into_iter()
+            .flatten()
+        {
             self.statustext(sev, &text);
-            self.method_said = Some(text);
-            self.method_tokens.1 -= 1.0;
-        } else {
-            self.method_pending = Some((sev, text));
         }
     }
 
@@ -532,8 +580,14 @@ impl Engine {
                             format!("flowshadow: {reason}, wind by {}", m.name()),
                         ),
                     };
-                    self.method_pending = Some((sev, text));
-                    self.say_method();
+                    self.method_text.pending = Some((sev, text));
+                    self.say_limited();
+                }
+                CoreEvent::Telemetry(state) => {
+                    let (sev, text) = telemetry_text(state);
+                    tracing::info!("telemetry {}", state.name());
+                    self.telemetry_text.pending = Some((sev, text.to_string()));
+                    self.say_limited();
                 }
                 CoreEvent::Tilt => self.statustext(
                     MavSeverity::MAV_SEVERITY_WARNING,
@@ -637,7 +691,7 @@ impl Engine {
 
     /// Once a second: streams, the external wind estimate.
     pub fn housekeeping(&mut self) {
-        self.say_method();
+        self.say_limited();
         let now = self.clock.now_us();
         if let Some(why) = self.refined.as_ref().and_then(|r| r.due(now)) {
             self.save_refined(why);
@@ -920,5 +974,54 @@ mod tests {
             faulty_text(2, &f),
             "flowshadow: whisker 2 turned ~17 deg, left out"
         );
+    }
+
+    /// The telemetry's STATUSTEXTs: distinct, within 50 characters, a loss
+    /// a WARNING and the way back INFO.
+    #[test]
+    fn telemetry_texts_fit_a_statustext() {
+        use MavSeverity::{MAV_SEVERITY_INFO as INFO, MAV_SEVERITY_WARNING as WARNING};
+        let all = [
+            TelemetryState::Fresh,
+            TelemetryState::VelocityLost,
+            TelemetryState::Lost,
+        ]
+        .map(telemetry_text);
+        assert_eq!(
+            all,
+            [
+                (INFO, "flowshadow: telemetry back"),
+                (WARNING, "flowshadow: velocity lost, attitude fresh"),
+                (WARNING, "flowshadow: telemetry lost"),
+            ]
+        );
+        for (_, t) in all {
+            assert!(t.len() <= 50, "{t} ({} characters)", t.len());
+        }
+    }
+
+    /// A rate-limited kind: three at once, then one per 10 s; the newest
+    /// held back goes out when due, unless it is what was last said.
+    #[test]
+    fn limited_texts_burst_then_wait() {
+        let mut l = Limited::new();
+        let say = |l: &mut Limited, t_s: f64, text: Option<&str>| {
+            if let Some(text) = text {
+                l.pending = Some((MavSeverity::MAV_SEVERITY_INFO, text.to_string()));
+            }
+            l.due((t_s * 1e6) as u64).map(|x| x.1)
+        };
+        assert_eq!(say(&mut l, 0.0, Some("a")).as_deref(), Some("a"));
+        assert_eq!(say(&mut l, 1.0, Some("b")).as_deref(), Some("b"));
+        assert_eq!(say(&mut l, 2.0, Some("a")).as_deref(), Some("a"));
+        // Out of tokens: held, replaced by a newer one, sent when due.
+        assert_eq!(say(&mut l, 3.0, Some("b")), None);
+        assert_eq!(say(&mut l, 4.0, Some("c")), None);
+        assert_eq!(say(&mut l, 9.0, None), None);
+        assert_eq!(say(&mut l, 10.5, None).as_deref(), Some("c"));
+        // Held, then back to what was last said: dropped.
+        assert_eq!(say(&mut l, 11.0, Some("a")), None);
+        assert_eq!(say(&mut l, 12.0, Some("c")), None);
+        assert_eq!(say(&mut l, 30.0, None), None);
     }
 }

@@ -137,7 +137,7 @@ impl Synth {
         for s in segments {
             rows.push(Phi1Row {
                 time_us: (t0 * 1e6).round() as u64,
-                phi1_deg: s.phi1_deg,
+                phi1_deg: Some(s.phi1_deg),
                 v1_mps: Some(s.v1_mps),
             });
             let mut flows = vec![(s.phi1_deg.to_radians(), self.speed_law.magnitude(s.v1_mps))];
@@ -215,8 +215,9 @@ pub fn write_sample(dir: &std::path::Path, seed: u64) -> std::io::Result<()> {
     let mut p = std::io::BufWriter::new(std::fs::File::create(dir.join("phi1.csv"))?);
     writeln!(p, "time_us,phi1_deg,v1_mps")?;
     for r in rows {
+        let phi1 = r.phi1_deg.map(|v| v.to_string()).unwrap_or_default();
         let v1 = r.v1_mps.map(|v| v.to_string()).unwrap_or_default();
-        writeln!(p, "{},{},{v1}", r.time_us, r.phi1_deg)?;
+        writeln!(p, "{},{phi1},{v1}", r.time_us)?;
     }
     p.flush()?;
     let mut t = std::io::BufWriter::new(std::fs::File::create(dir.join("truth.csv"))?);

@@ -172,6 +172,40 @@ pub struct WindEstimate {
     pub airflow_mps: Option<f64>,
 }
 
+/// What the telemetry allows, judged on each frame the estimators see
+/// ([`Core::telemetry_state`]).
+///
+/// It says what arrives; it does not choose the method (the methods follow
+/// [`Core::usable_telemetry`]'s verdict, the same one as [`Fresh`]).
+///
+/// [`Fresh`]: TelemetryState::Fresh
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TelemetryState {
+    /// The telemetry serves the estimates: attitude and ground velocity
+    /// within `[service] stale_s`, or held through a short gap (bridged).
+    Fresh,
+    /// It does not serve, but an ATTITUDE arrived within `stale_s`: the
+    /// ground velocity went stale (a GNSS outage, the autopilot saying its
+    /// velocity is invalid, or a link that carries attitude only). Flow 1,
+    /// the drone's own motion, is unknown.
+    VelocityLost,
+    /// It does not serve and no ATTITUDE arrived within `stale_s`
+    /// (whatever the velocity: without an attitude it serves nothing), or
+    /// none ever did.
+    Lost,
+}
+
+impl TelemetryState {
+    /// Name for logs.
+    pub fn name(&self) -> &'static str {
+        match self {
+            TelemetryState::Fresh => "fresh",
+            TelemetryState::VelocityLost => "velocity lost",
+            TelemetryState::Lost => "lost",
+        }
+    }
+}
+
 /// Something worth saying once (log and STATUSTEXT).
 #[derive(Debug, Clone, PartialEq)]
 pub enum CoreEvent {
@@ -197,6 +231,11 @@ pub enum CoreEvent {
     /// A whisker reads what the others do not explain
     /// ([`crate::core::fault`]): to be left out.
     Faulty(Fault),
+    /// The telemetry's state changed to this ([`Core::telemetry_state`]).
+    /// Said on every change, but only once the telemetry has been fresh
+    /// (since the start, or since [`Core::reset_telemetry`]): the waits
+    /// for it at start-up are not losses.
+    Telemetry(TelemetryState),
 }
 
 /// What the core has counted.
@@ -245,6 +284,10 @@ pub struct Core {
     /// Whether telemetry serves the estimates (hysteresis: see
     /// [`Core::usable_telemetry`]).
     tel_ok: bool,
+    /// The telemetry's state, and whether it has been fresh since the
+    /// start (or the last reset): its changes are said only then.
+    tel_state: TelemetryState,
+    tel_was_fresh: bool,
     /// The airflow of the last estimate that had one, m/s (the yaw part of
     /// the bridging bound).
     last_airflow: Option<f64>,
@@ -361,6 +404,8 @@ impl Core {
             recent: VecDeque::new(),
             in_use: None,
             tel_ok: false,
+            tel_state: TelemetryState::Lost,
+            tel_was_fresh: false,
             last_airflow: None,
             lowpass: None,
             lowpassed: VecDeque::new(),
@@ -391,6 +436,14 @@ impl Core {
         self.in_use
     }
 
+    /// The telemetry's state as of the last frame the estimators saw (one
+    /// with a full filter window and two whiskers or more): frames that
+    /// give no readings leave it as it was. [`TelemetryState::Lost`]
+    /// before any.
+    pub fn telemetry_state(&self) -> TelemetryState {
+        self.tel_state
+    }
+
     /// The rule's state (`auto`): whether it holds the air to be two
     /// sources, and its smoothed statistic `ln(RSS0 / RSS1)`.
     pub fn rule(&self) -> (bool, f64) {
@@ -416,9 +469,13 @@ impl Core {
 
     /// Forget the telemetry (the autopilot rebooted): estimates wait for it
     /// to be fresh again.
+    /// Its state starts over as at start-up: nothing is said of it until
+    /// it is fresh again.
     pub fn reset_telemetry(&mut self) {
         self.telemetry.clear();
         self.tel_ok = false;
+        self.tel_state = TelemetryState::Lost;
+        self.tel_was_fresh = false;
     }
 
     /// Events since the last call.
@@ -466,6 +523,24 @@ impl Core {
             return None;
         }
         state.map(|s| (s, drift))
+    }
+
+    /// The telemetry's state at `t`, given whether it serves
+    /// ([`Core::usable_telemetry`]); an event when it changed, once the
+    /// telemetry has been fresh.
+    fn note_telemetry_state(&mut self, t: u64, serves: bool) {
+        let now = if serves {
+            TelemetryState::Fresh
+        } else if self.telemetry.attitude_within(t, self.stale_us).is_some() {
+            TelemetryState::VelocityLost
+        } else {
+            TelemetryState::Lost
+        };
+        if now != self.tel_state && self.tel_was_fresh {
+            self.events.push(CoreEvent::Telemetry(now));
+        }
+        self.tel_state = now;
+        self.tel_was_fresh |= now == TelemetryState::Fresh;
     }
 
     /// Feed an accepted estimate's wind to the 1 Hz low-pass behind
@@ -528,6 +603,7 @@ impl Core {
             return None;
         }
         let usable = self.usable_telemetry(t);
+        self.note_telemetry_state(t, usable.is_some());
         let state = usable.map(|u| u.0);
         self.fault_flows = None;
         let est = match (self.method, state) {

@@ -1029,3 +1029,120 @@ fn fit2_is_blind_and_reports_its_covariance() {
     let w = core.wind_out(2_990_000).unwrap();
     assert!(w.var_horiz.is_finite() && w.var_horiz > 0.0, "{w:?}");
 }
+
+/// Feed a hovering core frames at 100 Hz from `from_s` to `to_s` (s),
+/// each with an ATTITUDE and a velocity as `(att, vel)` say; the telemetry
+/// events go to `said`, with their time (s).
+fn feed_phase(
+    core: &mut Core,
+    sim: &mut ArraySim,
+    flows: &[Flow],
+    (from_s, to_s): (f64, f64),
+    (att, vel): (bool, bool),
+    said: &mut Vec<(f64, TelemetryState)>,
+) {
+    let (from, to) = ((from_s * 100.0).round() as u64, (to_s * 100.0).round() as u64);
+    for k in from..to {
+        let t = k * 10_000;
+        if att {
+            core.on_incoming(t, &Incoming::Attitude(Attitude::default()));
+        }
+        if vel {
+            core.on_incoming(t, &Incoming::LocalVelocity(Vector3::zeros()));
+        }
+        let mut f = sim.step(flows);
+        f.time_us = t;
+        core.on_frame(&f);
+        for e in core.take_events() {
+            if let CoreEvent::Telemetry(s) = e {
+                said.push((t as f64 / 1e6, s));
+            }
+        }
+    }
+}
+
+#[test]
+fn velocity_lost_attitude_fresh_is_its_own_state_said_once_per_change() {
+    let config = Config::default_config();
+    let stale_s = config.file.service.stale_s;
+    let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 11);
+    let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+    let mut core = Core::new(&config, cal);
+    let flows = [flow_of(Vector2::new(5.0, 0.0))];
+    sim.settle(&flows);
+    let mut said = vec![];
+    assert_eq!(core.telemetry_state(), TelemetryState::Lost);
+    // Start-up: attitude first, then velocity too. Its waits are no loss:
+    // nothing said on the way to fresh.
+    feed_phase(&mut core, &mut sim, &flows, (0.0, 1.0), (true, false), &mut said);
+    assert_eq!(core.telemetry_state(), TelemetryState::VelocityLost);
+    feed_phase(&mut core, &mut sim, &flows, (1.0, 3.0), (true, true), &mut said);
+    assert_eq!(core.telemetry_state(), TelemetryState::Fresh);
+    assert_eq!(said, []);
+    // The velocity stops (a GNSS outage), ATTITUDE goes on: held through
+    // the gap at most BRIDGE_MAX_S, then velocity lost.
+    feed_phase(&mut core, &mut sim, &flows, (3.0, 7.0), (true, false), &mut said);
+    assert_eq!(core.telemetry_state(), TelemetryState::VelocityLost);
+    // The attitude stops too: lost once it is older than stale_s.
+    feed_phase(
+        &mut core,
+        &mut sim,
+        &flows,
+        (7.0, 10.0),
+        (false, false),
+        &mut said,
+    );
+    assert_eq!(core.telemetry_state(), TelemetryState::Lost);
+    // Both back: fresh at once.
+    feed_phase(&mut core, &mut sim, &flows, (10.0, 12.0), (true, true), &mut said);
+    assert_eq!(core.telemetry_state(), TelemetryState::Fresh);
+    let states: Vec<TelemetryState> = said.iter().map(|s| s.1).collect();
+    assert_eq!(
+        states,
+        [
+            TelemetryState::VelocityLost,
+            TelemetryState::Lost,
+            TelemetryState::Fresh
+        ],
+        "{said:?}"
+    );
+    let (lost_v, lost, back) = (said[0].0, said[1].0, said[2].0);
+    assert!(
+        lost_v > 3.0 + stale_s && lost_v <= 3.0 + BRIDGE_MAX_S + 0.01,
+        "{said:?}"
+    );
+    assert!((lost - (7.0 + stale_s)).abs() < 0.02, "{said:?}");
+    assert!((back - 10.0).abs() < 0.02, "{said:?}");
+    // The methods follow the telemetry as before: the triangle again.
+    assert_eq!(core.in_use(), Some(InUse::Triangle));
+
+    // An autopilot reboot starts over as at start-up: the attitude before
+    // the velocity is not said, nor the fresh telemetry after it.
+    core.reset_telemetry();
+    assert_eq!(core.telemetry_state(), TelemetryState::Lost);
+    feed_phase(
+        &mut core,
+        &mut sim,
+        &flows,
+        (12.0, 12.5),
+        (true, false),
+        &mut said,
+    );
+    feed_phase(&mut core, &mut sim, &flows, (12.5, 14.0), (true, true), &mut said);
+    assert_eq!(core.telemetry_state(), TelemetryState::Fresh);
+    assert_eq!(said.len(), 3, "{said:?}");
+    // And attitude only, never fresh: nothing said at all.
+    let mut quiet = Core::new(&config, core.calibration().clone());
+    let mut none = vec![];
+    feed_phase(&mut quiet, &mut sim, &flows, (0.0, 2.0), (true, false), &mut none);
+    feed_phase(
+        &mut quiet,
+        &mut sim,
+        &flows,
+        (2.0, 3.0),
+        (false, false),
+        &mut none,
+    );
+    assert_eq!(quiet.telemetry_state(), TelemetryState::Lost);
+    assert_eq!(none, []);
+}
