@@ -1,11 +1,12 @@
-//! Criterion benchmarks: one estimate of each method, and `estimate`
-//! throughput on a generated 10-minute recording.
+//! Criterion benchmarks: one estimate of each method, `estimate`
+//! throughput on a generated 10-minute recording, and `track2` window by
+//! window (seeded and blind, and cold), with its per-window p99 printed.
 //!
 //! `cargo bench --bench estimators`
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use flowshadow::core::calibration::Calibration;
-use flowshadow::core::estimator::{self, Flow1, ForwardModel, Method, Reading};
+use flowshadow::core::estimator::{self, Estimator, Flow1, ForwardModel, Method, Reading};
 use flowshadow::core::geometry::Geometry;
 use flowshadow::io::config::Config;
 use flowshadow::io::recording::{ArrayReader, ArrayWriter, EstimateWriter, Phi1Track};
@@ -116,5 +117,95 @@ fn throughput(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, one_estimate, throughput);
+/// Windows of the forward model's readings, seeded flight: one wind
+/// (100 deg, 7 m/s), flow 1 new every 100 windows, noise 0.03 per axis.
+fn flight_windows(forward: &ForwardModel) -> Vec<Vec<Reading>> {
+    let mut state = 11u64;
+    let mut normal = move || {
+        let mut u = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (a, b) = (u(), u());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    };
+    let motions = [
+        (-20.0f64, 5.0),
+        (200.0, 4.0),
+        (-60.0, 6.5),
+        (230.0, 3.5),
+        (0.0, 7.5),
+    ];
+    let mut out = vec![];
+    for &(p1, v1) in motions.iter().cycle().take(20) {
+        let flows = [(p1.to_radians(), v1), (100f64.to_radians(), 7.0)];
+        for _ in 0..100 {
+            out.push(
+                forward
+                    .response(&flows)
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, b)| Reading::xy(i, b + nalgebra::Vector2::new(normal(), normal()) * 0.03))
+                    .collect(),
+            );
+        }
+    }
+    out
+}
+
+/// `track2`, one window: seeded (told the first 100 windows, then blind)
+/// and cold. Also prints each case's per-window p99 over the sequence.
+fn track2(c: &mut Criterion) {
+    let config = Config::default_config();
+    let cal = Calibration::identity(&config.geometry, 5.5);
+    let model = config.model(&cal);
+    let forward = ForwardModel::new(model.geometry.clone(), model.wake, model.speed_law);
+    let windows = flight_windows(&forward);
+    let told = Flow1 {
+        phi1_rad: (-20f64).to_radians(),
+        v1_mps: Some(5.0),
+    };
+    let mut g = c.benchmark_group("track2");
+    for (name, seeded) in [("seeded_window", true), ("cold_window", false)] {
+        // The p99 of single windows over the whole sequence.
+        let mut est = estimator::Track2::new(model.clone());
+        let mut times = vec![];
+        for (k, rs) in windows.iter().enumerate() {
+            let f1 = (seeded && k < 100).then_some(told);
+            let t = std::time::Instant::now();
+            black_box(est.estimate_at(k as u64 * 10_000, rs, f1).ok());
+            times.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        times.sort_by(f64::total_cmp);
+        let q = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
+        eprintln!(
+            "track2/{name}: per window over {} windows: median {:.0} us, p99 {:.0} us, max {:.0} us",
+            times.len(),
+            q(0.5),
+            q(0.99),
+            q(1.0)
+        );
+        // Criterion: windows after the loss (or all, cold), in turn.
+        let mut est = estimator::Track2::new(model.clone());
+        let mut k = 0usize;
+        if seeded {
+            for (i, rs) in windows.iter().take(100).enumerate() {
+                let _ = est.estimate_at(i as u64 * 10_000, rs, Some(told));
+            }
+            k = 100;
+        }
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let rs = &windows[k % windows.len()];
+                k += 1;
+                black_box(est.estimate_at(k as u64 * 10_000, black_box(rs), None))
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, one_estimate, throughput, track2);
 criterion_main!(benches);

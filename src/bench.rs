@@ -87,10 +87,15 @@ fn spawn_run(
 /// Run the benchmark for `seconds` each part.
 /// `mode` is the sim source's: one air mass (`flight`, the triangle under
 /// `auto`) or two sources (`two_sources`, fit1 every frame).
+///
+/// `blind_after`: the vehicle stops sending its velocity (a GNSS outage)
+/// this many seconds into each part, which then measures `seconds` after
+/// it: the service's blind fallback (`track2` under two sources).
 pub async fn run(
     seconds: f64,
     exe: Option<std::path::PathBuf>,
     mode: SimMode,
+    blind_after: Option<f64>,
 ) -> std::io::Result<BenchReport> {
     let mode_name = match mode {
         SimMode::Flight => "flight",
@@ -116,10 +121,18 @@ pub async fn run(
     let running = service::spawn(&config, Clock::start(), shutdown.clone(), Default::default())
         .map_err(|e| std::io::Error::other(e.to_string()))?;
     let snap = running.snapshot.clone();
+    let mut skip = 5;
+    if let Some(b) = blind_after {
+        tokio::time::sleep(Duration::from_secs_f64(b)).await;
+        v.control.send_modify(|c| c.no_velocity = true);
+        // What came before, and the second of the change, is not measured.
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        skip = snap.borrow().latencies_us.len();
+    }
     tokio::time::sleep(Duration::from_secs_f64(seconds)).await;
     let mut lat = snap.borrow().latencies_us.clone();
     // The first second holds the start-up.
-    let skip = lat.len().min(5);
+    let skip = lat.len().min(skip);
     lat.drain(..skip);
     let method = snap.borrow().in_use.map(|m| m.name());
     shutdown.cancel();
@@ -135,6 +148,11 @@ pub async fn run(
         let pid = child.id().unwrap_or(0);
         // Let it start (calibrating the simulated array), then measure.
         tokio::time::sleep(Duration::from_secs(2)).await;
+        if let Some(b) = blind_after {
+            tokio::time::sleep(Duration::from_secs_f64(b)).await;
+            v.control.send_modify(|c| c.no_velocity = true);
+            tokio::time::sleep(Duration::from_secs(1)).await;
+        }
         let t0 = std::time::Instant::now();
         let c0 = proc_cpu_ticks(pid);
         tokio::time::sleep(Duration::from_secs_f64(seconds)).await;

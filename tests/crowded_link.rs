@@ -555,9 +555,20 @@ async fn velocity_lost_with_attitude_fresh_is_said_apart_from_telemetry_lost() {
     let is = |s: &(f64, dialect::MavSeverity, String), text: &str| s.2 == text;
     let telemetry: Vec<_> = said
         .iter()
-        .filter(|s| !s.2.contains("wind by") && !s.2.contains("blind"))
+        .filter(|s| {
+            !s.2.contains("wind by")
+                && !s.2.contains("blind")
+                && !s.2.contains("wind held")
+                && !s.2.contains("wind tracked")
+        })
         .collect();
     use dialect::MavSeverity::{MAV_SEVERITY_INFO as INFO, MAV_SEVERITY_WARNING as WARNING};
+    // One air mass: the method carries the last wind on, said with the loss.
+    assert!(
+        said.iter()
+            .any(|s| s.1 == WARNING && s.2 == "flowshadow: velocity lost, wind held"),
+        "{said:?}"
+    );
     let kinds: Vec<_> = telemetry.iter().map(|s| (s.1, s.2.as_str())).collect();
     assert_eq!(
         kinds,

@@ -150,6 +150,8 @@ async fn telemetry_loss_means_method2_and_back() {
     // then stale.
     let bridge = flowshadow::service::core::BRIDGE_MAX_S;
     tokio::time::sleep(Duration::from_secs_f64(stale_s.max(bridge) + 1.5)).await;
+    // Attitude gone too (the link, not the GNSS): no wind is held; the
+    // blind method of one window, rotated with the last attitude.
     assert_eq!(snap.borrow().in_use, Some(InUse::Method2));
     // WIND_COV goes on, rotated with the last attitude, saying it is worth less.
     let acc_blind = snap.borrow().wind.unwrap().horiz_accuracy;
@@ -167,6 +169,7 @@ async fn telemetry_loss_means_method2_and_back() {
     );
     let texts = now.statustexts.join(" | ");
     assert!(texts.contains("telemetry stale, Method 2 (blind)"), "{texts}");
+    assert!(!texts.contains("wind held"), "{texts}");
     assert!(
         texts.matches("telemetry fresh, wind by triangle").count() >= 2,
         "{texts}"
@@ -837,4 +840,58 @@ async fn a_udp_autopilot_silent_for_10_s() {
     assert_eq!(late, 0, "winds claimed from telemetry over 3.5 s old");
     assert!(back_s < 3.0, "the triangle took {back_s:.2} s to come back");
     assert!(after >= 7, "{after} winds in 2 s after the telemetry came back");
+}
+
+/// `[output] velocity_aid`: the vehicle (ArduPilot, then PX4) loses its
+/// GNSS velocity mid-flight, the attitude going on; the service sends the
+/// air data's ground velocity as VISION_SPEED_ESTIMATE (ArduPilot) or
+/// ODOMETRY (PX4), close to the vehicle's true velocity, and nothing while
+/// the velocity was known.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_velocity_aid_goes_out_when_the_velocity_is_lost() {
+    use flowshadow::link::codec::AutopilotKind;
+    for (kind, id) in [(AutopilotKind::ArduPilot, 103u32), (AutopilotKind::Px4, 331)] {
+        let mut s = start_with(
+            [0.0, 5.0],
+            VehicleConfig {
+                legs: vec![Leg {
+                    course_deg: 45.0,
+                    speed_mps: 4.0,
+                    seconds: 3600.0,
+                }],
+                autopilot: kind,
+                ..Default::default()
+            },
+            |c| c.file.output.velocity_aid = true,
+        )
+        .await;
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        let before = std::iter::from_fn(|| s.vehicle.received.try_recv().ok())
+            .filter(|(_, raw)| raw.message_id() == id)
+            .count();
+        s.vehicle.control.send_modify(|c| c.no_velocity = true);
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        let truth = s.vehicle.truth.borrow().v_ned;
+        let snap = s.running.snapshot.borrow().clone();
+        s.shutdown.cancel();
+        s.running.join().await;
+        let mut errs = vec![];
+        while let Ok((_, raw)) = s.vehicle.received.try_recv() {
+            if raw.message_id() != id {
+                continue;
+            }
+            // The velocity's first two floats after the u64 time (both
+            // messages start so; ODOMETRY's after x, y, z and q).
+            let p = raw.payload();
+            let at = if id == 103 { 8 } else { 36 };
+            let f = |o: usize| f32::from_le_bytes(p[o..o + 4].try_into().unwrap()) as f64;
+            errs.push((Vector2::new(f(at), f(at + 4)) - truth.xy()).norm());
+        }
+        assert_eq!(before, 0, "{kind:?}: an aid while the velocity was known");
+        assert_eq!(snap.in_use, Some(InUse::Held), "{kind:?}");
+        assert!(errs.len() >= 20, "{kind:?}: {} aids in 4 s", errs.len());
+        let m = median(errs);
+        eprintln!("{kind:?}: velocity aid error median {m:.2} m/s");
+        assert!(m < 1.5, "{kind:?}: {m}");
+    }
 }

@@ -472,3 +472,75 @@ fn fit2_turbulence_is_noise_not_bias() {
     assert!(share < 0.8, "{share}");
     assert!(quiet_share > 0.95, "{quiet_share}");
 }
+
+/// `estimate --method track2` with a phi1.csv whose empty `phi1_deg`
+/// says flow 1 is unknown from there: told for the first 2 s, then the
+/// wind is held and flow 1 found after each change, on a simulated
+/// recording (one steady wind, flow 1 new every 3 s).
+#[test]
+fn track2_carries_on_where_phi1_csv_goes_blank() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("flight.toml");
+    std::fs::write(
+        &scenario,
+        "[[segment]]\nphi1_deg = 0\nv1_mps = 5\nphi2_deg = 100\nv2_mps = 7\nseconds = 3\nsettle_s = 0\n\
+         [[segment]]\nphi1_deg = -150\nv1_mps = 4\nphi2_deg = 100\nv2_mps = 7\nseconds = 3\nsettle_s = 0\n\
+         [[segment]]\nphi1_deg = -40\nv1_mps = 6.5\nphi2_deg = 100\nv2_mps = 7\nseconds = 3\nsettle_s = 0\n",
+    )
+    .unwrap();
+    simulate(scenario.to_str().unwrap(), 4, dir.path());
+    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    // Flow 1 as simulated until 2 s, then unknown.
+    let phi1 = std::fs::read_to_string(p("phi1.csv")).unwrap();
+    let mut rows: Vec<&str> = phi1.lines().take(2).collect();
+    rows.push("2000000,,");
+    std::fs::write(p("phi1-lost.csv"), rows.join("\n") + "\n").unwrap();
+    let o = bin()
+        .args([
+            "estimate",
+            "--method",
+            "track2",
+            "--array",
+            &p("array.csv"),
+            "--calibration",
+            &p("calibration.toml"),
+            "--config",
+            &p("config.toml"),
+            "--phi1",
+            &p("phi1-lost.csv"),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let text = String::from_utf8(o.stdout).unwrap();
+    let wrap = |a: f64| (a + 180.0).rem_euclid(360.0) - 180.0;
+    let (mut n, mut both, mut phi2) = (0usize, 0usize, vec![]);
+    for l in text.lines().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        assert_eq!(f[1], "track2", "{l}");
+        let t: u64 = f[0].parse().unwrap();
+        // After the loss; scored from 0.5 s into each segment.
+        if t < 2_000_000 || (t % 3_000_000) < 500_000 {
+            continue;
+        }
+        let truth1 = [0.0, -150.0, -40.0][(t / 3_000_000) as usize];
+        n += 1;
+        let (p1, p2) = (f[2].parse::<f64>(), f[3].parse::<f64>());
+        if let (Ok(p1), Ok(p2)) = (p1, p2) {
+            phi2.push(wrap(p2 - 100.0).abs());
+            if wrap(p1 - truth1).abs() <= 10.0 && wrap(p2 - 100.0).abs() <= 10.0 {
+                both += 1;
+            }
+        }
+    }
+    phi2.sort_by(f64::total_cmp);
+    let share = both as f64 / n as f64;
+    eprintln!(
+        "track2 after the loss: both within 10 deg {share:.3}, phi2 median error {:.2} deg",
+        phi2[phi2.len() / 2]
+    );
+    assert!(n > 400, "{n}");
+    assert!(share > 0.8, "{share}");
+    assert!(phi2[phi2.len() / 2] < 5.0);
+}

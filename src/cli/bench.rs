@@ -7,6 +7,9 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
     if !(a.seconds.is_finite() && a.seconds >= 1.0) {
         return Err(CliError::Usage("--seconds must be at least 1".into()));
     }
+    if a.blind_after.is_some_and(|b| !(b.is_finite() && b >= 0.0)) {
+        return Err(CliError::Usage("--blind-after must be 0 or more seconds".into()));
+    }
     let exe = std::env::current_exe().ok();
     if let Some(secs) = a.soak {
         return soak(secs, a.every, a.json, exe);
@@ -16,7 +19,7 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
         _ => crate::io::config::SimMode::Flight,
     };
     let r = runtime()?
-        .block_on(crate::bench::run(a.seconds, exe, mode))
+        .block_on(crate::bench::run(a.seconds, exe, mode, a.blind_after))
         .map_err(|source| CliError::Io {
             path: "bench".into(),
             source,

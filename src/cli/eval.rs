@@ -1,7 +1,9 @@
 //! The simulator's commands: `flowshadow simulate` (a simulated recording)
 //! and `flowshadow eval` (the paper's experiments).
 
-use super::{load_config, BlindArgs, CliError, EvalArgs, SimulateArgs, EVAL_GEOMETRY_TRIALS, EVAL_SEED, EVAL_TRIALS};
+use super::{
+    load_config, BlindArgs, CliError, EvalArgs, SimulateArgs, EVAL_GEOMETRY_TRIALS, EVAL_SEED, EVAL_TRIALS,
+};
 use crate::eval::markdown::{self, Commands, Has};
 use std::path::Path;
 
@@ -176,6 +178,10 @@ pub fn blind(a: BlindArgs) -> Result<(), CliError> {
         println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
     } else {
         print!("{}", crate::eval::blind::text(&r));
+    }
+    if let Some(dir) = &a.plot {
+        let p = crate::io::plot::blind_figure(&r, dir)?;
+        eprintln!("flowshadow: wrote {}", p.display());
     }
     Ok(())
 }

@@ -196,6 +196,11 @@ pub struct BenchArgs {
     /// drone's motion and a crossing wind, fit1 every frame).
     #[arg(long, default_value = "flight", value_parser = ["flight", "two_sources"])]
     pub mode: String,
+    /// The vehicle stops sending its velocity (a GNSS outage) this many
+    /// seconds into each part, which then measures `--seconds` after it:
+    /// the blind fallback's cost (`--mode two_sources`: track2).
+    #[arg(long, value_name = "SECONDS")]
+    pub blind_after: Option<f64>,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
@@ -360,6 +365,10 @@ pub struct BlindArgs {
     /// Print the report as JSON instead of tables.
     #[arg(long)]
     pub json: bool,
+    /// Write the figure of the accuracy against the time since the loss
+    /// (blind_since_loss.svg) into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
 }
 
 /// `eval --trials`'s default.

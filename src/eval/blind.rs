@@ -26,8 +26,8 @@
 //! were not made on: `wide` wakes (width x1.6, deficit 0.8) or `gusty`
 //! air (gusts 15 %, heading wobble 8 deg, jitter x2).
 
-use super::cells::turntable_sweep;
 use super::calibrated;
+use super::cells::turntable_sweep;
 use crate::core::angle::{diff_deg, wrap_deg};
 use crate::core::calibration::Calibration;
 use crate::core::estimator::{Estimate, Estimator, Fit, FitKind, Flow1, Method2, Track2};
@@ -136,7 +136,8 @@ impl Acc {
             n: self.n,
             both_within_10: self.both as f64 / n,
             median_phi2_deg: median(&self.phi2),
-            rmse_phi2_deg: (self.phi2.iter().map(|d| d * d).sum::<f64>() / self.phi2.len().max(1) as f64).sqrt(),
+            rmse_phi2_deg: (self.phi2.iter().map(|d| d * d).sum::<f64>() / self.phi2.len().max(1) as f64)
+                .sqrt(),
             two_flows: self.two as f64 / n,
             median_v2_mps: median(&self.v2),
         }
@@ -192,8 +193,10 @@ pub struct BlindReport {
     pub cold: [Score; 3],
     /// The same at |alpha| = 45.
     pub cold45: [Score; 3],
-    /// track2's mean time per window, us.
+    /// track2's mean time per window in the seeded flights, us.
     pub track2_us: f64,
+    /// Its 99th percentile, us.
+    pub track2_p99_us: f64,
 }
 
 /// Seconds flow 1 is known at the start of a flight.
@@ -202,6 +205,8 @@ pub const TOLD_S: f64 = 5.0;
 pub const AFTER_S: f64 = 75.0;
 /// Seconds per flow 1.
 pub const LEG_S: f64 = 4.0;
+/// Seconds per row of the accuracy against the time since the loss.
+pub const BIN_S: f64 = 5.0;
 
 struct Rig {
     sim: ArraySim,
@@ -215,7 +220,12 @@ fn rig(config: &Config, params: SimParams, rng: &mut Rng) -> Rig {
     let window = config.file.signal.window;
     let mut model = config.model(&cal);
     model.turntable = Some(turntable_sweep(&sim, rng.next_u64(), &cal, window));
-    Rig { sim, cal, window, model }
+    Rig {
+        sim,
+        cal,
+        window,
+        model,
+    }
 }
 
 /// Run both cases: `flights` seeded flights, `repeats` passes over the
@@ -225,12 +235,11 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
     let params = physics.params(config.file.sim.params);
     let mut r = rig(config, params, &mut rng);
     let mut acc = [Acc::default(), Acc::default(), Acc::default()];
-    let bins = (AFTER_S / 10.0).ceil() as usize;
+    let bins = (AFTER_S / BIN_S).ceil() as usize;
     // Per bin: phi2^2, v2^2, phi1 hits, n, sigma^2, |dw|^2.
     let mut since = vec![[0.0f64; 6]; bins];
     let mut reacq: Vec<f64> = vec![];
-    let mut track_ns = 0u128;
-    let mut track_calls = 0u64;
+    let mut track_ns: Vec<u64> = vec![];
     let n = r.sim.geometry().len();
     let mut frame = Frame::new(n);
     for _ in 0..flights {
@@ -265,21 +274,22 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
                 let e1 = fit1.estimate(&rs, told).ok();
                 let e2 = fit2.estimate(&rs, None).ok();
                 let clock = std::time::Instant::now();
-                let et = track.estimate_at(t_us, &rs, (t < TOLD_S).then_some(told).flatten()).ok();
-                track_ns += clock.elapsed().as_nanos();
-                track_calls += 1;
+                let et = track
+                    .estimate_at(t_us, &rs, (t < TOLD_S).then_some(told).flatten())
+                    .ok();
+                track_ns.push(clock.elapsed().as_nanos() as u64);
                 if t < TOLD_S {
                     continue;
                 }
                 acc[0].add(e1.as_ref(), truth);
                 acc[1].add(e2.as_ref(), truth);
                 acc[2].add(et.as_ref(), truth);
-                let b = (((t - TOLD_S) / 10.0) as usize).min(bins - 1);
+                let b = (((t - TOLD_S) / BIN_S) as usize).min(bins - 1);
                 let s = &mut since[b];
                 s[3] += 1.0;
-                let near1 = et
-                    .and_then(|e| e.phi1_deg)
-                    .is_some_and(|p| diff_deg(p, phi1).abs() <= 10.0 && et.is_some_and(|e| e.phi2_deg.is_some()));
+                let near1 = et.and_then(|e| e.phi1_deg).is_some_and(|p| {
+                    diff_deg(p, phi1).abs() <= 10.0 && et.is_some_and(|e| e.phi2_deg.is_some())
+                });
                 if near1 {
                     s[2] += 1.0;
                 }
@@ -319,8 +329,8 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
         .map(|(b, s)| {
             let n = s[3].max(1.0);
             SinceLoss {
-                from_s: b as f64 * 10.0,
-                to_s: ((b + 1) as f64 * 10.0).min(AFTER_S),
+                from_s: b as f64 * BIN_S,
+                to_s: ((b + 1) as f64 * BIN_S).min(AFTER_S),
                 rmse_phi2_deg: (s[0] / n).sqrt(),
                 rmse_v2_mps: (s[1] / n).sqrt(),
                 phi1_within_10: s[2] / n,
@@ -330,7 +340,12 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
         })
         .collect();
     reacq.sort_by(f64::total_cmp);
-    let q = |p: f64| reacq.get(((reacq.len().max(1) - 1) as f64 * p).round() as usize).copied().unwrap_or(f64::NAN);
+    let q = |p: f64| {
+        reacq
+            .get(((reacq.len().max(1) - 1) as f64 * p).round() as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
     let within = reacq.iter().filter(|s| **s <= 0.5).count() as f64 / reacq.len().max(1) as f64;
     let flight = [acc[0].score(), acc[1].score(), acc[2].score()];
     let (cold, cold45) = cold(&mut r, &mut rng, repeats);
@@ -343,7 +358,13 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
         reacquire_s: [q(0.5), q(0.9), within],
         cold,
         cold45,
-        track2_us: track_ns as f64 / track_calls.max(1) as f64 / 1000.0,
+        track2_us: track_ns.iter().sum::<u64>() as f64 / track_ns.len().max(1) as f64 / 1000.0,
+        track2_p99_us: {
+            track_ns.sort_unstable();
+            track_ns
+                .get(((track_ns.len().max(1) - 1) as f64 * 0.99).round() as usize)
+                .map_or(f64::NAN, |&n| n as f64 / 1000.0)
+        },
     }
 }
 
@@ -447,7 +468,10 @@ pub fn text(r: &BlindReport) -> String {
         ));
     }
     for (title, sc) in [
-        ("Table I cold, |alpha| >= 90 (set points 1 s each, nothing known):", &r.cold),
+        (
+            "Table I cold, |alpha| >= 90 (set points 1 s each, nothing known):",
+            &r.cold,
+        ),
         ("Table I cold, |alpha| = 45:", &r.cold45),
     ] {
         s.push_str(&format!("\n{title}\n\n"));
@@ -456,6 +480,9 @@ pub fn text(r: &BlindReport) -> String {
             row(&mut s, name, x);
         }
     }
-    s.push_str(&format!("\ntrack2: {:.0} us per window on this machine (mean)\n", r.track2_us));
+    s.push_str(&format!(
+        "\ntrack2, seeded flights: {:.0} us per window on this machine (mean), p99 {:.0} us\n",
+        r.track2_us, r.track2_p99_us
+    ));
     s
 }

@@ -407,11 +407,34 @@ impl WindMessages {
 }
 
 /// `[output]`: what goes out to the autopilot and the ground station.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OutputConfig {
     /// auto | wind_cov | wind | both.
     pub wind_messages: WindMessages,
+    /// Opt-in: with the ground velocity lost, send the velocity the air
+    /// data give (the held wind plus the airflow) as an external velocity:
+    /// VISION_SPEED_ESTIMATE to ArduPilot, ODOMETRY to PX4
+    /// (docs/blind.md, "Velocity aid").
+    pub velocity_aid: bool,
+    /// Its rate, Hz.
+    pub velocity_aid_hz: f64,
+    /// It stops when its 1-sigma (horizontal, per axis) is larger, m/s.
+    pub velocity_aid_max_sigma_mps: f64,
+    /// It stops this long after the ground velocity was lost, s.
+    pub velocity_aid_max_s: f64,
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        Self {
+            wind_messages: WindMessages::default(),
+            velocity_aid: false,
+            velocity_aid_hz: 10.0,
+            velocity_aid_max_sigma_mps: 1.5,
+            velocity_aid_max_s: 60.0,
+        }
+    }
 }
 
 /// Kinds of array source.
@@ -629,6 +652,19 @@ impl Config {
             ("[link] stream_hz", file.link.stream_hz, 1.0, 200.0),
             ("[link] reconnect_max_s", file.link.reconnect_max_s, 0.1, 600.0),
             ("[source] rate_hz", file.source.rate_hz, 1.0, 2000.0),
+            ("[output] velocity_aid_hz", file.output.velocity_aid_hz, 1.0, 50.0),
+            (
+                "[output] velocity_aid_max_sigma_mps",
+                file.output.velocity_aid_max_sigma_mps,
+                0.05,
+                10.0,
+            ),
+            (
+                "[output] velocity_aid_max_s",
+                file.output.velocity_aid_max_s,
+                1.0,
+                600.0,
+            ),
         ] {
             if !(v.is_finite() && (lo..=hi).contains(&v)) {
                 return Err(value(format!("{name} must be in {lo}..={hi}, got {v}")));

@@ -318,3 +318,68 @@ pub fn replay_figures(
     }
     Ok(out)
 }
+
+/// `blind --plot`: track2's accuracy against the time since the loss of
+/// flow 1 (the seeded flight): the wind vector's RMS error and the 1 sigma
+/// it reported, m/s, and the share of estimates with flow 1 more than 10
+/// deg off.
+pub fn blind_figure(r: &crate::eval::blind::BlindReport, dir: &Path) -> Result<PathBuf, PlotError> {
+    let path = dir.join("blind_since_loss.svg");
+    let err = |e: &dyn std::fmt::Display| PlotError {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    std::fs::create_dir_all(dir).map_err(|e| err(&e))?;
+    let mid = |b: &crate::eval::blind::SinceLoss| 0.5 * (b.from_s + b.to_s);
+    let t_max = r.since_loss.last().map_or(1.0, |b| b.to_s);
+    let y_max = r
+        .since_loss
+        .iter()
+        .flat_map(|b| {
+            [
+                b.rms_wind_error_mps,
+                b.reported_sigma_mps.min(5.0),
+                1.0 - b.phi1_within_10,
+            ]
+        })
+        .filter(|v| v.is_finite())
+        .fold(0.5, f64::max)
+        * 1.1;
+    let draw = || -> Res {
+        let root = SVGBackend::new(&path, (1000, 500)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = chart(
+            &root,
+            &format!(
+                "track2 after the loss of flow 1 (physics {}, seed {})",
+                r.physics.name(),
+                r.seed
+            ),
+            0f64..t_max,
+            0f64..y_max,
+            "time since the loss (s)",
+            "m/s, or share",
+        )?;
+        type Get = fn(&crate::eval::blind::SinceLoss) -> f64;
+        let series: [(&str, RGBColor, Get); 3] = [
+            ("wind vector RMS error (m/s)", BLUE, |b| b.rms_wind_error_mps),
+            ("reported 1 sigma (m/s)", GREEN, |b| b.reported_sigma_mps),
+            ("flow 1 more than 10 deg off (share)", RED, |b| {
+                1.0 - b.phi1_within_10
+            }),
+        ];
+        for (name, color, get) in series {
+            let pts: Vec<(f64, f64)> = r.since_loss.iter().map(|b| (mid(b), get(b).min(y_max))).collect();
+            chart
+                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))?
+                .label(name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            chart.draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 3, color.filled())))?;
+        }
+        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| err(&e))?;
+    Ok(path)
+}

@@ -1,6 +1,8 @@
 //! The engine task: the core, the identity, and the schedule of what we send.
 
-use super::core::{Core, CoreEvent, InUse, TelemetryState, WindEstimate};
+use super::core::{Core, CoreEvent, InUse, WindEstimate};
+use super::texts::Limited;
+pub use super::texts::{faulty_text, method_text, telemetry_text, METHOD_TEXT_BURST, METHOD_TEXT_EVERY_US};
 use super::whiskers::{Level, LiveWatch};
 use super::{CancellationToken, Clock};
 use crate::core::pipeline::Frame;
@@ -116,6 +118,9 @@ pub struct Engine {
     stream_interval_us: f32,
     wind_period_us: u64,
     last_wind_us: Option<u64>,
+    /// `[output] velocity_aid`: its period and when it last went out.
+    aid_period_us: Option<u64>,
+    last_aid_us: Option<u64>,
     named_values: bool,
     wind_messages: crate::io::config::WindMessages,
     external_wind: bool,
@@ -153,14 +158,6 @@ pub struct Engine {
     refined: Option<super::refined::RefinedSaver>,
 }
 
-/// The STATUSTEXT of a whisker found faulty, within STATUSTEXT's 50
-/// characters: `flowshadow: whisker 2 turned ~17 deg, left out`, `...
-/// gain -31 %, left out`, `... offset ~6 %, left out` (the log line says
-/// more, and what to do: re-calibrate).
-pub fn faulty_text(id: u32, fault: &crate::core::fault::Fault) -> String {
-    format!("flowshadow: whisker {id} {}, left out", fault.kind.short())
-}
-
 /// No array frame for this long, us: the array is down (HEARTBEAT
 /// MAV_STATE_CRITICAL, a STATUSTEXT) until frames come again.
 pub const ARRAY_SILENT_US: u64 = 1_000_000;
@@ -170,70 +167,6 @@ pub const ARRAY_BOOT_US: u64 = 3_000_000;
 
 /// Messages kept while our system id is not known yet.
 pub const HELD_BACK: usize = 16;
-
-/// Method changes are said at once up to this many in a row; then one per
-/// [`METHOD_TEXT_EVERY_US`] (a token bucket). The newest held back goes out
-/// when a token is due, unless the method is back to the one last said.
-/// The telemetry's changes ([`telemetry_text`]) are limited the same way,
-/// with a bucket of their own.
-pub const METHOD_TEXT_BURST: f64 = 3.0;
-/// See [`METHOD_TEXT_BURST`], us.
-pub const METHOD_TEXT_EVERY_US: u64 = 10_000_000;
-
-/// The STATUSTEXT for a change of the telemetry's state
-/// ([`CoreEvent::Telemetry`]), and its severity: a loss is a WARNING, the
-/// way back INFO. Each fits STATUSTEXT's 50 characters.
-pub fn telemetry_text(state: TelemetryState) -> (MavSeverity, &'static str) {
-    match state {
-        TelemetryState::Fresh => (MavSeverity::MAV_SEVERITY_INFO, "flowshadow: telemetry back"),
-        TelemetryState::VelocityLost => (
-            MavSeverity::MAV_SEVERITY_WARNING,
-            "flowshadow: velocity lost, attitude fresh",
-        ),
-        TelemetryState::Lost => (MavSeverity::MAV_SEVERITY_WARNING, "flowshadow: telemetry lost"),
-    }
-}
-
-/// One kind of STATUSTEXT under a rate limit ([`METHOD_TEXT_BURST`]): the
-/// text last sent, the newest one held back, and the limit's tokens (with
-/// when they were counted).
-#[derive(Debug)]
-struct Limited {
-    said: Option<String>,
-    pending: Option<(MavSeverity, String)>,
-    tokens: (u64, f64),
-}
-
-impl Limited {
-    fn new() -> Self {
-        Self {
-            said: None,
-            pending: None,
-            tokens: (0, METHOD_TEXT_BURST),
-        }
-    }
-
-    /// What to send at `now_us`, if anything: the pending text, when the
-    /// tokens allow and it is not the one last sent.
-    fn due(&mut self, now_us: u64) -> Option<(MavSeverity, String)> {
-        let (at, tokens) = self.tokens;
-        let tokens =
-            (tokens + now_us.saturating_sub(at) as f64 / METHOD_TEXT_EVERY_US as f64).min(METHOD_TEXT_BURST);
-        self.tokens = (now_us, tokens);
-        let (sev, text) = self.pending.take()?;
-        if self.said.as_ref() == Some(&text) {
-            // Back to what was last said: nothing new to say.
-            None
-        } else if tokens >= 1.0 {
-            self.said = Some(text.clone());
-            self.tokens.1 -= 1.0;
-            Some((sev, text))
-        } else {
-            self.pending = Some((sev, text));
-            None
-        }
-    }
-}
 
 impl Engine {
     /// An engine over a core.
@@ -280,6 +213,12 @@ impl Engine {
             stream_interval_us: (1e6 / l.stream_hz) as f32,
             wind_period_us: (1e6 / s.wind_cov_hz) as u64,
             last_wind_us: None,
+            aid_period_us: config
+                .file
+                .output
+                .velocity_aid
+                .then(|| (1e6 / config.file.output.velocity_aid_hz) as u64),
+            last_aid_us: None,
             named_values: s.named_values,
             wind_messages: config.file.output.wind_messages,
             external_wind: s.external_wind,
@@ -566,20 +505,7 @@ impl Engine {
         for ev in self.core.take_events() {
             match ev {
                 CoreEvent::Method { to, reason } => {
-                    let (sev, text) = match to {
-                        InUse::Method2 => (
-                            MavSeverity::MAV_SEVERITY_WARNING,
-                            format!("flowshadow: {reason}, Method 2 (blind)"),
-                        ),
-                        InUse::Fit2 => (
-                            MavSeverity::MAV_SEVERITY_WARNING,
-                            format!("flowshadow: {reason}, fit2 (blind)"),
-                        ),
-                        m => (
-                            MavSeverity::MAV_SEVERITY_INFO,
-                            format!("flowshadow: {reason}, wind by {}", m.name()),
-                        ),
-                    };
+                    let (sev, text) = method_text(to, reason);
                     self.method_text.pending = Some((sev, text));
                     self.say_limited();
                 }
@@ -614,6 +540,7 @@ impl Engine {
             }
         });
         let Some(e) = est else { return };
+        self.send_velocity_aid(now, e.time_us);
         let due = self
             .last_wind_us
             .is_none_or(|l| now + 1000 >= l + self.wind_period_us);
@@ -786,6 +713,28 @@ impl Engine {
         self.external_refused(refused);
     }
 
+    /// `[output] velocity_aid`: the air data's ground velocity while the
+    /// autopilot's is lost, at its rate, as the autopilot takes it
+    /// (VISION_SPEED_ESTIMATE for ArduPilot, ODOMETRY for PX4; nothing
+    /// before its HEARTBEAT says which).
+    fn send_velocity_aid(&mut self, now: u64, t_us: u64) {
+        let Some(period) = self.aid_period_us else { return };
+        if self.last_aid_us.is_some_and(|l| now + 1000 < l + period) {
+            return;
+        }
+        let Some(a) = self.core.velocity_aid(t_us) else {
+            return;
+        };
+        let h = self.header();
+        let raw = match self.autopilot.map(|a| a.2) {
+            Some(AutopilotKind::ArduPilot) => codec::vision_speed_estimate(h, &a),
+            Some(AutopilotKind::Px4) => codec::odometry_velocity(h, &a),
+            _ => return,
+        };
+        self.send_raw(raw);
+        self.last_aid_us = Some(now);
+    }
+
     /// Our HEARTBEAT.
     pub fn heartbeat(&mut self) {
         use crate::link::dialect::MavState;
@@ -940,88 +889,5 @@ impl Engine {
             t.flush();
         }
         self.save_refined("shutdown");
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::core::fault::{Fault, FaultKind};
-
-    /// Every kind's STATUSTEXT fits MAVLink's 50 characters, at its largest.
-    #[test]
-    fn faulty_texts_fit_a_statustext() {
-        for kind in [
-            FaultKind::Turned(-179.6),
-            FaultKind::Gain(9.99),
-            FaultKind::Gain(0.01),
-            FaultKind::Offset(nalgebra::Vector2::new(9.0, 0.0)),
-        ] {
-            let f = Fault {
-                index: 0,
-                kind,
-                chi2: 1e9,
-            };
-            let t = faulty_text(254, &f);
-            assert!(t.len() <= 50, "{t} ({} characters)", t.len());
-        }
-        let f = Fault {
-            index: 1,
-            kind: FaultKind::Turned(16.8),
-            chi2: 40.0,
-        };
-        assert_eq!(
-            faulty_text(2, &f),
-            "flowshadow: whisker 2 turned ~17 deg, left out"
-        );
-    }
-
-    /// The telemetry's STATUSTEXTs: distinct, within 50 characters, a loss
-    /// a WARNING and the way back INFO.
-    #[test]
-    fn telemetry_texts_fit_a_statustext() {
-        use MavSeverity::{MAV_SEVERITY_INFO as INFO, MAV_SEVERITY_WARNING as WARNING};
-        let all = [
-            TelemetryState::Fresh,
-            TelemetryState::VelocityLost,
-            TelemetryState::Lost,
-        ]
-        .map(telemetry_text);
-        assert_eq!(
-            all,
-            [
-                (INFO, "flowshadow: telemetry back"),
-                (WARNING, "flowshadow: velocity lost, attitude fresh"),
-                (WARNING, "flowshadow: telemetry lost"),
-            ]
-        );
-        for (_, t) in all {
-            assert!(t.len() <= 50, "{t} ({} characters)", t.len());
-        }
-    }
-
-    /// A rate-limited kind: three at once, then one per 10 s; the newest
-    /// held back goes out when due, unless it is what was last said.
-    #[test]
-    fn limited_texts_burst_then_wait() {
-        let mut l = Limited::new();
-        let say = |l: &mut Limited, t_s: f64, text: Option<&str>| {
-            if let Some(text) = text {
-                l.pending = Some((MavSeverity::MAV_SEVERITY_INFO, text.to_string()));
-            }
-            l.due((t_s * 1e6) as u64).map(|x| x.1)
-        };
-        assert_eq!(say(&mut l, 0.0, Some("a")).as_deref(), Some("a"));
-        assert_eq!(say(&mut l, 1.0, Some("b")).as_deref(), Some("b"));
-        assert_eq!(say(&mut l, 2.0, Some("a")).as_deref(), Some("a"));
-        // Out of tokens: held, replaced by a newer one, sent when due.
-        assert_eq!(say(&mut l, 3.0, Some("b")), None);
-        assert_eq!(say(&mut l, 4.0, Some("c")), None);
-        assert_eq!(say(&mut l, 9.0, None), None);
-        assert_eq!(say(&mut l, 10.5, None).as_deref(), Some("c"));
-        // Held, then back to what was last said: dropped.
-        assert_eq!(say(&mut l, 11.0, Some("a")), None);
-        assert_eq!(say(&mut l, 12.0, Some("c")), None);
-        assert_eq!(say(&mut l, 30.0, None), None);
     }
 }

@@ -26,6 +26,7 @@ pub mod recorder;
 pub mod refined;
 pub mod source;
 pub mod telemetry;
+pub mod texts;
 pub mod whiskers;
 
 pub use tokio_util::sync::CancellationToken;

@@ -97,6 +97,9 @@ pub struct Control {
     /// Say disarmed in the HEARTBEAT (it flies on: the flight is a
     /// script), as after landing.
     pub disarmed: bool,
+    /// Send no velocity (LOCAL_POSITION_NED, GLOBAL_POSITION_INT), the
+    /// attitude going on: a GNSS outage.
+    pub no_velocity: bool,
 }
 
 /// A running vehicle.
@@ -283,8 +286,9 @@ async fn run(
                     }));
                 }
                 let ms = (t * 1000.0) as u32;
+                let no_velocity = control.borrow().no_velocity;
                 for k in 0..3 {
-                    if t < streams.next_s[k] {
+                    if t < streams.next_s[k] || (k > 0 && no_velocity) {
                         continue;
                     }
                     streams.next_s[k] = t + streams.interval_s[k];

@@ -7,15 +7,12 @@
 //! flows, so `fit1` told the wind fits the motion). The tracker keeps that
 //! memory.
 //!
-//! ## The state
+//! ## Seeded: the wind held
 //! A few **hypotheses** (at most [`TrackOptions::max_hypotheses`]), each a
 //! wind in the array frame held as a vector `w` (m/s, toward) with its
-//! covariance `P`, the motion (flow 1, heading and speed) last fitted
-//! beside it, and a score: the discounted sum (memory
-//! [`TrackOptions::memory_s`]) of what the hypothesis failed to explain.
-//!
-//! ## A window, flow 1 unknown
-//! For every hypothesis:
+//! covariance `P`, the motion (flow 1) last fitted beside it, and a score:
+//! the discounted sum (memory [`TrackOptions::memory_s`]) of what the
+//! hypothesis failed to explain. Per window, for each:
 //! 1. **Predict.** The wind walks: `P += q^2 dt I`, `q` =
 //!    [`TrackOptions::wind_walk`] m/s per square-root second. Flow 1 is
 //!    free: it may change at any moment.
@@ -24,49 +21,58 @@
 //!    motion is found in the next window. Its residual `chi2` is the
 //!    hypothesis's misfit.
 //! 3. **The wind, flow 1 held:** `fit1` told that flow 1 fits the wind
-//!    (Levenberg-Marquardt from the held wind), a measurement `z` with its
-//!    covariance `R` (the fit's, through `v u(phi)`, and a floor
-//!    [`TrackOptions::meas_floor_mps`]). The innovation's `d2 =
-//!    (z - w)^T (P + R)^-1 (z - w)`; within [`TrackOptions::gate`] it
-//!    updates the wind (a Kalman step); beyond, the window is no evidence
-//!    of the wind (a gust, or flow 1 found wrong) and counts against the
-//!    hypothesis.
-//! 4. **Score** `+= chi2 / s2 + min(d2, gate)`, `s2` the residual
-//!    variance the hypotheses share (the best one's, at least 1).
+//!    (Levenberg-Marquardt from the held wind): a measurement `z` with its
+//!    covariance `R` (the fit's, through `v u(phi)`, a floor
+//!    [`TrackOptions::meas_floor_mps`], times
+//!    [`TrackOptions::meas_inflation`]: windows overlap and gusts outlast
+//!    them). Within [`TrackOptions::gate`] of `d2 = (z - w)^T (P + R)^-1 (z
+//!    - w)` it updates the wind (a Kalman step).
+//! 4. **Score** `+= chi2 / s2 + min(d2, gate)`, `s2` the residual variance
+//!    the hypotheses share (the best one's, at least 1).
 //!
-//! **Candidates.** Where the readings are ambiguous the tracker does not
-//! choose at each window: `fit2`'s blind answer is offered every window
-//! as a new hypothesis (its labels as `fit2` gives them: flow 1 the
-//! weaker) unless a standing hypothesis already holds its wind within the
-//! gate; a newcomer starts [`TrackOptions::birth_penalty`] behind the best
-//! score. Each candidate is then held to what the windows after say of
-//! it: a wrong pair that fitted one window better than the truth must go
-//! on explaining the next ones with its wind held, as flow 1 changes.
-//! The best-scored hypothesis is the estimate; another takes over only
-//! once it is better by [`TrackOptions::switch_margin`]. Hypotheses far
-//! behind, or duplicates, are dropped.
+//! A hypothesis given by a seed ([`Track2::seed`], the service's last
+//! wind) or by flow 1 told is **trusted**: no candidate is offered beside
+//! it, since in 13-26 % of windows a wrong pair fits the readings better
+//! than the truth and would take over. It is **lost** when, in more than
+//! half of the windows lately (time constant 0.2 s), its wind measurement
+//! falls outside the gate or fit2's blind answer explains the window
+//! better than it by an F statistic over [`TrackOptions::lost_f`]. Then
+//! fit2's answer is offered every window as a candidate hypothesis (unless
+//! one holds its wind already), starting [`TrackOptions::birth_penalty`]
+//! behind the best; the best-scored is reported, another taking over once
+//! better by [`TrackOptions::switch_margin`]; one that stands as the best
+//! with its wind in the gate for [`TrackOptions::trust_s`] is trusted.
 //!
-//! **One flow or two.** Beside the hypotheses, `fit0` fits one flow;
+//! **One flow or two.** `fit0` fits one flow beside;
 //! `d = ln(chi2 one flow / chi2 best hypothesis)`, clamped to +-3 and
-//! smoothed (time constant 0.3 s), switches to two flows above 0.5 and
-//! back below -0.5 (hysteresis, as the service's rule). A hypothesis whose
-//! flow 1 is slower than [`TrackOptions::min_motion_mps`] is one flow:
-//! the wind. One flow is reported as `fit2` does, `phi1` (the wind's
-//! heading then, labelled by continuity as `phi2`, when it is the held
-//! wind's).
+//! smoothed (0.3 s), switches to two flows above 0.5 and back below -0.5.
+//! A hypothesis whose flow 1 is slower than
+//! [`TrackOptions::min_motion_mps`] is one flow: the wind. One flow is
+//! reported `phi2` when it is the held wind's (within 30 deg and 30 %),
+//! else `phi1`, as `fit2` gives a single flow.
 //!
-//! ## A window, flow 1 known
-//! `fit1` told flow 1 measures the wind, and the best hypothesis is
-//! updated by it (reset to it after [`TrackOptions::reseed_s`] of windows
-//! outside the gate): the tracker is seeded all along, and when flow 1
-//! goes away it carries on from there. [`Track2::seed`] seeds it from
-//! elsewhere (the service's last wind); [`Track2::turn`] turns it with
-//! the vehicle's yaw while the attitude is still known.
+//! ## Cold: fit2's basins carried
+//! With nothing trusted, every distinct minimum of fit2's two-flow search
+//! is a **basin**, carried from window to window by Levenberg-Marquardt
+//! from where it was and scored by the discounted sum of its residuals; a
+//! minimum no basin holds joins behind the best. The best basin is
+//! reported (fit2's labels: flow 1 the weaker) while fit2 chose two flows
+//! in most windows lately, else fit2's one flow. Where the readings are
+//! ambiguous this carries the candidates instead of choosing at each
+//! window.
+//!
+//! ## Flow 1 known
+//! `fit1` told flow 1 measures the wind, which updates the one hypothesis
+//! kept (reset to the measurement after [`TrackOptions::reseed_s`] outside
+//! the gate): the tracker is seeded all along. [`Track2::turn`] turns the
+//! state with the vehicle's yaw while the attitude is still known.
 //!
 //! ## Uncertainty
-//! The wind's covariance is the tracker's `P`, which grows by `q^2 dt` in
-//! every window that brings no evidence: the accuracy a user gets falls
-//! honestly with the time since the loss. Flow 1's is its fit's.
+//! The wind's covariance is `P` plus the last window's measurement
+//! covariance (not inflated: windows in one configuration of the flows
+//! share a bias no averaging removes). `P` grows by `q^2 dt` in every
+//! window that brings no evidence, so the accuracy falls with the time
+//! since the loss. Flow 1's is its fit's. Cold, fit2's covariance.
 
 use super::fit::{Fit, FitKind, Uncertainty};
 use super::{check, ArrayModel, Estimate, EstimateError, Estimator, Flow1, Method, Reading};
@@ -125,7 +131,7 @@ impl Default for TrackOptions {
             reseed_s: 0.5,
             lost_f: 100.0,
             meas_inflation: 20.0,
-            trust_s: Some(2.0),
+            trust_s: None,
         }
     }
 }
@@ -183,6 +189,11 @@ pub struct Track2 {
     /// The one/two-flow statistic and the choice.
     stat: f64,
     two: bool,
+    /// Cold: the two-flow basins carried, the reported one, and the
+    /// smoothed share of windows in which fit2 chose two flows.
+    basins: Vec<cold::Basin>,
+    basin: usize,
+    two_share: f64,
 }
 
 /// A wind measurement from a fit's flow 2: the vector and its covariance.
@@ -199,9 +210,7 @@ fn wind_of(e: &Estimate, floor: f64, inflation: f64) -> Option<(Vector2<f64>, Ma
     // d(v u(phi)) / d(phi, v).
     let j = Matrix2::new(-v * s, co, v * co, s);
     let r = (j * c * j.transpose() + Matrix2::identity() * floor * floor) * inflation;
-    r.iter()
-        .all(|x| x.is_finite())
-        .then_some((unit(phi) * v, r))
+    r.iter().all(|x| x.is_finite()).then_some((unit(phi) * v, r))
 }
 
 /// Flow 1 and its covariance (phi deg, v) from a fit1 told the wind.
@@ -238,6 +247,9 @@ impl Track2 {
             last_t: None,
             stat: 0.0,
             two: true,
+            basins: Vec::new(),
+            basin: 0,
+            two_share: 1.0,
         }
     }
 
@@ -253,6 +265,9 @@ impl Track2 {
         self.last_t = None;
         self.stat = 0.0;
         self.two = true;
+        self.basins.clear();
+        self.basin = 0;
+        self.two_share = 1.0;
     }
 
     /// Seed from a wind known elsewhere: array frame, toward, m/s, its 1
@@ -376,8 +391,8 @@ impl Track2 {
                 gated: 0.0,
                 trusted: true,
                 good_since_us: None,
-            last_d2: 0.0,
-            last_r: Matrix2::zeros(),
+                last_d2: 0.0,
+                last_r: Matrix2::zeros(),
             }),
             Some(h) => {
                 h.last_r = r / self.options.meas_inflation;
@@ -427,7 +442,10 @@ impl Track2 {
         } else {
             self.fit1.estimate(rs, Some(told))
         };
-        let d2 = match w.ok().and_then(|w| wind_of(&w, self.options.meas_floor_mps, self.options.meas_inflation)) {
+        let d2 = match w
+            .ok()
+            .and_then(|w| wind_of(&w, self.options.meas_floor_mps, self.options.meas_inflation))
+        {
             Some((z, r)) => {
                 h.last_r = r / self.options.meas_inflation;
                 Self::update(h, &z, &r, self.options.gate)
@@ -490,12 +508,7 @@ impl Track2 {
             }
         }
         if self.hyps.is_empty() {
-            // No two flows to hold: fit2's answer as it is.
-            self.two = blind.phi2_deg.is_some();
-            return Ok(Estimate {
-                method: Method::Track2,
-                ..blind
-            });
+            return Ok(self.cold(rs, dt, blind));
         }
         // Every hypothesis on this window.
         let mut hyps = std::mem::take(&mut self.hyps);
@@ -597,15 +610,9 @@ impl Track2 {
                 self.two = false;
             }
         }
-        // Cold, nothing trusted yet: the candidates are carried, the
-        // window's own blind answer is reported (on Table I's set points
-        // carrying the best candidate did worse than fit2 alone).
+        // Cold, nothing trusted yet: fit2's basins, carried.
         if !h.trusted {
-            self.two = blind.phi2_deg.is_some();
-            return Ok(Estimate {
-                method: Method::Track2,
-                ..blind
-            });
+            return Ok(self.cold(rs, dt, blind));
         }
         let slow = h.motion.is_none_or(|m| m.1 < self.options.min_motion_mps);
         match (fit, self.two && !slow) {
@@ -633,7 +640,8 @@ impl Track2 {
         let h = &self.hyps[self.best];
         let wv = h.wind.norm();
         let wphi = heading_rad(&h.wind).to_degrees();
-        let is_wind = crate::core::angle::diff_deg(phi, wphi).abs() < 30.0 && (v - wv).abs() < 0.3 * wv.max(1.0);
+        let is_wind =
+            crate::core::angle::diff_deg(phi, wphi).abs() < 30.0 && (v - wv).abs() < 0.3 * wv.max(1.0);
         if !is_wind {
             return Estimate {
                 method: Method::Track2,
@@ -669,7 +677,12 @@ impl Track2 {
         // (w_x, w_y) -> (phi deg, v).
         let (s, c) = phi2.sin_cos();
         let j = if v2 > 1e-9 {
-            Matrix2::new(-s / v2 * 180.0 / std::f64::consts::PI, c / v2 * 180.0 / std::f64::consts::PI, c, s)
+            Matrix2::new(
+                -s / v2 * 180.0 / std::f64::consts::PI,
+                c / v2 * 180.0 / std::f64::consts::PI,
+                c,
+                s,
+            )
         } else {
             Matrix2::zeros()
         };
@@ -714,7 +727,12 @@ impl Track2 {
     }
 
     /// One window at `t_us`: flow 1 from `flow1` when known, else tracked.
-    pub fn step(&mut self, t_us: u64, readings: &[Reading], flow1: Option<Flow1>) -> Result<Estimate, EstimateError> {
+    pub fn step(
+        &mut self,
+        t_us: u64,
+        readings: &[Reading],
+        flow1: Option<Flow1>,
+    ) -> Result<Estimate, EstimateError> {
         check(readings)?;
         match flow1 {
             Some(f1) if f1.v1_mps.is_some() => self.told(t_us, readings, f1),
@@ -746,5 +764,6 @@ impl Estimator for Track2 {
     }
 }
 
+mod cold;
 #[cfg(test)]
 mod tests;

@@ -65,7 +65,7 @@ use crate::service::telemetry::{Telemetry, VehicleState, VelocitySource};
 use nalgebra::{Vector2, Vector3};
 use std::collections::VecDeque;
 
-mod blind;
+pub mod blind;
 mod methods;
 mod range;
 pub mod refining;
@@ -380,7 +380,14 @@ impl Core {
         });
         let mut core = Self {
             refining: refining.flatten(),
-            blind: blind::Blind::new(crate::core::estimator::Track2::new(model.clone())),
+            blind: blind::Blind::new(
+                crate::core::estimator::Track2::new(model.clone()),
+                blind::AidLimits {
+                    on: config.file.output.velocity_aid,
+                    max_sigma_mps: config.file.output.velocity_aid_max_sigma_mps,
+                    max_s: config.file.output.velocity_aid_max_s,
+                },
+            ),
             m1: Method1::new(model.clone(), opts),
             m2: Method2::new(model.clone(), opts),
             fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
@@ -492,6 +499,7 @@ impl Core {
     pub fn reset_telemetry(&mut self) {
         self.telemetry.clear();
         self.tel_ok = false;
+        self.blind.reset();
         self.tel_state = TelemetryState::Lost;
         self.tel_was_fresh = false;
     }
@@ -685,7 +693,7 @@ impl Core {
                         }
                     }
                 } else {
-                    match self.held(t) {
+                    match self.held(t, &readings) {
                         Some(w) => Some(w),
                         None => {
                             self.set_in_use(InUse::Method2, "telemetry stale");
@@ -729,6 +737,7 @@ impl Core {
                     self.last_airflow = Some(a);
                 }
                 self.watch_faults(t, &readings);
+                self.accept_aid();
                 if let Some(w) = e.wind_ne {
                     self.last_wind = Some(w);
                     self.recent.push_back(e);

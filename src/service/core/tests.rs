@@ -973,9 +973,12 @@ fn the_rule_without_telemetry() {
     let held = core.wind_out(5_990_000).unwrap();
     let err = (Vector2::new(held.north, held.east) - Vector2::new(0.0, 7.5)).norm();
     assert!(err < 1.0, "{held:?}");
-    let grown = (held.horiz_accuracy.powi(2) - 0.15f64.powi(2) * 3.0).max(0.0).sqrt();
-    assert!(held.horiz_accuracy > 0.15 * 3f64.sqrt() && grown < held.horiz_accuracy, "{held:?}");
-    assert!((core.blind_since_s(5_990_000).unwrap() - 3.0).abs() < 0.02);
+    // Lost once the last velocity (at 2.99 s) was too old to bridge
+    // (BRIDGE_MAX_S after stale_s at most).
+    let since = core.blind_since_s(5_990_000).unwrap();
+    assert!(since > 0.5 && since < 3.0, "{since}");
+    let walk = super::blind::HELD_WALK * since.sqrt();
+    assert!(held.horiz_accuracy >= walk, "{held:?}");
 }
 
 /// Blind, the wind is the flow farther from the drone's last known
@@ -1155,4 +1158,130 @@ fn velocity_lost_attitude_fresh_is_its_own_state_said_once_per_change() {
     );
     assert_eq!(quiet.telemetry_state(), TelemetryState::Lost);
     assert_eq!(none, []);
+}
+
+/// Two sources, then the ground velocity is lost while ATTITUDE goes on
+/// and the vehicle turns (20 deg/s for 4.5 s, flying on in the same
+/// direction over the ground): the tracked wind's heading in the array
+/// frame follows the yaw, and the NED wind it sends stays the wind.
+#[test]
+fn the_tracked_wind_follows_the_yaw() {
+    let mut config = Config::default_config();
+    config.file.service.method = ServiceMethod::Auto;
+    let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 21);
+    let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+    let mut core = Core::new(&config, cal);
+    let v = Vector3::new(5.5, 0.0, 0.0);
+    let wind = Vector3::new(0.0, 7.5, 0.0);
+    let yaw_at = |t: f64| {
+        if t < 4.0 {
+            0.0
+        } else {
+            (20.0 * (t - 4.0)).min(90.0)
+        }
+    };
+    let flows_at = |yaw: f64| {
+        let r = Attitude::deg(0.0, 0.0, yaw).r_na(0.0);
+        [
+            flow_of(crate::core::frames::flow1_array(&r, &v)),
+            flow_of(crate::core::frames::relative_array(&r, &wind, &Vector3::zeros())),
+        ]
+    };
+    sim.settle(&flows_at(0.0));
+    let mut errs = vec![];
+    for k in 0..1400u64 {
+        let t = k * 10_000;
+        let ts = t as f64 / 1e6;
+        let yaw = yaw_at(ts);
+        core.on_incoming(t, &Incoming::Attitude(Attitude::deg(0.0, 0.0, yaw)));
+        if ts < 3.0 {
+            core.on_incoming(t, &Incoming::LocalVelocity(v));
+        }
+        let mut f = sim.step(&flows_at(yaw));
+        f.time_us = t;
+        core.on_frame(&f);
+        if ts > 9.0 && k % 10 == 0 {
+            if let Some(w) = core.wind_out(t) {
+                errs.push((Vector2::new(w.north, w.east) - Vector2::new(0.0, 7.5)).norm());
+            }
+        }
+    }
+    assert_eq!(core.in_use(), Some(InUse::Track2));
+    errs.sort_by(f64::total_cmp);
+    let median = errs[errs.len() / 2];
+    eprintln!(
+        "tracked through a 90 deg turn: wind error median {median:.2} m/s over {} outputs",
+        errs.len()
+    );
+    assert!(errs.len() > 40, "{}", errs.len());
+    // Not followed, the wind would be 90 deg off: 10.6 m/s.
+    assert!(median < 2.0, "{median}");
+}
+
+/// `[output] velocity_aid`: with the ground velocity lost, the held wind
+/// less the relative airflow (one air mass), or flow 1 (two sources), is
+/// the ground velocity; off by default, and stopped past
+/// `velocity_aid_max_s`.
+#[test]
+fn the_velocity_aid_is_the_ground_velocity_from_air_data() {
+    let att = Attitude::deg(0.0, 0.0, 30.0);
+    let r = att.r_na(0.0);
+    let v = Vector3::new(4.0, 3.0, 0.0);
+    let wind = Vector3::new(0.0, 6.0, 0.0);
+    let one_air_mass = [flow_of(crate::core::frames::relative_array(&r, &wind, &v))];
+    let two_sources = [
+        flow_of(crate::core::frames::flow1_array(&r, &v)),
+        flow_of(crate::core::frames::relative_array(&r, &wind, &Vector3::zeros())),
+    ];
+    for (name, flows, aid_on, method) in [
+        ("one air mass", &one_air_mass[..], true, InUse::Held),
+        ("two sources", &two_sources[..], true, InUse::Track2),
+        ("off", &one_air_mass[..], false, InUse::Held),
+    ] {
+        let mut config = Config::default_config();
+        config.file.output.velocity_aid = aid_on;
+        config.file.output.velocity_aid_max_s = 5.0;
+        let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 31);
+        let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+        let mut core = Core::new(&config, cal);
+        sim.settle(flows);
+        let mut errs = vec![];
+        let mut late = 0;
+        for k in 0..1200u64 {
+            let t = k * 10_000;
+            core.on_incoming(t, &Incoming::Attitude(att));
+            if k < 400 {
+                core.on_incoming(t, &Incoming::LocalVelocity(v));
+            }
+            let mut f = sim.step(flows);
+            f.time_us = t;
+            core.on_frame(&f);
+            let aid = core.velocity_aid(t);
+            if k < 400 {
+                assert!(aid.is_none(), "{name}: no aid while the velocity is known");
+            }
+            match (aid, core.blind_since_s(t)) {
+                (Some(a), Some(s)) if s <= 5.0 => {
+                    errs.push((Vector2::new(a.north, a.east) - v.xy()).norm());
+                    assert!(a.sigma_mps >= 0.3 && a.sigma_mps <= 1.5, "{name}: {a:?}");
+                }
+                (Some(_), _) => late += 1,
+                _ => {}
+            }
+        }
+        assert_eq!(core.in_use(), Some(method), "{name}");
+        assert_eq!(late, 0, "{name}: an aid past velocity_aid_max_s");
+        if !aid_on {
+            assert!(errs.is_empty(), "{name}");
+            continue;
+        }
+        errs.sort_by(f64::total_cmp);
+        let median = errs[errs.len() / 2];
+        eprintln!(
+            "velocity aid, {name}: {} aids, error median {median:.2} m/s",
+            errs.len()
+        );
+        assert!(errs.len() > 300, "{name}: {}", errs.len());
+        assert!(median < 1.0, "{name}: {median}");
+    }
 }

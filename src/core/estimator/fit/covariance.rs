@@ -117,7 +117,7 @@ impl Fit {
 
     /// A two-flow solution in output order `(phi1 deg, phi2 deg, v1, v2)`
     /// under fit2's labels (flow 1 the weaker), and its raw covariance.
-    fn labelled(&self, s: &Solution) -> (Vector4<f64>, Matrix4<f64>) {
+    pub(super) fn labelled(&self, s: &Solution) -> (Vector4<f64>, Matrix4<f64>) {
         let raw = self.raw_cov(s, 2, 4);
         let (ia, ib) = if s.theta[1] > s.theta[3] { (2, 0) } else { (0, 2) };
         // theta index -> output index and scale.

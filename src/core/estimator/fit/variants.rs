@@ -35,6 +35,61 @@ impl Fit {
         Ok(self.one_flow_estimate(Method::Fit0, &s))
     }
 
+    /// `fit2`'s distinct local minima of its last two-flow search,
+    /// `(phi1 deg, phi2 deg, v1, v2)` under its labels (flow 1 the weaker),
+    /// each with its weighted residual sum of squares, the best first.
+    pub fn last_minima(&self) -> Vec<(Vector4<f64>, f64)> {
+        let mut out: Vec<(Vector4<f64>, f64)> = vec![];
+        let mut alts: Vec<&Solution> = self
+            .alts
+            .iter()
+            .filter(|s| s.rss.is_finite() && s.theta.iter().all(|v| v.is_finite()))
+            .collect();
+        alts.sort_by(|a, b| a.rss.total_cmp(&b.rss));
+        for s in alts {
+            let (mu, _) = self.labelled(s);
+            let same = |o: &Vector4<f64>| {
+                (0..2).all(|k| wrap_deg(o[k] - mu[k]).abs() < 1.0)
+                    && (2..4).all(|k| (o[k] - mu[k]).abs() < 0.05)
+            };
+            if !out.iter().any(|(o, _)| same(o)) {
+                out.push((mu, s.rss));
+            }
+        }
+        out
+    }
+
+    /// Two flows (`fit2`'s model) from a guess `(phi1 deg, phi2 deg, v1,
+    /// v2)`: Levenberg-Marquardt from it only, without the global search
+    /// or the one-flow choice. The minimum under fit2's labels, its
+    /// weighted residual sum of squares and degrees of freedom.
+    pub fn fit2_near(
+        &mut self,
+        readings: &[Reading],
+        guess: Vector4<f64>,
+    ) -> Result<(Vector4<f64>, f64, u32), EstimateError> {
+        check(readings)?;
+        if readings.len() < 3 {
+            return Err(EstimateError::TooFewWhiskers(readings.len()));
+        }
+        if !guess.iter().all(|v| v.is_finite()) {
+            return Err(EstimateError::NonFinite);
+        }
+        self.prepare(readings);
+        if self.obs.iter().all(|v| *v == 0.0) {
+            return Err(EstimateError::NoSignal);
+        }
+        let theta = Vector4::new(
+            guess[0].to_radians(),
+            guess[2].max(0.0),
+            guess[1].to_radians(),
+            guess[3].max(0.0),
+        );
+        let s = self.refine(theta, 2);
+        let (mu, _) = self.labelled(&s);
+        Ok((mu, s.rss, (self.obs.len().saturating_sub(4)).max(1) as u32))
+    }
+
     fn used(&self) -> WhiskerSet {
         let mut used = WhiskerSet::default();
         self.idx.iter().for_each(|&i| used.insert(i));

@@ -57,6 +57,9 @@ pub mod ids {
     pub const WIND_COV: u32 = 231;
 }
 
+mod aid;
+pub use aid::{odometry_velocity, vision_speed_estimate, VelocityAid, AID_VERTICAL_VAR};
+
 /// Serialise a message as a MAVLink 2 frame.
 pub fn encode(header: MavHeader, msg: &Msg) -> Raw {
     let mut raw = mavlink::MAVLinkV2MessageRaw::new();
