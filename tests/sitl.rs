@@ -465,3 +465,96 @@ fn px4_sih_closed_loop() {
         t_start.elapsed()
     );
 }
+
+/// A diagnostic, not a test: what ArduCopter sends its companion when its
+/// GNSS goes away in flight (`SIM_GPS1_ENABLE = 0` mid-leg), and what the
+/// service does then. Prints, once a second from 5 s before the loss: the
+/// LOCAL_POSITION_NED messages that second and their velocity, the EKF
+/// status flags, the GPS fix; then flowshadow's STATUSTEXTs.
+/// `FLOWSHADOW_SITL_DIR=../shared/sitl cargo test --release --test sitl gnss -- --ignored --nocapture`
+#[test]
+#[ignore = "a diagnostic: prints what ArduCopter sends after a GNSS loss"]
+fn arducopter_gnss_loss_what_it_sends() {
+    use mavlink::dialects::ardupilotmega::MavMessage as Msg;
+    if !have("ArduCopter", "ardupilot.sh", &["copter"]) {
+        return;
+    }
+    let dir = Scratch::new("arducopter-gnss");
+    let config = "config/ardupilot-sitl.toml";
+    let truth = score::toward_ned(250.0, 5.0);
+    let sitl = ardupilot::start("copter", dir.path()).unwrap_or_else(|e| panic!("{e}"));
+    let g = &sitl.gcs;
+    ardupilot::request_streams(g);
+    g.request_interval(24, 2.0);
+    ardupilot::set_wind(g, 250.0, 5.0, 0.0, true).unwrap_or_else(|e| panic!("{e}"));
+    let connect = format!("tcpout:127.0.0.1:{}", sitl.serial1());
+    let fs = start_flowshadow(&dir, config, &connect, truth, &[]);
+    let legs = [
+        Leg {
+            track_deg: 0.0,
+            speed: 5.0,
+            yaw_off_deg: 0.0,
+            seconds: 15.0,
+        },
+        Leg {
+            track_deg: 90.0,
+            speed: 5.0,
+            yaw_off_deg: 0.0,
+            seconds: 30.0,
+        },
+    ];
+    std::thread::scope(|s| {
+        let flying = s.spawn(|| ardupilot::fly_copter(g, 20.0, &legs));
+        // The loss 8 s into the first leg (after take-off, about 45 s in).
+        let _ = ardupilot::until(g, "take-off", Duration::from_secs(120), |g| {
+            ardupilot::height(g).is_some_and(|h| h > 18.5)
+        });
+        let t_loss = g.now() + 8.0;
+        let mut t_next = t_loss - 5.0;
+        let mut gps_off = false;
+        while g.now() < t_loss + 35.0 && !flying.is_finished() {
+            if !gps_off && g.now() >= t_loss {
+                let r = g.set_param("SIM_GPS1_ENABLE", 0.0);
+                eprintln!("gnss: t={:.1} SIM_GPS1_ENABLE = 0: {r:?}", g.now() - t_loss);
+                gps_off = true;
+            }
+            if g.now() >= t_next {
+                let msgs = g.messages();
+                let last_s: Vec<_> = msgs.iter().filter(|m| m.t >= g.now() - 1.0).collect();
+                let local: Vec<_> = last_s
+                    .iter()
+                    .filter_map(|m| match &m.msg {
+                        Msg::LOCAL_POSITION_NED(p) => Some((p.vx, p.vy)),
+                        _ => None,
+                    })
+                    .collect();
+                let ekf = g.latest(|m| match m {
+                    Msg::EKF_STATUS_REPORT(e) => Some(e.flags.bits()),
+                    _ => None,
+                });
+                let fix = g.latest(|m| match m {
+                    Msg::GPS_RAW_INT(r) => Some(r.fix_type as u8),
+                    _ => None,
+                });
+                eprintln!(
+                    "gnss: t={:+.1} LOCAL_POSITION_NED x{} last v {:?}; EKF flags {:?} (0x{:x}); GPS fix {:?}; mode {:?}",
+                    g.now() - t_loss,
+                    local.len(),
+                    local.last(),
+                    ekf,
+                    ekf.unwrap_or(0),
+                    fix,
+                    ardupilot::mode(g)
+                );
+                t_next += 1.0;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let _ = g.set_param("SIM_GPS1_ENABLE", 1.0);
+        eprintln!(
+            "gnss: flight: {:?}",
+            flying.join().map(|r| r.map(|f| f.legs_done))
+        );
+    });
+    eprintln!("gnss: flowshadow:\n{}", fs.tail(40));
+}

@@ -166,7 +166,8 @@ pub struct SinceLoss {
     pub rmse_v2_mps: f64,
     /// Its share with flow 1 within 10 deg.
     pub phi1_within_10: f64,
-    /// The wind's 1 sigma it reported (vector, RMS), m/s.
+    /// The wind's 1 sigma it reported (vector, RMS over the estimates that
+    /// gave a wind), m/s.
     pub reported_sigma_mps: f64,
     /// The wind vector's RMS error, m/s.
     pub rms_wind_error_mps: f64,
@@ -236,8 +237,9 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
     let mut r = rig(config, params, &mut rng);
     let mut acc = [Acc::default(), Acc::default(), Acc::default()];
     let bins = (AFTER_S / BIN_S).ceil() as usize;
-    // Per bin: phi2^2, v2^2, phi1 hits, n, sigma^2, |dw|^2.
-    let mut since = vec![[0.0f64; 6]; bins];
+    // Per bin: phi2^2, v2^2, phi1 hits, n, sigma^2, |dw|^2, estimates
+    // with a sigma.
+    let mut since = vec![[0.0f64; 7]; bins];
     let mut reacq: Vec<f64> = vec![];
     let mut track_ns: Vec<u64> = vec![];
     let n = r.sim.geometry().len();
@@ -293,8 +295,11 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
                 if near1 {
                     s[2] += 1.0;
                 }
-                if let Some(e) = et.filter(|e| e.phi1_deg.is_some()) {
-                    if let (Some(p2), Some(v2)) = (e.phi2_deg, e.v2_mps) {
+                // The wind as track2 gives it: none (no estimate, or one
+                // flow named flow 1) counts as a miss, a heading error of
+                // 180 deg and the whole wind.
+                {
+                    if let Some((p2, v2, e)) = et.and_then(|e| Some((e.phi2_deg?, e.v2_mps?, e))) {
                         s[0] += diff_deg(p2, wind_phi).powi(2);
                         s[1] += (v2 - wind_v).powi(2);
                         let w = crate::core::angle::unit(p2.to_radians()) * v2;
@@ -303,6 +308,7 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
                         if let Some(u) = e.uncertainty {
                             let sp = u.sigma_phi2_deg().to_radians() * v2;
                             s[4] += sp * sp + u.cov[(3, 3)].max(0.0);
+                            s[6] += 1.0;
                         }
                     } else {
                         s[0] += 180.0f64.powi(2);
@@ -334,7 +340,7 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
                 rmse_phi2_deg: (s[0] / n).sqrt(),
                 rmse_v2_mps: (s[1] / n).sqrt(),
                 phi1_within_10: s[2] / n,
-                reported_sigma_mps: (s[4] / n).sqrt(),
+                reported_sigma_mps: (s[4] / s[6].max(1.0)).sqrt(),
                 rms_wind_error_mps: (s[5] / n).sqrt(),
             }
         })

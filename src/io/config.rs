@@ -198,9 +198,11 @@ impl EstimatorConfig {
 #[serde(rename_all = "lowercase")]
 pub enum ServiceMethod {
     /// The rule: while the blind fit finds one flow, one air mass and the
-    /// wind triangle; while it finds two, two sources and `fit1`. With
-    /// stale telemetry: `fit2` for two sources, Method 2 for one air mass.
-    /// See [`crate::service::core`].
+    /// wind triangle; while it finds two, two sources and `fit1`. With the
+    /// velocity lost after it served and ATTITUDE still fresh: `track2`
+    /// for two sources, the last wind held for one air mass; otherwise
+    /// with stale telemetry `fit2` for two sources, Method 2 for one air
+    /// mass. See [`crate::service::core`] and its `blind`.
     #[default]
     Auto,
     /// The wind triangle only (no estimate while telemetry is stale).
@@ -209,7 +211,8 @@ pub enum ServiceMethod {
     Method1,
     /// The paper's Method 2, always.
     Method2,
-    /// The model fit, flow 1 (phi1, v1) from telemetry; `fit2` while stale.
+    /// The model fit, flow 1 (phi1, v1) from telemetry; `track2` after a
+    /// loss of the velocity with ATTITUDE fresh, else `fit2` while stale.
     Fit1,
     /// The model fit, blind, always.
     Fit2,

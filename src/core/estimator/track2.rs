@@ -37,11 +37,15 @@
 //! half of the windows lately (time constant 0.2 s), its wind measurement
 //! falls outside the gate or fit2's blind answer explains the window
 //! better than it by an F statistic over [`TrackOptions::lost_f`]. Then
+//! the cold answer below is reported ([`Track2::carried`] is false), and
 //! fit2's answer is offered every window as a candidate hypothesis (unless
 //! one holds its wind already), starting [`TrackOptions::birth_penalty`]
-//! behind the best; the best-scored is reported, another taking over once
-//! better by [`TrackOptions::switch_margin`]; one that stands as the best
-//! with its wind in the gate for [`TrackOptions::trust_s`] is trusted.
+//! behind the best, another taking over once better by
+//! [`TrackOptions::switch_margin`]. With [`TrackOptions::trust_s`] set, one
+//! that stands as the best with its wind in the gate that long is trusted
+//! again; by default (`None`) none is (on Table I's set points the
+//! trusted candidates did worse than the cold basins), until flow 1 is
+//! told or the tracker seeded again.
 //!
 //! **One flow or two.** `fit0` fits one flow beside;
 //! `d = ln(chi2 one flow / chi2 best hypothesis)`, clamped to +-3 and
@@ -194,6 +198,9 @@ pub struct Track2 {
     basins: Vec<cold::Basin>,
     basin: usize,
     two_share: f64,
+    /// The last estimate was carried from a trusted state (a seed, or flow
+    /// 1 told), and names the wind: not fit2's labels.
+    carried: bool,
 }
 
 /// A wind measurement from a fit's flow 2: the vector and its covariance.
@@ -250,6 +257,7 @@ impl Track2 {
             basins: Vec::new(),
             basin: 0,
             two_share: 1.0,
+            carried: false,
         }
     }
 
@@ -268,15 +276,20 @@ impl Track2 {
         self.basins.clear();
         self.basin = 0;
         self.two_share = 1.0;
+        self.carried = false;
     }
 
-    /// Seed from a wind known elsewhere: array frame, toward, m/s, its 1
-    /// sigma per axis; and flow 1 when known (heading rad, speed). Every
-    /// other hypothesis is dropped.
-    pub fn seed(&mut self, wind: Vector2<f64>, sigma_mps: f64, flow1: Option<(f64, f64)>) {
+    /// Seed at `t_us` from a wind known elsewhere: array frame, toward,
+    /// m/s, its 1 sigma per axis; and flow 1 when known (heading rad,
+    /// speed). Every other hypothesis, and the cold basins, are dropped;
+    /// the wind walks from `t_us` on.
+    pub fn seed(&mut self, t_us: u64, wind: Vector2<f64>, sigma_mps: f64, flow1: Option<(f64, f64)>) {
         if !(wind.iter().all(|x| x.is_finite()) && sigma_mps.is_finite()) {
             return;
         }
+        self.basins.clear();
+        self.basin = 0;
+        self.two_share = 1.0;
         self.hyps = vec![Hyp {
             wind,
             p: Matrix2::identity() * sigma_mps.max(self.options.meas_floor_mps).powi(2),
@@ -295,7 +308,7 @@ impl Track2 {
         self.best = 0;
         self.two = true;
         self.stat = CHOICE_ON;
-        self.last_t = None;
+        self.last_t = Some(t_us);
     }
 
     /// The array turned by `dyaw_rad` (clockwise seen from above, as yaw):
@@ -324,6 +337,15 @@ impl Track2 {
     /// Hypotheses carried now.
     pub fn hypotheses(&self) -> usize {
         self.hyps.len()
+    }
+
+    /// Whether the last estimate was carried from a trusted state (a seed,
+    /// or flow 1 told) and names the wind by continuity. `false` when it is
+    /// the cold answer, under fit2's labels (flow 1 the weaker), or one
+    /// flow that is not the held wind: its `phi1` is then not known to be
+    /// the motion.
+    pub fn carried(&self) -> bool {
+        self.carried
     }
 
     fn predict(&mut self, t_us: u64) -> f64 {
@@ -415,6 +437,7 @@ impl Track2 {
         }
         self.two = true;
         self.stat = CHOICE_ON;
+        self.carried = true;
         Ok(self.report(e, None))
     }
 
@@ -486,10 +509,17 @@ impl Track2 {
 
     fn blind(&mut self, t_us: u64, rs: &[Reading]) -> Result<Estimate, EstimateError> {
         let dt = self.predict(t_us);
-        // Candidates: fit2's answer of this window.
-        let blind = self.fit2.estimate(rs, None)?;
+        self.carried = false;
+        // Candidates: fit2's answer of this window (none with two whiskers:
+        // the held wind goes on with fit1).
+        let blind = self.fit2.estimate(rs, None);
         let settled = self.hyps.get(self.best).is_some_and(|h| h.trusted);
-        if let Some(mut n) = Self::birth(&blind, self.options.meas_floor_mps).filter(|_| !settled) {
+        let born = blind
+            .as_ref()
+            .ok()
+            .filter(|_| !settled)
+            .and_then(|b| Self::birth(b, self.options.meas_floor_mps));
+        if let Some(mut n) = born {
             let held = self.hyps.iter().any(|h| {
                 let s = h.p + n.p;
                 s.try_inverse().is_some_and(|si| {
@@ -508,7 +538,7 @@ impl Track2 {
             }
         }
         if self.hyps.is_empty() {
-            return Ok(self.cold(rs, dt, blind));
+            return Ok(self.cold(rs, dt, blind?));
         }
         // Every hypothesis on this window.
         let mut hyps = std::mem::take(&mut self.hyps);
@@ -526,19 +556,25 @@ impl Track2 {
         // What the blind fit explains beyond each hypothesis, as an F
         // statistic: the readings left its wind behind (the flows changed
         // at once, or the hypothesis is wrong) when large.
-        let alt = blind.uncertainty.map(|u| (u.rss, u.dof.max(1)));
+        let alt = blind
+            .as_ref()
+            .ok()
+            .and_then(|b| b.uncertainty)
+            .map(|u| (u.rss, u.dof.max(1)));
         let a = 1.0 - (-dt / LOST_TAU_S).exp();
         for (h, f) in hyps.iter_mut().zip(&fits) {
             h.score += match f {
                 Some(_) => h.chi2 / s2,
                 None => self.options.prune,
             };
-            let f_stat = match alt {
-                Some((rss, dof)) if f.is_some() => {
+            let f_stat = match (alt, f) {
+                (Some((rss, dof)), Some(_)) => {
                     let extra = h.dof.saturating_sub(dof).max(1);
                     ((h.chi2 - rss).max(0.0) / f64::from(extra)) / (rss / f64::from(dof)).max(1e-300)
                 }
-                _ => f64::INFINITY,
+                // No blind answer to compare with: no evidence either way.
+                (None, Some(_)) => 0.0,
+                (_, None) => f64::INFINITY,
             };
             let out = !(h.last_d2 < self.options.gate && f_stat < self.options.lost_f);
             h.gated += (f64::from(u8::from(out)) - h.gated) * a;
@@ -570,7 +606,7 @@ impl Track2 {
                 continue;
             }
             let dup = kept.iter().any(|&k| (hyps[k].wind - h.wind).norm() < 0.3);
-            if dup || kept.len() >= self.options.max_hypotheses {
+            if dup || kept.len() >= self.options.max_hypotheses.max(1) {
                 continue;
             }
             kept.push(i);
@@ -610,32 +646,41 @@ impl Track2 {
                 self.two = false;
             }
         }
-        // Cold, nothing trusted yet: fit2's basins, carried.
+        // Cold, nothing trusted: fit2's basins, carried.
         if !h.trusted {
-            return Ok(self.cold(rs, dt, blind));
+            return Ok(self.cold(rs, dt, blind?));
         }
         let slow = h.motion.is_none_or(|m| m.1 < self.options.min_motion_mps);
         match (fit, self.two && !slow) {
-            (Some(e), true) => Ok(self.report(e, Some(h.motion_cov))),
-            (_, _) => Ok(self.one_flow(one, &blind)),
+            (Some(e), true) => {
+                self.carried = true;
+                Ok(self.report(e, Some(h.motion_cov)))
+            }
+            (_, _) => {
+                let e = self.one_flow(one, blind.as_ref().ok());
+                // One flow named the held wind is carried; one that is not
+                // is a flow nothing names.
+                self.carried = e.as_ref().is_some_and(|e| e.phi2_deg.is_some());
+                e.ok_or(EstimateError::NoSignal)
+            }
         }
     }
 
     /// One flow: the wind's, labelled `phi2`, when it is the held wind
     /// (within 30 deg and the speed within 30 %), else `phi1` as `fit2`
     /// gives a single flow.
-    fn one_flow(&self, one: Option<Estimate>, blind: &Estimate) -> Estimate {
+    fn one_flow(&self, one: Option<Estimate>, blind: Option<&Estimate>) -> Option<Estimate> {
         let Some(o) = one else {
-            return Estimate {
+            return blind.map(|b| Estimate {
                 method: Method::Track2,
-                ..*blind
-            };
+                ..*b
+            });
         };
         let (Some(phi), Some(v)) = (o.phi1_deg, o.v1_mps) else {
-            return Estimate {
+            return Some(Estimate {
                 method: Method::Track2,
                 ..o
-            };
+            });
         };
         let h = &self.hyps[self.best];
         let wv = h.wind.norm();
@@ -643,10 +688,10 @@ impl Track2 {
         let is_wind =
             crate::core::angle::diff_deg(phi, wphi).abs() < 30.0 && (v - wv).abs() < 0.3 * wv.max(1.0);
         if !is_wind {
-            return Estimate {
+            return Some(Estimate {
                 method: Method::Track2,
                 ..o
-            };
+            });
         }
         let mut cov = Matrix4::zeros();
         if let Some(u) = o.uncertainty {
@@ -655,7 +700,7 @@ impl Track2 {
             cov[(1, 3)] = u.cov[(0, 2)];
             cov[(3, 1)] = u.cov[(2, 0)];
         }
-        Estimate {
+        Some(Estimate {
             method: Method::Track2,
             phi1_deg: None,
             v1_mps: None,
@@ -663,7 +708,7 @@ impl Track2 {
             v2_mps: Some(v),
             uncertainty: o.uncertainty.map(|u| Uncertainty { cov, ..u }),
             ..o
-        }
+        })
     }
 
     /// The estimate of the reported hypothesis from a fit that fitted flow
@@ -676,7 +721,8 @@ impl Track2 {
         let phi2 = heading_rad(&h.wind);
         // (w_x, w_y) -> (phi deg, v).
         let (s, c) = phi2.sin_cos();
-        let j = if v2 > 1e-9 {
+        let near_zero = v2 <= 1e-9;
+        let j = if !near_zero {
             Matrix2::new(
                 -s / v2 * 180.0 / std::f64::consts::PI,
                 c / v2 * 180.0 / std::f64::consts::PI,
@@ -690,7 +736,12 @@ impl Track2 {
         // measurement leaves uncertain beside it: windows in one
         // configuration of the flows share a bias that no averaging over
         // them removes.
-        let pw = j * (h.p + h.last_r) * j.transpose();
+        let mut pw = j * (h.p + h.last_r) * j.transpose();
+        if near_zero {
+            // No heading to speak of: any; the speed as uncertain as the
+            // vector.
+            pw = Matrix2::new(180.0 * 180.0, 0.0, 0.0, 0.5 * (h.p + h.last_r).trace());
+        }
         let (phi1, v1, c1) = match motion_cov {
             Some(c1) => (e.phi2_deg, e.v2_mps, c1),
             None => (

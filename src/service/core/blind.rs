@@ -124,7 +124,9 @@ impl Core {
         };
         let wind = self.last_wind;
         let mut seeded = false;
-        if let (Some(w), Some(att)) = (wind, self.telemetry.last_attitude()) {
+        // Seeded only with an attitude still fresh at the loss: one that
+        // stopped before would turn the wind wrong.
+        if let (Some(w), Some(att)) = (wind, self.telemetry.attitude_within(t, self.stale_us)) {
             let r = att.r_na(self.mount_yaw);
             let w_a = -flow1_array(&r, &Vector3::new(w.x, w.y, 0.0));
             let flow1 = self
@@ -132,7 +134,7 @@ impl Core {
                 .last_velocity()
                 .map(|v| Self::hint(&att, &v, self.mount_yaw))
                 .map(|h| (h.phi1_rad, h.v1_mps.unwrap_or(0.0)));
-            self.blind.track.seed(w_a, sigma, flow1);
+            self.blind.track.seed(t, w_a, sigma, flow1);
             self.blind.yaw = Some(att.yaw);
             seeded = true;
         } else {
@@ -166,20 +168,34 @@ impl Core {
         }
         self.blind.yaw = Some(a.yaw);
         let e = self.blind.track.step(t, rs, None).ok()?;
+        // Lost (its wind no longer explains the readings): the tracker's
+        // answer is fit2's, labels and all; the service's fit2, which
+        // labels by continuity with the last motion, does better with it.
+        if !self.blind.track.carried() {
+            return None;
+        }
         self.set_in_use(InUse::Track2, "velocity lost, two sources: tracked");
         // Flow 1 is the motion: the ground velocity is `-R f1` (level
         // flight, as the triangle assumes).
-        if let (true, Some(att), Some(phi1), Some(v1)) = (self.blind.limits.on, att, e.phi1_deg, e.v1_mps) {
+        if let (true, Some(att), Some(phi1), Some(v1), Some(_)) =
+            (self.blind.limits.on, att, e.phi1_deg, e.v1_mps, e.phi2_deg)
+        {
             let f1 = crate::core::angle::unit(phi1.to_radians()) * v1;
             if let Ok(m) = wind_ned(&att.r_na(self.mount_yaw), &f1, &Vector3::zeros()) {
                 let (s_phi, s_v) = e.uncertainty.map_or((f64::INFINITY, f64::INFINITY), |u| {
                     (u.sigma_phi1_deg().to_radians(), u.sigma_v1_mps())
                 });
+                // Flow 1's own uncertainty, and the held wind's (per axis)
+                // it was fitted beside, which grows while nothing measures
+                // it.
+                let s_wind = Self::fit_sigma(&e) / std::f64::consts::SQRT_2;
                 self.blind.pending = Some(VelocityAid {
                     time_usec: t,
                     north: -m.x,
                     east: -m.y,
-                    sigma_mps: ((v1 * s_phi).powi(2) + s_v.powi(2)).sqrt().max(AID_FLOOR_MPS),
+                    sigma_mps: ((v1 * s_phi).powi(2) + s_v.powi(2) + s_wind.powi(2))
+                        .sqrt()
+                        .max(AID_FLOOR_MPS),
                 });
             }
         }

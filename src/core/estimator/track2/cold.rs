@@ -32,6 +32,8 @@ impl Track2 {
         let two_now = if blind.phi2_deg.is_some() { 1.0 } else { 0.0 };
         self.two_share += (two_now - self.two_share) * a;
         let minima = self.fit2.last_minima();
+        // The reported basin, before any is carried (some may not be).
+        let current = self.basins.get(self.basin).map(|b| b.mu);
         // Carry every basin to this window.
         let mut carried: Vec<(Basin, f64, u32)> = vec![];
         for b in std::mem::take(&mut self.basins) {
@@ -80,7 +82,6 @@ impl Track2 {
         }
         // Merge basins that met, keep the best few; the reported one with
         // hysteresis.
-        let current = carried.get(self.basin).map(|c| c.0);
         carried.sort_by(|x, y| x.0.score.total_cmp(&y.0.score));
         let mut kept: Vec<Basin> = vec![];
         for (b, _, _) in carried {
@@ -91,7 +92,7 @@ impl Track2 {
         self.basins = kept;
         self.basin = 0;
         if let Some(cur) = current {
-            if let Some(i) = self.basins.iter().position(|b| close(&b.mu, &cur.mu)) {
+            if let Some(i) = self.basins.iter().position(|b| close(&b.mu, &cur)) {
                 if self.basins[i].score <= self.basins[0].score + o.switch_margin {
                     self.basin = i;
                 }
@@ -110,9 +111,14 @@ impl Track2 {
                 phi2_deg: Some(wrap_deg(b.mu[1])),
                 v1_mps: Some(b.mu[2]),
                 v2_mps: Some(b.mu[3]),
-                // fit2's covariance of this window: what one window
-                // leaves uncertain, the ambiguity among minima included.
-                uncertainty: blind.uncertainty.map(|u| Uncertainty { flows: 2, ..u }),
+                // fit2's covariance of this window when it chose two flows:
+                // what one window leaves uncertain, the ambiguity among
+                // minima included; none when it chose one (its covariance
+                // says nothing of a second flow).
+                uncertainty: blind
+                    .uncertainty
+                    .filter(|u| u.flows == 2)
+                    .map(|u| Uncertainty { flows: 2, ..u }),
                 ..blind
             },
             _ if blind.phi2_deg.is_none() => Estimate {

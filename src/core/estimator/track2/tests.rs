@@ -145,7 +145,7 @@ fn cold_one_flow_is_one_flow() {
 #[test]
 fn turn_follows_the_yaw() {
     let mut t2 = Track2::new(default_model());
-    t2.seed(Vector2::new(5.0, 0.0), 0.3, Some((0.5, 4.0)));
+    t2.seed(0, Vector2::new(5.0, 0.0), 0.3, Some((0.5, 4.0)));
     t2.turn(30f64.to_radians());
     let (w, p) = t2.wind().unwrap();
     assert!((heading_rad(&w).to_degrees() + 30.0).abs() < 1e-9, "{w:?}");
@@ -163,12 +163,13 @@ fn turn_follows_the_yaw() {
 #[test]
 fn the_wind_grows_uncertain_with_time() {
     let mut t2 = Track2::new(default_model());
-    t2.seed(Vector2::new(0.0, 6.0), 0.2, None);
+    t2.seed(0, Vector2::new(0.0, 6.0), 0.2, None);
     t2.predict(1_000_000);
     t2.predict(61_000_000);
     let (_, p) = t2.wind().unwrap();
     let q = t2.options().wind_walk;
-    assert!((p[(0, 0)] - (0.04 + q * q * 60.0)).abs() < 1e-9, "{p}");
+    // From the seed's time on.
+    assert!((p[(0, 0)] - (0.04 + q * q * 61.0)).abs() < 1e-9, "{p}");
 }
 
 /// Bad input: too few whiskers, or a reading that is not a number, is an
@@ -176,7 +177,7 @@ fn the_wind_grows_uncertain_with_time() {
 #[test]
 fn bad_readings_are_errors() {
     let mut t2 = Track2::new(default_model());
-    t2.seed(Vector2::new(0.0, 6.0), 0.2, None);
+    t2.seed(0, Vector2::new(0.0, 6.0), 0.2, None);
     assert!(t2
         .estimate(&[Reading::xy(0, Vector2::new(1.0, 0.0))], None)
         .is_err());
@@ -188,6 +189,41 @@ fn bad_readings_are_errors() {
     assert!(t2.estimate(&nan, None).is_err());
     assert_eq!(t2.hypotheses(), 1);
     // A seed that is not a number is ignored.
-    t2.seed(Vector2::new(f64::NAN, 0.0), 0.2, None);
+    t2.seed(0, Vector2::new(f64::NAN, 0.0), 0.2, None);
     assert!(t2.wind().unwrap().0.y == 6.0);
+}
+
+/// `carried`: a seeded or told tracker names the wind by continuity; a
+/// cold one gives fit2's labels. With two whiskers (no fit2), a seeded
+/// tracker goes on with fit1.
+#[test]
+fn carried_says_whose_labels() {
+    let model = default_model();
+    let fm = forward(&model);
+    let mut noise = Noise(9);
+    let flows = [(-20.0, 5.0), (100.0, 7.0)];
+    let mut cold = Track2::new(model.clone());
+    for k in 0..20u64 {
+        let rs = readings(&fm, &flows, 0.01, &mut noise);
+        cold.estimate_at(k * 10_000, &rs, None).unwrap();
+        assert!(!cold.carried());
+    }
+    let mut seeded = Track2::new(model);
+    seeded.seed(0, crate::core::angle::unit(100f64.to_radians()) * 7.0, 0.3, None);
+    for k in 1..20u64 {
+        let rs = readings(&fm, &flows, 0.01, &mut noise);
+        let e = seeded.estimate_at(k * 10_000, &rs, None).unwrap();
+        assert!(seeded.carried(), "{e:?}");
+        assert!(
+            e.phi2_deg.is_some_and(|p| diff_deg(p, 100.0).abs() < 3.0),
+            "{e:?}"
+        );
+    }
+    // Two whiskers: no fit2, the held wind goes on.
+    let rs: Vec<Reading> = readings(&fm, &flows, 0.01, &mut noise)
+        .into_iter()
+        .take(2)
+        .collect();
+    let e = seeded.estimate_at(30 * 10_000, &rs, None).unwrap();
+    assert!(e.phi2_deg.is_some(), "{e:?}");
 }
