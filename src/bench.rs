@@ -84,6 +84,14 @@ fn spawn_run(
         .spawn()
 }
 
+/// `after` seconds from now the vehicle stops sending its velocity (a
+/// GNSS outage); returns a second after that, the change settled.
+async fn lose_velocity(v: &vehicle::VehicleHandle, after: f64) {
+    tokio::time::sleep(Duration::from_secs_f64(after)).await;
+    v.control.send_modify(|c| c.no_velocity = true);
+    tokio::time::sleep(Duration::from_secs(1)).await;
+}
+
 /// Run the benchmark for `seconds` each part.
 /// `mode` is the sim source's: one air mass (`flight`, the triangle under
 /// `auto`) or two sources (`two_sources`, fit1 every frame).
@@ -123,10 +131,8 @@ pub async fn run(
     let snap = running.snapshot.clone();
     let mut skip = 5;
     if let Some(b) = blind_after {
-        tokio::time::sleep(Duration::from_secs_f64(b)).await;
-        v.control.send_modify(|c| c.no_velocity = true);
         // What came before, and the second of the change, is not measured.
-        tokio::time::sleep(Duration::from_secs(1)).await;
+        lose_velocity(&v, b).await;
         skip = snap.borrow().latencies_us.len();
     }
     tokio::time::sleep(Duration::from_secs_f64(seconds)).await;
@@ -149,9 +155,7 @@ pub async fn run(
         // Let it start (calibrating the simulated array), then measure.
         tokio::time::sleep(Duration::from_secs(2)).await;
         if let Some(b) = blind_after {
-            tokio::time::sleep(Duration::from_secs_f64(b)).await;
-            v.control.send_modify(|c| c.no_velocity = true);
-            tokio::time::sleep(Duration::from_secs(1)).await;
+            lose_velocity(&v, b).await;
         }
         let t0 = std::time::Instant::now();
         let c0 = proc_cpu_ticks(pid);

@@ -26,8 +26,8 @@
 //! were not made on: `wide` wakes (width x1.6, deficit 0.8) or `gusty`
 //! air (gusts 15 %, heading wobble 8 deg, jitter x2).
 
-use super::calibrated;
 use super::cells::turntable_sweep;
+use super::{calibrated, median};
 use crate::core::angle::{diff_deg, wrap_deg};
 use crate::core::calibration::Calibration;
 use crate::core::estimator::{Estimate, Estimator, Fit, FitKind, Flow1, Method2, Track2};
@@ -135,22 +135,13 @@ impl Acc {
         Score {
             n: self.n,
             both_within_10: self.both as f64 / n,
-            median_phi2_deg: median(&self.phi2),
+            median_phi2_deg: median(self.phi2.clone()),
             rmse_phi2_deg: (self.phi2.iter().map(|d| d * d).sum::<f64>() / self.phi2.len().max(1) as f64)
                 .sqrt(),
             two_flows: self.two as f64 / n,
-            median_v2_mps: median(&self.v2),
+            median_v2_mps: median(self.v2.clone()),
         }
     }
-}
-
-fn median(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    s[s.len() / 2]
 }
 
 /// One row of the accuracy against the time since the loss.

@@ -155,6 +155,17 @@ pub struct EvalReport {
     pub wall_s: f64,
 }
 
+/// The median of the finite values (the upper one of an even count); NaN
+/// with none.
+pub(super) fn median(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
 pub(super) fn rms(v: &[f64]) -> f64 {
     if v.is_empty() {
         return f64::NAN;

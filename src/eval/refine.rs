@@ -13,6 +13,7 @@
 //! The wind out ([`Core::wind_out`], 5 Hz) of each is scored against the
 //! vehicle's true wind.
 
+use super::median;
 use crate::core::calibration::{Calibration, CalibrationFile};
 use crate::core::flight_cal::WhiskerFit;
 use crate::core::pipeline::Frame;
@@ -75,15 +76,6 @@ pub struct CurveRow {
     pub refining_deg: f64,
     /// Nominal, not refined: mean wind error, m/s.
     pub nominal_mps: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.retain(|x| x.is_finite());
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {

@@ -207,12 +207,9 @@ pub struct Track2 {
 fn wind_of(e: &Estimate, floor: f64, inflation: f64) -> Option<(Vector2<f64>, Matrix2<f64>)> {
     let (phi, v) = (e.phi2_deg?.to_radians(), e.v2_mps?);
     let u = e.uncertainty?;
-    let c = Matrix2::new(
-        u.cov[(1, 1)] * (std::f64::consts::PI / 180.0).powi(2),
-        u.cov[(1, 3)] * std::f64::consts::PI / 180.0,
-        u.cov[(3, 1)] * std::f64::consts::PI / 180.0,
-        u.cov[(3, 3)],
-    );
+    // (phi2 deg, v2) -> (phi2 rad, v2).
+    let d = Matrix2::new(std::f64::consts::PI / 180.0, 0.0, 0.0, 1.0);
+    let c = d * block(&u.cov, 1, 3) * d;
     let (s, co) = phi.sin_cos();
     // d(v u(phi)) / d(phi, v).
     let j = Matrix2::new(-v * s, co, v * co, s);
@@ -223,11 +220,49 @@ fn wind_of(e: &Estimate, floor: f64, inflation: f64) -> Option<(Vector2<f64>, Ma
 /// Flow 1 and its covariance (phi deg, v) from a fit1 told the wind.
 fn motion_of(e: &Estimate) -> Option<((f64, f64), Matrix2<f64>)> {
     let (phi, v) = (e.phi2_deg?.to_radians(), e.v2_mps?);
-    let c = e
-        .uncertainty
-        .map(|u| Matrix2::new(u.cov[(1, 1)], u.cov[(1, 3)], u.cov[(3, 1)], u.cov[(3, 3)]))
-        .unwrap_or_else(Matrix2::zeros);
+    let c = e.uncertainty.map_or_else(Matrix2::zeros, |u| block(&u.cov, 1, 3));
     Some(((phi, v), c))
+}
+
+/// The 2x2 block of a 4x4 covariance at rows and columns `i` and `j`.
+fn block(c: &Matrix4<f64>, i: usize, j: usize) -> Matrix2<f64> {
+    Matrix2::new(c[(i, i)], c[(i, j)], c[(j, i)], c[(j, j)])
+}
+
+/// Write `m` as the 2x2 block of `c` at rows and columns `i` and `j`.
+fn set_block(c: &mut Matrix4<f64>, i: usize, j: usize, m: &Matrix2<f64>) {
+    c[(i, i)] = m[(0, 0)];
+    c[(i, j)] = m[(0, 1)];
+    c[(j, i)] = m[(1, 0)];
+    c[(j, j)] = m[(1, 1)];
+}
+
+impl Hyp {
+    /// A hypothesis of this wind (covariance `p`) and flow 1, nothing
+    /// scored yet.
+    fn new(
+        wind: Vector2<f64>,
+        p: Matrix2<f64>,
+        motion: Option<(f64, f64)>,
+        motion_cov: Matrix2<f64>,
+        trusted: bool,
+    ) -> Self {
+        Self {
+            wind,
+            p,
+            motion,
+            motion_cov,
+            score: 0.0,
+            chi2: 0.0,
+            dof: 1,
+            missed_us: None,
+            gated: 0.0,
+            trusted,
+            good_since_us: None,
+            last_d2: 0.0,
+            last_r: Matrix2::zeros(),
+        }
+    }
 }
 
 /// The 2x2 rotation turning a vector by `a` rad (from +x toward +y).
@@ -290,21 +325,8 @@ impl Track2 {
         self.basins.clear();
         self.basin = 0;
         self.two_share = 1.0;
-        self.hyps = vec![Hyp {
-            wind,
-            p: Matrix2::identity() * sigma_mps.max(self.options.meas_floor_mps).powi(2),
-            motion: flow1,
-            motion_cov: Matrix2::zeros(),
-            score: 0.0,
-            chi2: 0.0,
-            dof: 1,
-            missed_us: None,
-            gated: 0.0,
-            trusted: true,
-            good_since_us: None,
-            last_d2: 0.0,
-            last_r: Matrix2::zeros(),
-        }];
+        let p = Matrix2::identity() * sigma_mps.max(self.options.meas_floor_mps).powi(2);
+        self.hyps = vec![Hyp::new(wind, p, flow1, Matrix2::zeros(), true)];
         self.best = 0;
         self.two = true;
         self.stat = CHOICE_ON;
@@ -349,11 +371,8 @@ impl Track2 {
     }
 
     fn predict(&mut self, t_us: u64) -> f64 {
-        let dt = match self.last_t {
-            Some(t0) if t_us > t0 => (t_us - t0) as f64 / 1e6,
-            Some(_) => 0.0,
-            None => 0.0,
-        };
+        // A step back in time is no time.
+        let dt = self.last_t.map_or(0.0, |t0| t_us.saturating_sub(t0) as f64 / 1e6);
         self.last_t = Some(t_us.max(self.last_t.unwrap_or(0)));
         let q = self.options.wind_walk.powi(2) * dt;
         let decay = (-dt / self.options.memory_s.max(1e-3)).exp();
@@ -401,21 +420,7 @@ impl Track2 {
         let gate = self.options.gate;
         let reseed_us = (self.options.reseed_s * 1e6) as u64;
         match self.hyps.first_mut() {
-            None => self.hyps.push(Hyp {
-                wind: z,
-                p: r,
-                motion,
-                motion_cov: Matrix2::zeros(),
-                score: 0.0,
-                chi2: 0.0,
-                dof: 1,
-                missed_us: None,
-                gated: 0.0,
-                trusted: true,
-                good_since_us: None,
-                last_d2: 0.0,
-                last_r: Matrix2::zeros(),
-            }),
+            None => self.hyps.push(Hyp::new(z, r, motion, Matrix2::zeros(), true)),
             Some(h) => {
                 h.last_r = r / self.options.meas_inflation;
                 let d2 = Self::update(h, &z, &r, gate);
@@ -484,27 +489,11 @@ impl Track2 {
     fn birth(e: &Estimate, floor: f64) -> Option<Hyp> {
         let (z, r) = wind_of(e, floor, 1.0)?;
         let motion = e.phi1_deg.zip(e.v1_mps).map(|(p, v)| (p.to_radians(), v));
-        let c = e
-            .uncertainty
-            .map(|u| Matrix2::new(u.cov[(0, 0)], u.cov[(0, 2)], u.cov[(2, 0)], u.cov[(2, 2)]))
-            .unwrap_or_else(Matrix2::zeros);
-        Some(Hyp {
-            wind: z,
-            // fit2's covariance of one window, at least a floor: the
-            // windows after decide.
-            p: r * 4.0 + Matrix2::identity() * 0.25,
-            motion,
-            motion_cov: c,
-            score: 0.0,
-            chi2: 0.0,
-            dof: 1,
-            missed_us: None,
-            gated: 0.0,
-            trusted: false,
-            good_since_us: None,
-            last_d2: 0.0,
-            last_r: Matrix2::zeros(),
-        })
+        let c = e.uncertainty.map_or_else(Matrix2::zeros, |u| block(&u.cov, 0, 2));
+        // fit2's covariance of one window, at least a floor: the windows
+        // after decide.
+        let p = r * 4.0 + Matrix2::identity() * 0.25;
+        Some(Hyp::new(z, p, motion, c, false))
     }
 
     fn blind(&mut self, t_us: u64, rs: &[Reading]) -> Result<Estimate, EstimateError> {
@@ -693,12 +682,10 @@ impl Track2 {
                 ..o
             });
         }
+        // The one flow's (phi, v) moved to flow 2's rows.
         let mut cov = Matrix4::zeros();
         if let Some(u) = o.uncertainty {
-            cov[(1, 1)] = u.cov[(0, 0)];
-            cov[(3, 3)] = u.cov[(2, 2)];
-            cov[(1, 3)] = u.cov[(0, 2)];
-            cov[(3, 1)] = u.cov[(2, 0)];
+            set_block(&mut cov, 1, 3, &block(&u.cov, 0, 2));
         }
         Some(Estimate {
             method: Method::Track2,
@@ -747,20 +734,12 @@ impl Track2 {
             None => (
                 e.phi1_deg,
                 e.v1_mps,
-                e.uncertainty
-                    .map(|u| Matrix2::new(u.cov[(0, 0)], u.cov[(0, 2)], u.cov[(2, 0)], u.cov[(2, 2)]))
-                    .unwrap_or_else(Matrix2::zeros),
+                e.uncertainty.map_or_else(Matrix2::zeros, |u| block(&u.cov, 0, 2)),
             ),
         };
         let mut cov = Matrix4::zeros();
-        cov[(0, 0)] = c1[(0, 0)];
-        cov[(0, 2)] = c1[(0, 1)];
-        cov[(2, 0)] = c1[(1, 0)];
-        cov[(2, 2)] = c1[(1, 1)];
-        cov[(1, 1)] = pw[(0, 0)];
-        cov[(1, 3)] = pw[(0, 1)];
-        cov[(3, 1)] = pw[(1, 0)];
-        cov[(3, 3)] = pw[(1, 1)];
+        set_block(&mut cov, 0, 2, &c1);
+        set_block(&mut cov, 1, 3, &pw);
         Estimate {
             method: Method::Track2,
             phi1_deg: phi1.map(wrap_deg),
@@ -786,8 +765,7 @@ impl Track2 {
     ) -> Result<Estimate, EstimateError> {
         check(readings)?;
         match flow1 {
-            Some(f1) if f1.v1_mps.is_some() => self.told(t_us, readings, f1),
-            // phi1 without v1: fit1 fits v1; its wind seeds the same way.
+            // With or without v1 (fit1 then fits it).
             Some(f1) => self.told(t_us, readings, f1),
             None => self.blind(t_us, readings),
         }

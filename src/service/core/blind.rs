@@ -128,7 +128,8 @@ impl Core {
         // stopped before would turn the wind wrong.
         if let (Some(w), Some(att)) = (wind, self.telemetry.attitude_within(t, self.stale_us)) {
             let r = att.r_na(self.mount_yaw);
-            let w_a = -flow1_array(&r, &Vector3::new(w.x, w.y, 0.0));
+            let w_a =
+                crate::core::frames::relative_array(&r, &Vector3::new(w.x, w.y, 0.0), &Vector3::zeros());
             let flow1 = self
                 .telemetry
                 .last_velocity()

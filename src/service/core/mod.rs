@@ -685,30 +685,21 @@ impl Core {
                 // last state; one air mass: the last wind held; with
                 // neither, the blind methods of one window.
                 if self.rule_two {
-                    match self.track2(t, &readings) {
-                        Some(w) => Some(w),
-                        None => {
-                            self.set_in_use(InUse::Fit2, "telemetry stale, two sources");
-                            self.fit2(t, &readings).map(|(w, _)| w)
-                        }
-                    }
+                    self.track2(t, &readings).or_else(|| {
+                        self.set_in_use(InUse::Fit2, "telemetry stale, two sources");
+                        self.fit2(t, &readings).map(|(w, _)| w)
+                    })
                 } else {
-                    match self.held(t, &readings) {
-                        Some(w) => Some(w),
-                        None => {
-                            self.set_in_use(InUse::Method2, "telemetry stale");
-                            self.method2(t, &readings)
-                        }
-                    }
+                    self.held(t, &readings).or_else(|| {
+                        self.set_in_use(InUse::Method2, "telemetry stale");
+                        self.method2(t, &readings)
+                    })
                 }
             }
-            (ServiceMethod::Fit1, None) => match self.track2(t, &readings) {
-                Some(w) => Some(w),
-                None => {
-                    self.set_in_use(InUse::Fit2, "telemetry stale");
-                    self.fit2(t, &readings).map(|(w, _)| w)
-                }
-            },
+            (ServiceMethod::Fit1, None) => self.track2(t, &readings).or_else(|| {
+                self.set_in_use(InUse::Fit2, "telemetry stale");
+                self.fit2(t, &readings).map(|(w, _)| w)
+            }),
             (_, None) => {
                 self.set_in_use(InUse::Method2, "telemetry stale");
                 self.method2(t, &readings)

@@ -158,10 +158,6 @@ impl Fit {
         if !finite(best) {
             return (mu0, floors(c0, &mu0));
         }
-        // The same two flows, in either order.
-        let close = |a: &Vector4<f64>, b: &Vector4<f64>| {
-            (0..2).all(|k| wrap_deg(a[k] - b[k]).abs() < 1.0) && (2..4).all(|k| (a[k] - b[k]).abs() < 0.05)
-        };
         // Distinct minima (the search's starts often meet in one), the best
         // first.
         let mut minima: Vec<(f64, Vector4<f64>, Matrix4<f64>)> = vec![(1.0, mu0, c0)];
@@ -174,7 +170,7 @@ impl Fit {
             }
             if minima
                 .iter()
-                .any(|(_, m2, _)| close(&mu, m2) || close(&flip(&mu), m2))
+                .any(|(_, m2, _)| same_minimum(&mu, m2) || same_minimum(&flip(&mu), m2))
             {
                 continue;
             }
@@ -213,6 +209,13 @@ impl Fit {
         }
         (mu0, floors(within, &mu0) + spread)
     }
+}
+
+/// Two labelled minima `(phi1 deg, phi2 deg, v1, v2)` are one: headings
+/// within 1 deg, speeds within 0.05 m/s (the search's starts often meet
+/// in one).
+pub(super) fn same_minimum(a: &Vector4<f64>, b: &Vector4<f64>) -> bool {
+    (0..2).all(|k| wrap_deg(a[k] - b[k]).abs() < 1.0) && (2..4).all(|k| (a[k] - b[k]).abs() < 0.05)
 }
 
 /// Fisher information of the forward model's readings (calibrated units)

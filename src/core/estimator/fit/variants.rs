@@ -48,11 +48,7 @@ impl Fit {
         alts.sort_by(|a, b| a.rss.total_cmp(&b.rss));
         for s in alts {
             let (mu, _) = self.labelled(s);
-            let same = |o: &Vector4<f64>| {
-                (0..2).all(|k| wrap_deg(o[k] - mu[k]).abs() < 1.0)
-                    && (2..4).all(|k| (o[k] - mu[k]).abs() < 0.05)
-            };
-            if !out.iter().any(|(o, _)| same(o)) {
+            if !out.iter().any(|(o, _)| super::covariance::same_minimum(o, &mu)) {
                 out.push((mu, s.rss));
             }
         }
