@@ -9,7 +9,8 @@
 #   sitl/ardupilot.sh find copter|plane     print the binary and its defaults
 #   sitl/ardupilot.sh start copter|plane N DIR
 #                                           run the SITL as instance N in DIR
-#                                           (the test harness starts it so)
+#                                           (the test harness starts it so),
+#                                           DIR/extra.parm over the defaults
 #
 # Where your SITL is: FLOWSHADOW_SITL_DIR (arducopter, arduplane, copter.parm,
 # plane.parm side by side), or ARDUPILOT_DIR, a tree built with
@@ -46,6 +47,9 @@ case "${1:-copter}" in
     read -r bin parm < <(find_sitl "$v")
     model="+"; [ "$v" = plane ] && model=plane
     cd "$dir" # it writes eeprom.bin, logs/ and terrain/ here
+    # A test's own parameters (DIR/extra.parm) over the defaults, at boot
+    # (some, like VISO_TYPE, only take effect then).
+    [ -f extra.parm ] && parm="$parm,$PWD/extra.parm"
     # SERIAL0 (ground station) on tcp 5760+10N, SERIAL1 (companion) on 5762+10N.
     exec "$bin" --model "$model" --speedup 1 -w -I "$n" --defaults "$parm" \
       --home -35.363261,149.165230,584,353

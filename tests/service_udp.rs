@@ -895,3 +895,83 @@ async fn the_velocity_aid_goes_out_when_the_velocity_is_lost() {
         assert!(m < 1.5, "{kind:?}: {m}");
     }
 }
+
+/// ArduPilot SITL's GNSS loss over the link: GPS_RAW_INT says no fix, the
+/// velocity goes on dead-reckoned (held here), and the vehicle turns
+/// 90 deg a second later. The service says the fix is lost, drops that
+/// velocity, holds the wind and sends the aid; its simulated array follows
+/// SIM_STATE (the truth), so the aid follows the turn the dead-reckoned
+/// velocity missed.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_ardupilot_gnss_loss_starts_the_fallback_and_the_aid() {
+    use flowshadow::link::codec::AutopilotKind;
+    let l = |course_deg, seconds| Leg {
+        course_deg,
+        speed_mps: 4.0,
+        seconds,
+    };
+    let mut s = start_with(
+        [0.0, 5.0],
+        VehicleConfig {
+            legs: vec![l(45.0, 5.0), l(135.0, 3600.0)],
+            autopilot: AutopilotKind::ArduPilot,
+            sim_state: true,
+            ..Default::default()
+        },
+        |c| {
+            c.file.output.velocity_aid = true;
+            c.file.sim.follow_sim_state = true;
+        },
+    )
+    .await;
+    let t0 = tokio::time::Instant::now();
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    s.vehicle.control.send_modify(|c| c.gnss_lost = true);
+    let mut got = vec![];
+    while t0.elapsed() < Duration::from_secs(12) {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let truth = s.vehicle.truth.borrow().v_ned.xy();
+        while let Ok((_, raw)) = s.vehicle.received.try_recv() {
+            got.push((t0.elapsed().as_secs_f64(), truth, codec::decode(&raw), raw));
+        }
+    }
+    let in_use = s.running.snapshot.borrow().in_use;
+    s.shutdown.cancel();
+    s.running.join().await;
+    let texts: Vec<(f64, String)> = got
+        .iter()
+        .filter_map(|(t, _, m, _)| match m {
+            Incoming::StatusText(x) => Some((*t, x.clone())),
+            _ => None,
+        })
+        .collect();
+    let at = |want: &str| texts.iter().find(|(_, x)| x.contains(want)).map(|(t, _)| *t);
+    let lost = at("GNSS fix lost").unwrap_or_else(|| panic!("no GNSS text: {texts:?}"));
+    assert!(
+        (4.5..=6.5).contains(&lost),
+        "GNSS fix lost said at {lost:.1} s: {texts:?}"
+    );
+    assert!(at("wind held").is_some_and(|t| t >= lost), "{texts:?}");
+    assert_eq!(in_use, Some(InUse::Held));
+    // The aid (VISION_SPEED_ESTIMATE) after the turn has settled, against
+    // the true velocity; the dead-reckoned one is 5.7 m/s off.
+    let errs: Vec<f64> = got
+        .iter()
+        .filter(|(t, _, _, raw)| *t >= 9.0 && raw.message_id() == 103)
+        .map(|(_, truth, _, raw)| {
+            let p = raw.payload();
+            let f = |o: usize| f32::from_le_bytes(p[o..o + 4].try_into().unwrap()) as f64;
+            (Vector2::new(f(8), f(12)) - truth).norm()
+        })
+        .collect();
+    assert!(errs.len() >= 15, "{} aids in 3 s", errs.len());
+    let m = median(errs);
+    eprintln!("GNSS lost said at {lost:.2} s; velocity aid error after the turn: median {m:.2} m/s");
+    assert!(m < 1.5, "{m}");
+    // No aid before the loss was said.
+    let early = got
+        .iter()
+        .filter(|(t, _, _, raw)| *t < lost && raw.message_id() == 103)
+        .count();
+    assert_eq!(early, 0);
+}

@@ -467,94 +467,272 @@ fn px4_sih_closed_loop() {
 }
 
 /// A diagnostic, not a test: what ArduCopter sends its companion when its
-/// GNSS goes away in flight (`SIM_GPS1_ENABLE = 0` mid-leg), and what the
-/// service does then. Prints, once a second from 5 s before the loss: the
-/// LOCAL_POSITION_NED messages that second and their velocity, the EKF
-/// status flags, the GPS fix; then flowshadow's STATUSTEXTs.
-/// `FLOWSHADOW_SITL_DIR=../shared/sitl cargo test --release --test sitl gnss -- --ignored --nocapture`
-#[test]
-#[ignore = "a diagnostic: prints what ArduCopter sends after a GNSS loss"]
-fn arducopter_gnss_loss_what_it_sends() {
+/// The legs of the GNSS-loss flights: the loss 8 s into the first.
+const GNSS_LEGS: [Leg; 3] = [
+    Leg {
+        track_deg: 0.0,
+        speed: 5.0,
+        yaw_off_deg: 0.0,
+        seconds: 18.0,
+    },
+    Leg {
+        track_deg: 90.0,
+        speed: 5.0,
+        yaw_off_deg: 0.0,
+        seconds: 25.0,
+    },
+    Leg {
+        track_deg: 200.0,
+        speed: 5.0,
+        yaw_off_deg: 0.0,
+        seconds: 25.0,
+    },
+];
+/// The GNSS stays off this long, s.
+const GNSS_OFF_S: f64 = 60.0;
+
+/// What a GNSS-loss flight measured (times: s since the loss).
+struct GnssLoss {
+    /// "GNSS fix lost", "velocity lost, ...", "GNSS fix back" from us.
+    lost_said: Option<f64>,
+    fallback_said: Option<(f64, String)>,
+    back_said: Option<f64>,
+    /// Our claimed winds from the fallback's start to the GNSS's return.
+    held: Score,
+    /// VISION_SPEED_ESTIMATEs from us at the ground station, and their
+    /// median error against SIM_STATE's velocity, m/s.
+    aids: usize,
+    aid_err_median: f64,
+    /// The EKF's horizontal position error (GLOBAL_POSITION_INT against
+    /// SIMSTATE) at the loss and GNSS_OFF_S after, m.
+    drift_m: [f64; 2],
+    /// ArduCopter's modes over the outage.
+    modes: Vec<u32>,
+}
+
+/// ArduCopter flies GNSS_LEGS in a 5 m/s wind from 250 deg, GNSS off 8 s
+/// into the first leg for GNSS_OFF_S (`SIM_GPS1_ENABLE`), flowshadow on
+/// SERIAL1 (its simulated array following SIM_STATE). With `aid`, our
+/// velocity aid on and ArduPilot told to fuse it (docs/blind.md: VISO_TYPE
+/// 1, EK3_SRC2_VELXY 6, EK3_SRC_OPTIONS 1).
+fn gnss_loss_flight(name: &str, aid: bool) -> Option<GnssLoss> {
     use mavlink::dialects::ardupilotmega::MavMessage as Msg;
     if !have("ArduCopter", "ardupilot.sh", &["copter"]) {
-        return;
+        return None;
     }
-    let dir = Scratch::new("arducopter-gnss");
+    let dir = Scratch::new(name);
     let config = "config/ardupilot-sitl.toml";
-    let truth = score::toward_ned(250.0, 5.0);
+    let (from_deg, speed) = (250.0, 5.0);
+    let truth = score::toward_ned(from_deg, speed);
+    if aid {
+        std::fs::write(
+            dir.join("extra.parm"),
+            // ARMING_CHECK: all but VisualOdometry (bit 18), which
+            // refuses to arm while no aid flows (none does beside a GNSS).
+            "VISO_TYPE 1\nEK3_SRC2_VELXY 6\nEK3_SRC_OPTIONS 1\nVISO_VEL_M_NSE 1.0\nARMING_CHECK 1835006\n",
+        )
+        .unwrap();
+    }
     let sitl = ardupilot::start("copter", dir.path()).unwrap_or_else(|e| panic!("{e}"));
     let g = &sitl.gcs;
     ardupilot::request_streams(g);
-    g.request_interval(24, 2.0);
-    ardupilot::set_wind(g, 250.0, 5.0, 0.0, true).unwrap_or_else(|e| panic!("{e}"));
-    let connect = format!("tcpout:127.0.0.1:{}", sitl.serial1());
-    let fs = start_flowshadow(&dir, config, &connect, truth, &[]);
-    let legs = [
-        Leg {
-            track_deg: 0.0,
-            speed: 5.0,
-            yaw_off_deg: 0.0,
-            seconds: 15.0,
-        },
-        Leg {
-            track_deg: 90.0,
-            speed: 5.0,
-            yaw_off_deg: 0.0,
-            seconds: 30.0,
-        },
-    ];
-    std::thread::scope(|s| {
-        let flying = s.spawn(|| ardupilot::fly_copter(g, 20.0, &legs));
-        // The loss 8 s into the first leg (after take-off, about 45 s in).
-        let _ = ardupilot::until(g, "take-off", Duration::from_secs(120), |g| {
-            ardupilot::height(g).is_some_and(|h| h > 18.5)
-        });
-        let t_loss = g.now() + 8.0;
-        let mut t_next = t_loss - 5.0;
-        let mut gps_off = false;
-        while g.now() < t_loss + 35.0 && !flying.is_finished() {
-            if !gps_off && g.now() >= t_loss {
-                let r = g.set_param("SIM_GPS1_ENABLE", 0.0);
-                eprintln!("gnss: t={:.1} SIM_GPS1_ENABLE = 0: {r:?}", g.now() - t_loss);
-                gps_off = true;
-            }
-            if g.now() >= t_next {
-                let msgs = g.messages();
-                let last_s: Vec<_> = msgs.iter().filter(|m| m.t >= g.now() - 1.0).collect();
-                let local: Vec<_> = last_s
-                    .iter()
-                    .filter_map(|m| match &m.msg {
-                        Msg::LOCAL_POSITION_NED(p) => Some((p.vx, p.vy)),
-                        _ => None,
-                    })
-                    .collect();
-                let ekf = g.latest(|m| match m {
-                    Msg::EKF_STATUS_REPORT(e) => Some(e.flags.bits()),
-                    _ => None,
-                });
-                let fix = g.latest(|m| match m {
-                    Msg::GPS_RAW_INT(r) => Some(r.fix_type as u8),
-                    _ => None,
-                });
-                eprintln!(
-                    "gnss: t={:+.1} LOCAL_POSITION_NED x{} last v {:?}; EKF flags {:?} (0x{:x}); GPS fix {:?}; mode {:?}",
-                    g.now() - t_loss,
-                    local.len(),
-                    local.last(),
-                    ekf,
-                    ekf.unwrap_or(0),
-                    fix,
-                    ardupilot::mode(g)
-                );
-                t_next += 1.0;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        let _ = g.set_param("SIM_GPS1_ENABLE", 1.0);
-        eprintln!(
-            "gnss: flight: {:?}",
-            flying.join().map(|r| r.map(|f| f.legs_done))
+    g.request_interval(24, 2.0); // GPS_RAW_INT
+    g.request_interval(108, 10.0); // SIM_STATE: the true velocity
+    g.request_interval(164, 10.0); // SIMSTATE: the true position
+    ardupilot::set_wind(g, from_deg as f32, speed as f32, 0.0, true).unwrap_or_else(|e| panic!("{e}"));
+    let text = std::fs::read_to_string(repo(config)).unwrap();
+    let cfg = dir.join("gnss.toml");
+    let text = if aid {
+        assert!(
+            !text.contains("velocity_aid"),
+            "{config} changed: update this test"
         );
+        text.replace("[output]\n", "[output]\nvelocity_aid = true\n")
+    } else {
+        text
+    };
+    // The simulated array follows SIM_STATE: after the loss the
+    // autopilot's velocity is dead-reckoned, the whiskers feel the truth.
+    assert!(text.contains("[sim]\n"), "{config} changed: update this test");
+    let text = text.replace("[sim]\n", "[sim]\nfollow_sim_state = true\n");
+    std::fs::write(&cfg, text).unwrap();
+    let connect = format!("tcpout:127.0.0.1:{}", sitl.serial1());
+    let fs = start_flowshadow(&dir, cfg.to_str().unwrap(), &connect, truth, &[]);
+    // The EKF's position error now, m.
+    let drift = |g: &Gcs| {
+        let ekf = ardupilot::position(g)?;
+        let sim = g.latest(|m| match m {
+            Msg::SIMSTATE(s) => Some((s.lat, s.lng)),
+            _ => None,
+        })?;
+        let (n, e) = ardupilot::offset_m(sim, ekf);
+        Some(n.hypot(e))
+    };
+    let mut modes = vec![];
+    let (t_off, drift_m) = std::thread::scope(|s| {
+        let flying = s.spawn(|| ardupilot::fly_copter(g, 20.0, &GNSS_LEGS));
+        ardupilot::until(g, "take-off", Duration::from_secs(150), |g| {
+            ardupilot::height(g).is_some_and(|h| h > 18.5)
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+        std::thread::sleep(Duration::from_secs(8));
+        let d0 = drift(g).unwrap_or(f64::NAN);
+        g.set_param("SIM_GPS1_ENABLE", 0.0)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let t_off = g.now();
+        while g.now() < t_off + GNSS_OFF_S {
+            if let Some(m) = ardupilot::mode(g) {
+                if modes.last() != Some(&m) {
+                    modes.push(m);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        let d1 = drift(g).unwrap_or(f64::NAN);
+        g.set_param("SIM_GPS1_ENABLE", 1.0)
+            .unwrap_or_else(|e| panic!("{e}"));
+        std::thread::sleep(Duration::from_secs(8));
+        // The flight itself may not finish: without GNSS ArduCopter lands.
+        let _ = flying.join();
+        (t_off, [d0, d1])
     });
-    eprintln!("gnss: flowshadow:\n{}", fs.tail(40));
+    let log = g.messages();
+    let sys = g.target.0;
+    let ours: Vec<_> = log.iter().filter(|r| r.sys == sys && r.comp == 191).collect();
+    let said = |want: &str| {
+        ours.iter().find_map(|r| match &r.msg {
+            Msg::STATUSTEXT(t) if gcs_text(&t.text).contains(want) && r.t >= t_off => {
+                Some((r.t - t_off, gcs_text(&t.text)))
+            }
+            _ => None,
+        })
+    };
+    let lost_said = said("GNSS fix lost").map(|s| s.0);
+    let fallback_said = said("velocity lost,");
+    let back_said = said("GNSS fix back").map(|s| s.0);
+    let from = t_off + fallback_said.as_ref().map_or(5.0, |f| f.0);
+    let held = score::score(
+        &score::claimed(&score::wind_covs(&log, sys, 191), from, t_off + GNSS_OFF_S),
+        truth,
+    );
+    // Each aid against the newest SIM_STATE velocity before it.
+    let mut sim_v = None;
+    let mut errs = vec![];
+    let mut span: Option<(f64, f64)> = None;
+    let mut theirs = vec![];
+    for r in &log {
+        match &r.msg {
+            Msg::SIM_STATE(s) if r.sys == sys => sim_v = Some((s.vn as f64, s.ve as f64)),
+            Msg::VISION_SPEED_ESTIMATE(v) if r.comp == 191 => {
+                let t = r.t - t_off;
+                span = Some(span.map_or((t, t), |(a, _)| (a, t)));
+                if let Some((n, e)) = sim_v {
+                    errs.push((v.x as f64 - n).hypot(v.y as f64 - e));
+                }
+            }
+            Msg::STATUSTEXT(x) if r.comp != 191 && r.t >= t_off && r.t <= t_off + GNSS_OFF_S => {
+                theirs.push(format!("{:.0} s {}", r.t - t_off, gcs_text(&x.text)));
+            }
+            _ => {}
+        }
+    }
+    eprintln!("{name}: aids from {span:?} s after the loss; the autopilot said: {theirs:?}");
+    let aids = errs.len();
+    errs.sort_by(f64::total_cmp);
+    let m = GnssLoss {
+        lost_said,
+        fallback_said,
+        back_said,
+        held,
+        aids,
+        aid_err_median: errs.get(aids / 2).copied().unwrap_or(f64::NAN),
+        drift_m,
+        modes,
+    };
+    eprintln!(
+        "{name}: GNSS fix lost said {:?} s after SIM_GPS1_ENABLE = 0, fallback {:?}, back {:?} s; held winds: {}",
+        m.lost_said, m.fallback_said, m.back_said, m.held
+    );
+    eprintln!(
+        "{name}: aids {} (error median {:.2} m/s); EKF position error {:.1} m at the loss, {:.1} m after {GNSS_OFF_S} s; modes {:?}",
+        m.aids, m.aid_err_median, m.drift_m[0], m.drift_m[1], m.modes
+    );
+    if m.lost_said.is_none() {
+        eprintln!("{name}: flowshadow:\n{}", fs.tail(30));
+    }
+    Some(m)
+}
+
+fn gcs_text<const N: usize>(c: &mavlink::types::CharArray<N>) -> String {
+    sitl_support::gcs::text(c)
+}
+
+/// GNSS goes away in flight, twice side by side (two SITLs at once).
+///
+/// Without the aid: ArduCopter goes on sending a dead-reckoned velocity as
+/// valid, and only GPS_RAW_INT says the fix is gone. We say so, stop using
+/// that velocity, and hold the wind, which stays the wind.
+///
+/// With it (and ArduPilot told to fuse it): the aid goes out through the
+/// outage, close to the true velocity, and the EKF's position drifts less
+/// than without it. Both drifts are printed.
+/// `FLOWSHADOW_SITL_DIR=../shared/sitl cargo test --release --test sitl gnss -- --nocapture`
+#[test]
+fn arducopter_gnss_loss_with_and_without_the_velocity_aid() {
+    let (plain, aided) = std::thread::scope(|s| {
+        let plain = s.spawn(|| gnss_loss_flight("arducopter-gnss", false));
+        let aided = s.spawn(|| gnss_loss_flight("arducopter-gnss-aid", true));
+        (plain.join().unwrap(), aided.join().unwrap())
+    });
+    let (Some(m), Some(a)) = (plain, aided) else {
+        return;
+    };
+    for (name, m) in [("without the aid", &m), ("with it", &a)] {
+        let lost = m
+            .lost_said
+            .unwrap_or_else(|| panic!("{name}: no \"GNSS fix lost\" from flowshadow"));
+        assert!(
+            (0.5..=5.0).contains(&lost),
+            "{name}: GNSS fix lost said {lost:.1} s after the loss"
+        );
+        let (t, text) = m
+            .fallback_said
+            .clone()
+            .unwrap_or_else(|| panic!("{name}: no \"velocity lost\" from flowshadow"));
+        assert!(t >= lost && t <= lost + 1.0, "{name}: {text} at {t:.1} s");
+        assert!(m.held.n >= 50, "{name}: {} winds held", m.held.n);
+        assert!(
+            m.held.dir_median <= 10.0 && m.held.speed_median <= 1.0,
+            "{name}: held: {}",
+            m.held
+        );
+        let back = m
+            .back_said
+            .unwrap_or_else(|| panic!("{name}: no \"GNSS fix back\" from flowshadow"));
+        assert!(
+            back > GNSS_OFF_S && back <= GNSS_OFF_S + 8.0,
+            "{name}: back said at {back:.1} s"
+        );
+    }
+    assert_eq!(m.aids, 0, "an aid with the aid off");
+    assert!(
+        a.aids as f64 >= 3.0 * GNSS_OFF_S,
+        "{} aids in {GNSS_OFF_S} s",
+        a.aids
+    );
+    assert!(
+        a.aid_err_median <= 1.5,
+        "aid error median {:.2} m/s",
+        a.aid_err_median
+    );
+    eprintln!(
+        "gnss: EKF position error {GNSS_OFF_S} s after the loss: {:.1} m without the aid, {:.1} m with it",
+        m.drift_m[1], a.drift_m[1]
+    );
+    assert!(
+        a.drift_m[1] < 0.5 * m.drift_m[1],
+        "the aid did not halve the drift: {:.1} m with it, {:.1} m without",
+        a.drift_m[1],
+        m.drift_m[1]
+    );
 }

@@ -348,6 +348,13 @@ pub struct ServiceConfig {
     /// its own simulated whiskers; given with it, the simulated whiskers
     /// are read through this file instead).
     pub calibration: Option<String>,
+    /// Use the autopilot's velocity only while its GPS receivers
+    /// (GPS_RAW_INT, GPS2_RAW) do not say the fix is lost: after a GNSS
+    /// loss ArduPilot goes on sending a dead-reckoned velocity. Set false
+    /// for a vehicle with another velocity source (optical flow, visual
+    /// odometry); not with `[output] velocity_aid`, whose velocity the
+    /// autopilot would then hand back as its own.
+    pub velocity_needs_gnss: bool,
 }
 
 impl Default for ServiceConfig {
@@ -364,6 +371,7 @@ impl Default for ServiceConfig {
             rule_hz: 10.0,
             max_airflow_mps: 0.0,
             calibration: None,
+            velocity_needs_gnss: true,
         }
     }
 }
@@ -500,6 +508,11 @@ pub struct SimSourceConfig {
     pub seed: u64,
     /// Simulator physics (see `sim::SimParams`).
     pub params: crate::sim::SimParams,
+    /// Follow the autopilot simulator's truth (SIM_STATE, ArduPilot SITL
+    /// only: asked for, and a real autopilot refuses it) instead of its
+    /// telemetry, so that the simulated whiskers feel the true motion
+    /// after a GNSS loss too. Off: the logged or live attitude and velocity.
+    pub follow_sim_state: bool,
 }
 
 impl Default for SimSourceConfig {
@@ -509,6 +522,7 @@ impl Default for SimSourceConfig {
             mode: SimMode::Flight,
             seed: 1,
             params: crate::sim::SimParams::default(),
+            follow_sim_state: false,
         }
     }
 }
@@ -705,6 +719,11 @@ impl Config {
                 sv.stale_s, l.stream_hz
             )));
         }
+        if file.output.velocity_aid && !sv.velocity_needs_gnss {
+            return Err(value(
+                "[output] velocity_aid = true with [service] velocity_needs_gnss = false: once the autopilot fuses the aid, its velocity is ours, handed back; keep velocity_needs_gnss = true with the aid".into(),
+            ));
+        }
         file.sim.params.validate().map_err(|e| value(e.to_string()))?;
         file.sensor.validate().map_err(value)?;
         file.calibration
@@ -819,6 +838,13 @@ mod tests {
         );
         bad("[service]\nstale_s = 0.05\n", "stale_s * stream_hz >= 2");
         bad("[link]\nrequire_signed = true\n", "needs signing_key_file");
+        bad(
+            "[service]\nvelocity_needs_gnss = false\n[output]\nvelocity_aid = true\n",
+            "keep velocity_needs_gnss = true with the aid",
+        );
+        let off = Config::parse("[service]\nvelocity_needs_gnss = false\n", "x.toml").unwrap();
+        assert!(!off.file.service.velocity_needs_gnss);
+        assert!(Config::default_config().file.service.velocity_needs_gnss);
         let ok = Config::parse("[link]\nsystem_id = 255\nallow_gcs_system_id = true\n", "x.toml");
         assert!(ok.is_ok(), "{ok:?}");
     }

@@ -2,7 +2,9 @@
 
 use super::core::{Core, CoreEvent, InUse, WindEstimate};
 use super::texts::Limited;
-pub use super::texts::{faulty_text, method_text, telemetry_text, METHOD_TEXT_BURST, METHOD_TEXT_EVERY_US};
+pub use super::texts::{
+    faulty_text, gnss_text, method_text, telemetry_text, METHOD_TEXT_BURST, METHOD_TEXT_EVERY_US,
+};
 use super::whiskers::{Level, LiveWatch};
 use super::{CancellationToken, Clock};
 use crate::core::pipeline::Frame;
@@ -113,6 +115,14 @@ pub struct Engine {
     nav_status_requested: bool,
     /// The autopilot refused SET_MESSAGE_INTERVAL: no more requests.
     intervals_refused: bool,
+    /// The simulated array follows the autopilot simulator's truth
+    /// (SIM_STATE) while it arrives (source `sim`, `[sim]
+    /// follow_sim_state`, ArduPilot SITL): after a GNSS loss the
+    /// autopilot's own velocity is dead-reckoned, or not used at all, and
+    /// the simulated whiskers must still feel the motion.
+    follow_sim_state: bool,
+    /// When the last SIM_STATE arrived, us.
+    last_sim_state_us: Option<u64>,
     seq: u8,
     streams: [Stream; 3],
     stream_interval_us: f32,
@@ -133,6 +143,9 @@ pub struct Engine {
     /// The telemetry-state STATUSTEXTs ([`telemetry_text`]), limited as
     /// the method's are, with their own tokens.
     telemetry_text: Limited,
+    /// The GNSS STATUSTEXTs ([`gnss_text`]), with tokens of their own: said
+    /// in the same instant as the telemetry's.
+    gnss_text: Limited,
     /// The link is `udpout`/`udpbcast`: its peer may wait to hear from us
     /// before it sends, so heartbeats go out before the autopilot is heard.
     wake_up: bool,
@@ -204,6 +217,9 @@ impl Engine {
             target: (l.target_system, l.target_component),
             nav_status_requested: false,
             intervals_refused: false,
+            follow_sim_state: config.file.source.kind == crate::io::config::SourceKind::Sim
+                && config.file.sim.follow_sim_state,
+            last_sim_state_us: None,
             seq: 0,
             streams: [
                 stream(codec::ids::ATTITUDE),
@@ -228,6 +244,7 @@ impl Engine {
             warned: HashSet::new(),
             method_text: Limited::new(),
             telemetry_text: Limited::new(),
+            gnss_text: Limited::new(),
             wake_up: l.connect.starts_with("udpout:") || l.connect.starts_with("udpbcast:"),
             held_back: std::collections::VecDeque::new(),
             last_frame_us: None,
@@ -294,14 +311,18 @@ impl Engine {
         });
     }
 
-    /// Send the pending telemetry and method STATUSTEXTs (in that order:
+    /// Send the pending GNSS, telemetry and method STATUSTEXTs (in that order:
     /// the telemetry's change explains the method's) as their rate limits
     /// allow.
     fn say_limited(&mut self) {
         let now = self.clock.now_us();
-        for (sev, text) in [self.telemetry_text.due(now), self.method_text.due(now)]
-            .into_iter()
-            .flatten()
+        for (sev, text) in [
+            self.gnss_text.due(now),
+            self.telemetry_text.due(now),
+            self.method_text.due(now),
+        ]
+        .into_iter()
+        .flatten()
         {
             self.statustext(sev, &text);
         }
@@ -353,6 +374,7 @@ impl Engine {
                 | Incoming::LocalVelocity(_)
                 | Incoming::GlobalPosition { .. }
                 | Incoming::NavStatus { .. }
+                | Incoming::SimState { .. }
                 | Incoming::CommandAck { .. }
         );
         if counts && !from_target {
@@ -405,17 +427,39 @@ impl Engine {
                     self.last_boot_ms.unwrap_or(0)
                 );
                 self.core.reset_telemetry();
+                // A rebooted autopilot forgets the message intervals asked.
+                self.nav_status_requested = false;
                 self.snapshot.send_modify(|s| s.autopilot_reboots += 1);
             }
             self.last_boot_ms = Some(ms);
         }
         self.core.on_incoming(t_us, &msg);
-        if matches!(
-            msg,
+        match msg {
+            Incoming::SimState { attitude, v_ned }
+                if self.follow_sim_state && attitude.is_finite() && v_ned.iter().all(|x| x.is_finite()) =>
+            {
+                self.last_sim_state_us = Some(t_us);
+                self.state.send_replace(Some(VehicleState {
+                    attitude,
+                    v_ned,
+                    alt_amsl_m: self.core.telemetry().at(t_us).and_then(|s| s.alt_amsl_m),
+                    newest_us: t_us,
+                }));
+            }
             Incoming::Attitude(_) | Incoming::LocalVelocity(_) | Incoming::GlobalPosition { .. }
-        ) {
-            self.state.send_replace(self.core.telemetry().at(t_us));
+                if !self.sim_state_fresh(t_us) =>
+            {
+                self.state.send_replace(self.core.telemetry().at(t_us));
+            }
+            _ => {}
         }
+    }
+
+    /// A SIM_STATE arrived in the last half second: the simulated array
+    /// follows it, not the telemetry.
+    fn sim_state_fresh(&self, t_us: u64) -> bool {
+        self.last_sim_state_us
+            .is_some_and(|t| t_us.saturating_sub(t) <= 500_000)
     }
 
     /// Whether `from` may be taken for the autopilot (`[link]
@@ -528,6 +572,12 @@ impl Engine {
                     "flowshadow: airflow back in range",
                 ),
                 CoreEvent::Faulty(fault) => self.say_faulty(&fault),
+                CoreEvent::Gnss { lost } => {
+                    let (sev, text) = gnss_text(lost);
+                    tracing::info!("{text}");
+                    self.gnss_text.pending = Some((sev, text.to_string()));
+                    self.say_limited();
+                }
             }
         }
         let now = self.clock.now_us();
@@ -657,6 +707,10 @@ impl Engine {
                 requests.push(codec::ids::GPS_RAW_INT);
                 if kind == Some(AutopilotKind::ArduPilot) {
                     requests.push(codec::ids::EKF_STATUS_REPORT);
+                    // ArduPilot SITL's truth, for the simulated array only.
+                    if self.follow_sim_state {
+                        requests.push(codec::ids::SIM_STATE);
+                    }
                 }
             }
             for id in requests {

@@ -8,8 +8,18 @@
 //! velocity linearly. Past the newest sample the newest is held. The
 //! velocity comes from LOCAL_POSITION_NED, or from GLOBAL_POSITION_INT when
 //! no LOCAL_POSITION_NED arrived in the last second.
+//!
+//! A GNSS outage does not stop the velocity: ArduPilot's EKF goes on
+//! sending LOCAL_POSITION_NED, dead-reckoned, with its velocity flag set
+//! (measured in SITL; docs/blind.md). So, by default, a velocity is taken
+//! only while the GPS receivers do not say the fix is lost
+//! ([`Gnss`]): after a receiver that had a 3D fix reports less for a
+//! second, velocities are dropped until one reports a 3D fix again for a
+//! second. A vehicle with another velocity source (optical flow, visual
+//! odometry) turns this off (`[service] velocity_needs_gnss = false`).
 
 use crate::core::frames::Attitude;
+pub use crate::link::codec::NavSource;
 use nalgebra::Vector3;
 use std::collections::VecDeque;
 
@@ -55,6 +65,73 @@ pub struct Telemetry {
     /// to time).
     accel: VecDeque<(u64, f64)>,
     yaw_rate: VecDeque<(u64, f64)>,
+    /// The GNSS receivers' fix, and whether velocities need it.
+    gnss: Gnss,
+    velocity_needs_gnss: bool,
+}
+
+/// GPS_RAW_INT and GPS2_RAW: receivers kept apart by index.
+const RECEIVERS: usize = 2;
+/// A receiver's word older than this says nothing, us.
+const GNSS_WORD_US: u64 = 3_000_000;
+/// A fix lost (or back) counts once it has held this long, us.
+const GNSS_HOLD_US: u64 = 1_000_000;
+
+/// Whether the vehicle's GNSS has a fix, from its receivers' words.
+///
+/// Only receivers that have had a 3D fix count. The fix is *lost* once,
+/// for [`GNSS_HOLD_US`], every such receiver heard within [`GNSS_WORD_US`]
+/// says less; it is back once one says a 3D fix for as long. Silence
+/// leaves the verdict as it was: a link that stops carrying GPS_RAW_INT
+/// does not make a dead-reckoned velocity good, nor a receiver that never
+/// had a fix (a spare, a bad antenna) make a loss.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Gnss {
+    /// Per receiver: (newest word's arrival, 3D fix or better, a 3D fix
+    /// ever reported).
+    words: [Option<(u64, bool, bool)>; RECEIVERS],
+    /// Since when the receivers have said the other way from `lost`.
+    turning_since: Option<u64>,
+    lost: bool,
+}
+
+impl Gnss {
+    /// Receiver `index`'s word at `t_us`: whether it has a 3D fix. An
+    /// index past those known is ignored.
+    pub fn push(&mut self, t_us: u64, index: u8, fix: bool) {
+        let Some(w) = self.words.get_mut(index as usize) else {
+            return;
+        };
+        let had = w.is_some_and(|w| w.2) || fix;
+        *w = Some((t_us, fix, had));
+        let mut heard = self
+            .words
+            .iter()
+            .flatten()
+            .filter(|(t, _, had)| *had && t_us.saturating_sub(*t) <= GNSS_WORD_US)
+            .map(|w| w.1)
+            .peekable();
+        // The way the words point: lost (none with a fix) or not; none
+        // heard says nothing.
+        let says_lost = match heard.peek() {
+            None => self.lost,
+            Some(_) => !heard.any(|f| f),
+        };
+        if says_lost == self.lost {
+            self.turning_since = None;
+            return;
+        }
+        let since = *self.turning_since.get_or_insert(t_us);
+        if t_us.saturating_sub(since) >= GNSS_HOLD_US {
+            self.lost = says_lost;
+            self.turning_since = None;
+        }
+    }
+
+    /// Whether the fix is lost (see [`Gnss`]).
+    pub fn lost(&self) -> bool {
+        self.lost
+    }
 }
 
 /// Samples this far apart (arrival) give a rate.
@@ -128,9 +205,25 @@ fn bracket<T: Copy>(q: &VecDeque<(u64, T)>, t: u64) -> Option<(T, T, f64)> {
 }
 
 impl Telemetry {
-    /// An empty history.
+    /// An empty history; velocities need the GNSS fix
+    /// ([`Telemetry::velocity_needs_gnss`]).
     pub fn new() -> Self {
-        Self::default()
+        Self {
+            velocity_needs_gnss: true,
+            ..Self::default()
+        }
+    }
+
+    /// Whether a velocity is dropped while the GNSS fix is lost ([`Gnss`]):
+    /// true unless the vehicle has another velocity source.
+    pub fn velocity_needs_gnss(mut self, needs: bool) -> Self {
+        self.velocity_needs_gnss = needs;
+        self
+    }
+
+    /// Whether the GNSS fix is lost, and velocities dropped for it.
+    pub fn gnss_lost(&self) -> bool {
+        self.velocity_needs_gnss && self.gnss.lost()
     }
 
     /// An ATTITUDE arrived at `t_us`.
@@ -145,7 +238,7 @@ impl Telemetry {
 
     /// A velocity arrived at `t_us`.
     pub fn push_velocity(&mut self, t_us: u64, v: Vector3<f64>, source: VelocitySource) {
-        if !v.iter().all(|x| x.is_finite()) {
+        if !v.iter().all(|x| x.is_finite()) || self.gnss_lost() {
             return;
         }
         match source {
@@ -177,14 +270,19 @@ impl Telemetry {
     }
 
     /// The autopilot's word on its horizontal velocity: from its estimator
-    /// (`estimator`) or its GPS receiver.
-    pub fn push_nav_status(&mut self, t_us: u64, estimator: bool, velocity_valid: bool) {
-        let slot = if estimator {
-            &mut self.estimator_ok
-        } else {
-            &mut self.gps_ok
-        };
-        *slot = Some((t_us, velocity_valid));
+    /// or one of its GPS receivers.
+    pub fn push_nav_status(&mut self, t_us: u64, source: NavSource, velocity_valid: bool) {
+        match source {
+            NavSource::Estimator => self.estimator_ok = Some((t_us, velocity_valid)),
+            NavSource::Gnss(i) => {
+                // GLOBAL_POSITION_INT's validity without an estimator's
+                // word: the first receiver's (GPS_RAW_INT).
+                if i == 0 {
+                    self.gps_ok = Some((t_us, velocity_valid));
+                }
+                self.gnss.push(t_us, i, velocity_valid);
+            }
+        }
     }
 
     /// Whether GLOBAL_POSITION_INT's velocity may be used at `t_us`:
@@ -267,9 +365,9 @@ impl Telemetry {
             .map(|a| a.1)
     }
 
-    /// Forget everything (e.g. the vehicle rebooted).
+    /// Forget everything (e.g. the vehicle rebooted), but the options.
     pub fn clear(&mut self) {
-        *self = Self::default();
+        *self = Self::new().velocity_needs_gnss(self.velocity_needs_gnss);
     }
 }
 
@@ -286,23 +384,124 @@ mod tests {
         t.push_velocity(1_000, v, VelocitySource::Global);
         assert!(t.last_velocity().is_none(), "taken with no word on its validity");
         // The EKF says it is not valid, though the GPS has a fix.
-        t.push_nav_status(1_000, false, true);
-        t.push_nav_status(1_000, true, false);
+        t.push_nav_status(1_000, NavSource::Gnss(0), true);
+        t.push_nav_status(1_000, NavSource::Estimator, false);
         t.push_velocity(2_000, v, VelocitySource::Global);
         assert!(t.last_velocity().is_none(), "taken against the estimator's word");
         // The EKF says it is.
-        t.push_nav_status(3_000, true, true);
+        t.push_nav_status(3_000, NavSource::Estimator, true);
         t.push_velocity(4_000, v, VelocitySource::Global);
         assert_eq!(t.last_velocity(), Some(v));
         // The estimator's word grows old (over 2 s): the GPS fix decides.
-        t.push_nav_status(1_500_000, false, true);
+        t.push_nav_status(1_500_000, NavSource::Gnss(0), true);
         assert!(t.global_velocity_valid(2_004_000));
         let mut g = Telemetry::new();
-        g.push_nav_status(0, false, true);
+        g.push_nav_status(0, NavSource::Gnss(0), true);
         assert!(g.global_velocity_valid(1_000_000) && !g.global_velocity_valid(3_000_000));
         // LOCAL_POSITION_NED needs no such word.
         g.push_velocity(5_000_000, v, VelocitySource::Local);
         assert_eq!(g.last_velocity(), Some(v));
+    }
+
+    /// GPS_RAW_INT at 5 Hz from `from_s` to `to_s` on receiver `rx`, with
+    /// a LOCAL_POSITION_NED at each: the velocities taken, with their time.
+    fn gps_phase(t: &mut Telemetry, (from_s, to_s): (f64, f64), rx: u8, fix: bool) -> Vec<u64> {
+        let mut taken = vec![];
+        let (a, b) = ((from_s * 5.0).round() as u64, (to_s * 5.0).round() as u64);
+        for k in a..b {
+            let at = k * 200_000;
+            t.push_nav_status(at, NavSource::Gnss(rx), fix);
+            let v = Vector3::new(k as f64, 0.0, 0.0);
+            t.push_velocity(at, v, VelocitySource::Local);
+            if t.last_velocity() == Some(v) {
+                taken.push(at);
+            }
+        }
+        taken
+    }
+
+    #[test]
+    fn a_gnss_loss_drops_the_dead_reckoned_velocity() {
+        let mut t = Telemetry::new();
+        assert_eq!(gps_phase(&mut t, (0.0, 5.0), 0, true).len(), 25);
+        // The fix goes: for a second the velocity is still taken (a
+        // receiver's single bad word is no loss), then not.
+        let taken = gps_phase(&mut t, (5.0, 10.0), 0, false);
+        assert!(t.gnss_lost());
+        assert_eq!(taken.first(), Some(&5_000_000));
+        assert_eq!(taken.last(), Some(&5_800_000), "{taken:?}");
+        // Silence keeps the verdict: velocities with no GPS word at all are
+        // not taken either.
+        t.push_velocity(20_000_000, Vector3::new(1.0, 2.0, 0.0), VelocitySource::Local);
+        assert!(t.gnss_lost() && t.last_velocity() != Some(Vector3::new(1.0, 2.0, 0.0)));
+        // Back after a second of 3D fix.
+        let taken = gps_phase(&mut t, (21.0, 25.0), 0, true);
+        assert!(!t.gnss_lost());
+        assert_eq!(taken.first(), Some(&22_000_000), "{taken:?}");
+        assert_eq!(taken.len(), 15);
+        // The option off: the velocity is always taken.
+        let mut off = Telemetry::new().velocity_needs_gnss(false);
+        gps_phase(&mut off, (0.0, 2.0), 0, true);
+        assert_eq!(gps_phase(&mut off, (2.0, 6.0), 0, false).len(), 20);
+        assert!(!off.gnss_lost());
+        off.clear();
+        assert_eq!(
+            gps_phase(&mut off, (0.0, 2.0), 0, false).len(),
+            10,
+            "clear() keeps the option"
+        );
+    }
+
+    #[test]
+    fn a_second_receiver_with_a_fix_keeps_the_velocity() {
+        let mut g = Gnss::default();
+        for k in 0..50u64 {
+            let at = k * 200_000;
+            g.push(at, 0, k < 10);
+            g.push(at + 1, 1, true);
+        }
+        assert!(!g.lost(), "receiver 1 still has its fix");
+        // Receiver 1 falls silent: after 3 s its word says nothing, and
+        // receiver 0's (no fix) decides, a second later.
+        let mut lost_at = None;
+        for k in 50..100u64 {
+            let at = k * 200_000;
+            g.push(at, 0, false);
+            if g.lost() && lost_at.is_none() {
+                lost_at = Some(at);
+            }
+        }
+        let quiet_from = 49 * 200_000 + 1;
+        let lost_at = lost_at.expect("never lost");
+        assert!(
+            lost_at >= quiet_from + GNSS_WORD_US + GNSS_HOLD_US - 200_000
+                && lost_at <= quiet_from + GNSS_WORD_US + GNSS_HOLD_US + 200_000,
+            "{lost_at}"
+        );
+        // A vehicle whose receiver never had a fix (indoors, a bad
+        // antenna) has not lost one.
+        let mut never = Gnss::default();
+        for k in 0..50u64 {
+            never.push(k * 200_000, 0, false);
+        }
+        assert!(!never.lost());
+        // A receiver index past those known is ignored, not a panic, and
+        // says nothing: the next no-fix word is still no loss.
+        never.push(10_000_000, 7, true);
+        never.push(10_200_000, 0, false);
+        never.push(11_400_000, 0, false);
+        assert!(!never.lost());
+        // A spare that never had a fix does not make a loss when the one
+        // with the fix falls silent.
+        let mut spare = Gnss::default();
+        for k in 0..60u64 {
+            let at = k * 200_000;
+            if k < 10 {
+                spare.push(at, 0, true);
+            }
+            spare.push(at + 1, 1, false);
+        }
+        assert!(!spare.lost());
     }
 
     #[test]
@@ -335,7 +534,7 @@ mod tests {
         assert_eq!(t.at(10).unwrap().v_ned.x, 1.0);
         // Without LOCAL_POSITION_NED for a second, GLOBAL_POSITION_INT counts
         // (while the autopilot says its velocity is valid).
-        t.push_nav_status(1_900_000, true, true);
+        t.push_nav_status(1_900_000, NavSource::Estimator, true);
         t.push_velocity(2_000_000, Vector3::new(3.0, 0.0, 0.0), VelocitySource::Global);
         assert_eq!(t.at(2_000_000).unwrap().v_ned.x, 3.0);
     }

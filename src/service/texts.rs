@@ -66,6 +66,20 @@ pub fn telemetry_text(state: TelemetryState) -> (MavSeverity, &'static str) {
     }
 }
 
+/// The STATUSTEXT for the GNSS fix lost (a WARNING: the autopilot's
+/// velocity is not used from then on) or back (INFO); limited with the
+/// telemetry's texts.
+pub fn gnss_text(lost: bool) -> (MavSeverity, &'static str) {
+    if lost {
+        (
+            MavSeverity::MAV_SEVERITY_WARNING,
+            "flowshadow: GNSS fix lost, velocity unused",
+        )
+    } else {
+        (MavSeverity::MAV_SEVERITY_INFO, "flowshadow: GNSS fix back")
+    }
+}
+
 /// One kind of STATUSTEXT under a rate limit ([`METHOD_TEXT_BURST`]): the
 /// text last sent, the newest one held back, and the limit's tokens (with
 /// when they were counted).
@@ -159,7 +173,14 @@ mod tests {
                 (WARNING, "flowshadow: telemetry lost"),
             ]
         );
-        for (_, t) in all {
+        assert_eq!(
+            [true, false].map(gnss_text),
+            [
+                (WARNING, "flowshadow: GNSS fix lost, velocity unused"),
+                (INFO, "flowshadow: GNSS fix back"),
+            ]
+        );
+        for (_, t) in all.into_iter().chain([true, false].map(gnss_text)) {
             assert!(t.len() <= 50, "{t} ({} characters)", t.len());
         }
     }

@@ -60,6 +60,9 @@ pub struct VehicleConfig {
     pub default_rate_hz: f64,
     /// Drag coefficient of the airframe, 1/m.
     pub drag: f64,
+    /// Also send SIM_STATE, the true attitude and velocity, as ArduPilot
+    /// SITL does (with the attitude's stream).
+    pub sim_state: bool,
 }
 
 impl Default for VehicleConfig {
@@ -72,6 +75,7 @@ impl Default for VehicleConfig {
             answer_commands: true,
             default_rate_hz: 4.0,
             drag: 0.03,
+            sim_state: false,
         }
     }
 }
@@ -100,6 +104,10 @@ pub struct Control {
     /// Send no velocity (LOCAL_POSITION_NED, GLOBAL_POSITION_INT), the
     /// attitude going on: a GNSS outage.
     pub no_velocity: bool,
+    /// The GNSS fix lost as ArduPilot shows it: GPS_RAW_INT says no fix,
+    /// and the velocity goes on, dead-reckoned (here: held at its value
+    /// at the loss).
+    pub gnss_lost: bool,
 }
 
 /// A running vehicle.
@@ -219,6 +227,9 @@ async fn run(
     let mut flight = Flight::new(&cfg);
     let mut last_t = 0.0;
     let mut next_hb = 0.0;
+    let mut next_gps = 0.0;
+    let mut next_sim = 0.0;
+    let mut dead_reckoned: Option<Vector3<f64>> = None;
     let period = 1.0 / cfg.default_rate_hz;
     let mut streams = Streams {
         interval_s: [period; 3],
@@ -287,6 +298,27 @@ async fn run(
                 }
                 let ms = (t * 1000.0) as u32;
                 let no_velocity = control.borrow().no_velocity;
+                let gnss_lost = control.borrow().gnss_lost;
+                let v = match (gnss_lost, dead_reckoned) {
+                    (false, _) => {
+                        dead_reckoned = None;
+                        v
+                    }
+                    (true, Some(held)) => held,
+                    (true, None) => *dead_reckoned.insert(v),
+                };
+                if t >= next_gps {
+                    next_gps = t + 0.5;
+                    out.push(Msg::GPS_RAW_INT(dialect::GPS_RAW_INT_DATA {
+                        fix_type: if gnss_lost {
+                            dialect::GpsFixType::GPS_FIX_TYPE_NO_FIX
+                        } else {
+                            dialect::GpsFixType::GPS_FIX_TYPE_3D_FIX
+                        },
+                        satellites_visible: if gnss_lost { 0 } else { 12 },
+                        ..Default::default()
+                    }));
+                }
                 for k in 0..3 {
                     if t < streams.next_s[k] || (k > 0 && no_velocity) {
                         continue;
@@ -307,6 +339,18 @@ async fn run(
                             hdg: (att.yaw.to_degrees().rem_euclid(360.0) * 100.0) as u16,
                         }),
                     });
+                }
+                if cfg.sim_state && t >= next_sim {
+                    next_sim = t + streams.interval_s[0];
+                    out.push(Msg::SIM_STATE(dialect::SIM_STATE_DATA {
+                        roll: att.roll as f32,
+                        pitch: att.pitch as f32,
+                        yaw: att.yaw as f32,
+                        vn: truth.v_ned.x as f32,
+                        ve: truth.v_ned.y as f32,
+                        vd: truth.v_ned.z as f32,
+                        ..Default::default()
+                    }));
                 }
                 for m in out {
                     seq = seq.wrapping_add(1);

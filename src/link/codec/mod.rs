@@ -55,6 +55,8 @@ pub mod ids {
     pub const ESTIMATOR_STATUS: u32 = 230;
     /// WIND_COV.
     pub const WIND_COV: u32 = 231;
+    /// SIM_STATE: a simulator's truth (ArduPilot SITL).
+    pub const SIM_STATE: u32 = 108;
 }
 
 mod aid;
@@ -409,18 +411,34 @@ pub enum Incoming {
         /// Whom it is for.
         target_component: u8,
     },
+    /// SIM_STATE: the simulated vehicle's true attitude and NED velocity
+    /// (ArduPilot SITL sends it), which a simulated array follows.
+    SimState {
+        /// True attitude.
+        attitude: Attitude,
+        /// True NED velocity, m/s.
+        v_ned: Vector3<f64>,
+    },
     /// Whether the autopilot's horizontal velocity is valid: from
     /// EKF_STATUS_REPORT (ArduPilot) and ESTIMATOR_STATUS (PX4), its
     /// estimator's word, or GPS_RAW_INT (a 3D fix or better).
     NavStatus {
-        /// From the estimator (EKF_STATUS_REPORT, ESTIMATOR_STATUS), not
-        /// the GPS receiver.
-        estimator: bool,
-        /// Horizontal velocity valid.
+        /// Whose word it is.
+        source: NavSource,
+        /// Horizontal velocity valid (a receiver: a 3D fix or better).
         velocity_valid: bool,
     },
     /// Anything else (its message id).
     Other(u32),
+}
+
+/// Who speaks in an [`Incoming::NavStatus`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NavSource {
+    /// The autopilot's estimator (EKF_STATUS_REPORT, ESTIMATOR_STATUS).
+    Estimator,
+    /// A GPS receiver: 0 for GPS_RAW_INT, 1 for GPS2_RAW.
+    Gnss(u8),
 }
 
 fn text<const N: usize>(c: &mavlink::types::CharArray<N>) -> String {
@@ -518,6 +536,14 @@ pub fn decode(raw: &Raw) -> Incoming {
             pitch: a.pitch as f64,
             yaw: a.yaw as f64,
         }),
+        Msg::SIM_STATE(m) => Incoming::SimState {
+            attitude: Attitude {
+                roll: m.roll as f64,
+                pitch: m.pitch as f64,
+                yaw: m.yaw as f64,
+            },
+            v_ned: Vector3::new(m.vn as f64, m.ve as f64, m.vd as f64),
+        },
         Msg::LOCAL_POSITION_NED(l) => {
             Incoming::LocalVelocity(Vector3::new(l.vx as f64, l.vy as f64, l.vz as f64))
         }
@@ -540,18 +566,22 @@ pub fn decode(raw: &Raw) -> Incoming {
         },
         Msg::STATUSTEXT(s) => Incoming::StatusText(text(&s.text)),
         Msg::EKF_STATUS_REPORT(e) => Incoming::NavStatus {
-            estimator: true,
+            source: NavSource::Estimator,
             // EKF_VELOCITY_HORIZ, and not EKF_CONST_POS_MODE (which holds a
             // made-up position and zero velocity before GPS is in use).
             velocity_valid: e.flags.bits() & 2 != 0 && e.flags.bits() & 128 == 0,
         },
         Msg::ESTIMATOR_STATUS(e) => Incoming::NavStatus {
-            estimator: true,
+            source: NavSource::Estimator,
             velocity_valid: e.flags.bits() & 2 != 0, // ESTIMATOR_VELOCITY_HORIZ
         },
         Msg::GPS_RAW_INT(g) => Incoming::NavStatus {
-            estimator: false,
+            source: NavSource::Gnss(0),
             velocity_valid: g.fix_type as u8 >= 3, // GPS_FIX_TYPE_3D_FIX
+        },
+        Msg::GPS2_RAW(g) => Incoming::NavStatus {
+            source: NavSource::Gnss(1),
+            velocity_valid: g.fix_type as u8 >= 3,
         },
         _ => Incoming::Other(id),
     }
@@ -770,5 +800,61 @@ mod tests {
             decode(&encode(h, &disarmed)),
             Incoming::Autopilot { armed: false, .. }
         ));
+    }
+
+    #[test]
+    fn decodes_the_simulators_truth() {
+        let m = Msg::SIM_STATE(dialect::SIM_STATE_DATA {
+            roll: 0.1,
+            pitch: -0.2,
+            yaw: 3.0,
+            vn: 4.0,
+            ve: -1.5,
+            vd: 0.25,
+            ..Default::default()
+        });
+        let Incoming::SimState { attitude, v_ned } = decode(&encode(hdr(), &m)) else {
+            panic!()
+        };
+        assert_eq!(v_ned, Vector3::new(4.0, -1.5, 0.25));
+        assert!((attitude.roll - 0.1).abs() < 1e-6 && (attitude.pitch + 0.2).abs() < 1e-6);
+        assert!((attitude.yaw - 3.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn decodes_both_gps_receivers_fix() {
+        use dialect::GpsFixType as F;
+        let one = |fix| {
+            Msg::GPS_RAW_INT(dialect::GPS_RAW_INT_DATA {
+                fix_type: fix,
+                ..Default::default()
+            })
+        };
+        let two = |fix| {
+            Msg::GPS2_RAW(dialect::GPS2_RAW_DATA {
+                fix_type: fix,
+                ..Default::default()
+            })
+        };
+        let nav = |source, velocity_valid| Incoming::NavStatus {
+            source,
+            velocity_valid,
+        };
+        assert_eq!(
+            decode(&encode(hdr(), &one(F::GPS_FIX_TYPE_3D_FIX))),
+            nav(NavSource::Gnss(0), true)
+        );
+        assert_eq!(
+            decode(&encode(hdr(), &one(F::GPS_FIX_TYPE_2D_FIX))),
+            nav(NavSource::Gnss(0), false)
+        );
+        assert_eq!(
+            decode(&encode(hdr(), &two(F::GPS_FIX_TYPE_RTK_FIXED))),
+            nav(NavSource::Gnss(1), true)
+        );
+        assert_eq!(
+            decode(&encode(hdr(), &two(F::GPS_FIX_TYPE_NO_FIX))),
+            nav(NavSource::Gnss(1), false)
+        );
     }
 }

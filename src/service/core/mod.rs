@@ -250,6 +250,14 @@ pub enum CoreEvent {
     /// (since the start, or since [`Core::reset_telemetry`]): the waits
     /// for it at start-up are not losses.
     Telemetry(TelemetryState),
+    /// The GNSS receivers' fix was lost (`lost`) or is back
+    /// ([`crate::service::telemetry::Gnss`]): while it is lost the
+    /// autopilot's velocity, dead-reckoned, is not used (unless `[service]
+    /// velocity_needs_gnss = false`).
+    Gnss {
+        /// Lost, or back.
+        lost: bool,
+    },
 }
 
 /// What the core has counted.
@@ -421,7 +429,7 @@ impl Core {
             rule_us: (1e6 / s.rule_hz) as u64,
             front: Front::new(calibration, config.file.signal.window)
                 .with_law(model.speed_law.exponent, model.wake.compression),
-            telemetry: Telemetry::new(),
+            telemetry: Telemetry::new().velocity_needs_gnss(s.velocity_needs_gnss),
             method: s.method,
             stale_us: (s.stale_s * 1e6) as u64,
             mount_yaw: s.mount_yaw_deg.to_radians(),
@@ -485,9 +493,15 @@ impl Core {
                 self.telemetry.push_altitude(t_us, *alt_m);
             }
             Incoming::NavStatus {
-                estimator,
+                source,
                 velocity_valid,
-            } => self.telemetry.push_nav_status(t_us, *estimator, *velocity_valid),
+            } => {
+                let was = self.telemetry.gnss_lost();
+                self.telemetry.push_nav_status(t_us, *source, *velocity_valid);
+                if self.telemetry.gnss_lost() != was {
+                    self.events.push(CoreEvent::Gnss { lost: !was });
+                }
+            }
             _ => {}
         }
     }
@@ -533,6 +547,8 @@ impl Core {
     /// [`crate::service::telemetry::ACCEL_FLOOR`]), and never past [`BRIDGE_MAX_S`].
     /// After that it serves again once fresh: stale comes later than
     /// `stale_s`, fresh at `stale_s` (the band between is the hysteresis).
+    /// Once the GNSS fix is lost ([`crate::service::telemetry::Gnss`]) it
+    /// does not serve, bridged or not.
     fn usable_telemetry(&mut self, t: u64) -> Option<(VehicleState, f64)> {
         let fresh = self.telemetry.is_fresh(t, self.stale_us);
         let age_us = self.telemetry.newest_us().map(|n| t.saturating_sub(n));
@@ -544,7 +560,10 @@ impl Core {
             state.map_or(0.0, |s| s.v_ned.xy().norm()) + 5.0
         });
         let drift = dv + airflow * dyaw;
-        self.tel_ok = fresh || (self.tel_ok && age_s <= BRIDGE_MAX_S && drift <= BRIDGE_MPS);
+        // A GNSS loss (velocities dropped for it) is no gap to bridge: the
+        // velocity is known bad from its verdict on.
+        self.tel_ok = !self.telemetry.gnss_lost()
+            && (fresh || (self.tel_ok && age_s <= BRIDGE_MAX_S && drift <= BRIDGE_MPS));
         if !self.tel_ok {
             return None;
         }

@@ -65,9 +65,9 @@ impl Refining {
         }
         if let Some(s) = self.stretches.push(t as i64, frame) {
             let mid = s.middle_us(STRETCH_US).max(0) as u64;
-            // Fresh telemetry only: nothing is learnt across a gap.
-            let state = telemetry
-                .is_fresh(t, self.stale_us)
+            // Fresh telemetry only: nothing is learnt across a gap, nor
+            // from a velocity dead-reckoned after a GNSS loss.
+            let state = (telemetry.is_fresh(t, self.stale_us) && !telemetry.gnss_lost())
                 .then(|| telemetry.at(mid))
                 .flatten()
                 .map(|v| (v.attitude.r_na(self.mount_yaw).transpose(), v.v_ned));

@@ -1285,3 +1285,94 @@ fn the_velocity_aid_is_the_ground_velocity_from_air_data() {
         assert!(median < 1.0, "{name}: {median}");
     }
 }
+
+/// ArduPilot's GNSS loss: LOCAL_POSITION_NED goes on (dead-reckoned) but
+/// GPS_RAW_INT says no fix. The velocity is dropped a second later, said
+/// once (lost, then back), and the blind fallback holds the wind; once the
+/// fix is back the triangle again.
+#[test]
+fn a_gnss_loss_is_a_velocity_loss_though_the_velocity_flows() {
+    use crate::link::codec::NavSource;
+    let config = Config::default_config();
+    let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 12);
+    let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+    let mut core = Core::new(&config, cal);
+    // Hovering in a 5 m/s wind toward North (the vehicle faces North).
+    let flows = [flow_of(Vector2::new(5.0, 0.0))];
+    sim.settle(&flows);
+    let mut gnss = vec![];
+    let mut states = vec![];
+    let mut used = vec![];
+    for k in 0..2000u64 {
+        let t = k * 10_000;
+        let fix = !(500..1200).contains(&k);
+        core.on_incoming(t, &Incoming::Attitude(Attitude::default()));
+        core.on_incoming(t, &Incoming::LocalVelocity(Vector3::zeros()));
+        if k % 20 == 0 {
+            core.on_incoming(
+                t,
+                &Incoming::NavStatus {
+                    source: NavSource::Gnss(0),
+                    velocity_valid: fix,
+                },
+            );
+        }
+        let mut f = sim.step(&flows);
+        f.time_us = t;
+        core.on_frame(&f);
+        for e in core.take_events() {
+            match e {
+                CoreEvent::Gnss { lost } => gnss.push((t as f64 / 1e6, lost)),
+                CoreEvent::Telemetry(s) => states.push((t as f64 / 1e6, s)),
+                _ => {}
+            }
+        }
+        if k == 1150 {
+            used.push(core.in_use());
+            let w = core.wind_out(t).expect("the wind held through the loss");
+            assert!(
+                (Vector2::new(w.north, w.east) - Vector2::new(5.0, 0.0)).norm() < 1.0,
+                "{w:?}"
+            );
+        }
+    }
+    let gnss_at: Vec<bool> = gnss.iter().map(|g| g.1).collect();
+    assert_eq!(gnss_at, [true, false], "{gnss:?}");
+    assert!((gnss[0].0 - 6.0).abs() < 0.25, "{gnss:?}");
+    assert!((gnss[1].0 - 13.0).abs() < 0.25, "{gnss:?}");
+    let st: Vec<TelemetryState> = states.iter().map(|s| s.1).collect();
+    assert_eq!(
+        st,
+        [TelemetryState::VelocityLost, TelemetryState::Fresh],
+        "{states:?}"
+    );
+    assert_eq!(used, [Some(InUse::Held)]);
+    assert_eq!(core.in_use(), Some(InUse::Triangle));
+
+    // With `velocity_needs_gnss = false` the same stream is no loss.
+    let mut off = config.clone();
+    off.file.service.velocity_needs_gnss = false;
+    let mut core = Core::new(&off, core.calibration().clone());
+    for k in 0..1000u64 {
+        let t = k * 10_000;
+        core.on_incoming(t, &Incoming::Attitude(Attitude::default()));
+        core.on_incoming(t, &Incoming::LocalVelocity(Vector3::zeros()));
+        core.on_incoming(
+            t,
+            &Incoming::NavStatus {
+                source: NavSource::Gnss(0),
+                velocity_valid: k < 300,
+            },
+        );
+        let mut f = sim.step(&flows);
+        f.time_us = t;
+        core.on_frame(&f);
+        for e in core.take_events() {
+            assert!(
+                !matches!(e, CoreEvent::Gnss { .. } | CoreEvent::Telemetry(_)),
+                "{e:?}"
+            );
+        }
+    }
+    assert_eq!(core.in_use(), Some(InUse::Triangle));
+}
