@@ -2,9 +2,9 @@
 //! the command run into a copy of the committed file must leave it as it
 //! is, but for the `timing` section (wall-clock time, different every run).
 //!
-//! The run is the whole of `eval --geometry --fit2-average 25`: about 24 s
-//! of CPU as the debug build `cargo test` runs (17 s as a release build) on
-//! the project's 2-core machine. The document's figures are the full run's,
+//! The run is the whole of `eval --geometry --fit2-average 25`: about 44 s
+//! as the debug build `cargo test` runs (36-41 s as a release build, on a
+//! busy day) on the project's 2-core machine. The document's figures are the full run's,
 //! so a shorter run could not check them; the debug build's figures are the
 //! release build's to the digit.
 

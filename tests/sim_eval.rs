@@ -100,6 +100,7 @@ fn eval_reproduces_the_papers_bench_figures() {
     let r = eval::run(&EvalOptions {
         trials: 3,
         seed: 11,
+        flights: 0,
         ..Default::default()
     });
     // Sensor characterisation: near the paper's 5.22 deg.
@@ -172,6 +173,7 @@ fn eval_fits_beat_the_papers_methods_where_the_readme_says() {
     let r = eval::run(&EvalOptions {
         trials: 3,
         seed: 11,
+        flights: 0,
         ..Default::default()
     });
     // The wake and the compression were fitted to this run's bench data.
@@ -282,6 +284,7 @@ fn eval_per_cell_rows_add_up_to_table_one() {
         trials: 1,
         seed: 4,
         per_cell: true,
+        flights: 0,
         ..Default::default()
     });
     assert_eq!(r.cells.len(), 48);
@@ -368,6 +371,7 @@ fn fit2_is_limited_by_the_wake_turbulence() {
         let mut o = EvalOptions {
             trials: 3,
             seed: 2,
+            flights: 0,
             ..Default::default()
         };
         if quiet {

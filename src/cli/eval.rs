@@ -41,6 +41,7 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
         fits: !a.paper_only,
         fit2_average: a.fit2_average,
         per_cell: a.per_cell,
+        flights: crate::eval::FLIGHTS,
         sim: config.file.sim.params,
         config,
     };

@@ -88,7 +88,9 @@ impl Physics {
     }
 }
 
-/// One estimator's score.
+/// One estimator's score. An estimate that failed counts in `n` as a
+/// miss; one flow chosen counts as a miss of `both_within_10`, and is left
+/// out of the heading and speed figures.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct Score {
     /// Estimates scored.
@@ -99,23 +101,29 @@ pub struct Score {
     pub median_phi2_deg: f64,
     /// RMSE of phi2, deg (two-flow answers).
     pub rmse_phi2_deg: f64,
+    /// RMSE of phi1, deg (two-flow answers).
+    pub rmse_phi1_deg: f64,
     /// Share that chose two flows.
     pub two_flows: f64,
     /// Median |v2 error|, m/s (two-flow answers).
     pub median_v2_mps: f64,
 }
 
+/// Scores one estimator, estimate by estimate, into a [`Score`].
 #[derive(Debug, Default, Clone)]
-struct Acc {
+pub(crate) struct Acc {
     n: usize,
     both: usize,
     two: usize,
+    phi1: Vec<f64>,
     phi2: Vec<f64>,
     v2: Vec<f64>,
 }
 
 impl Acc {
-    fn add(&mut self, e: Option<&Estimate>, truth: [f64; 4]) {
+    /// Count one estimate (`None`: it failed) against the truth: phi1,
+    /// phi2 (deg), v1, v2 (m/s).
+    pub(crate) fn add(&mut self, e: Option<&Estimate>, truth: [f64; 4]) {
         self.n += 1;
         let Some(e) = e else { return };
         let (Some(p1), Some(p2), Some(v2)) = (e.phi1_deg, e.phi2_deg, e.v2_mps) else {
@@ -126,18 +134,21 @@ impl Acc {
         if d1 <= 10.0 && d2 <= 10.0 {
             self.both += 1;
         }
+        self.phi1.push(d1);
         self.phi2.push(d2);
         self.v2.push((v2 - truth[3]).abs());
     }
 
-    fn score(&self) -> Score {
+    /// The score so far.
+    pub(crate) fn score(&self) -> Score {
         let n = self.n.max(1) as f64;
+        let rmse = |v: &[f64]| (v.iter().map(|d| d * d).sum::<f64>() / v.len().max(1) as f64).sqrt();
         Score {
             n: self.n,
             both_within_10: self.both as f64 / n,
             median_phi2_deg: median(self.phi2.clone()),
-            rmse_phi2_deg: (self.phi2.iter().map(|d| d * d).sum::<f64>() / self.phi2.len().max(1) as f64)
-                .sqrt(),
+            rmse_phi2_deg: rmse(&self.phi2),
+            rmse_phi1_deg: rmse(&self.phi1),
             two_flows: self.two as f64 / n,
             median_v2_mps: median(self.v2.clone()),
         }
@@ -205,6 +216,7 @@ struct Rig {
     cal: Calibration,
     window: usize,
     model: crate::core::estimator::ArrayModel,
+    params: SimParams,
 }
 
 fn rig(config: &Config, params: SimParams, rng: &mut Rng) -> Rig {
@@ -217,6 +229,7 @@ fn rig(config: &Config, params: SimParams, rng: &mut Rng) -> Rig {
         cal,
         window,
         model,
+        params,
     }
 }
 
@@ -224,8 +237,54 @@ fn rig(config: &Config, params: SimParams, rng: &mut Rng) -> Rig {
 /// cold set points.
 pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats: usize) -> BlindReport {
     let mut rng = Rng::new(seed);
-    let params = physics.params(config.file.sim.params);
+    let mut r = rig(config, physics.params(config.file.sim.params), &mut rng);
+    let s = seeded(&mut r, &mut rng, flights);
+    let (cold, cold45) = cold(&mut r, &mut rng, repeats);
+    BlindReport {
+        physics,
+        seed,
+        flights,
+        flight: s.flight,
+        since_loss: s.since_loss,
+        reacquire_s: s.reacquire_s,
+        cold,
+        cold45,
+        track2_us: s.track2_us,
+        track2_p99_us: s.track2_p99_us,
+    }
+}
+
+/// What the seeded flights measured (see [`BlindReport`]'s fields of the
+/// same names).
+#[derive(Debug, Clone, Serialize)]
+pub struct Seeded {
+    /// Flights flown.
+    pub flights: usize,
+    /// fit1 told (ceiling), fit2, track2, after the loss.
+    pub flight: [Score; 3],
+    /// track2 against the time since the loss.
+    pub since_loss: Vec<SinceLoss>,
+    /// Re-acquisition after each change of flow 1: median and p90, s, and
+    /// the share found within 0.5 s.
+    pub reacquire_s: [f64; 3],
+    /// track2's mean time per window, us.
+    pub track2_us: f64,
+    /// Its 99th percentile, us.
+    pub track2_p99_us: f64,
+}
+
+/// The seeded flights alone, as [`run`] flies them with the same `seed`
+/// (the same array and flights: `run`'s `flight` with as many flights),
+/// on the simulator's `params`.
+pub(crate) fn seeded_flights(config: &Config, params: SimParams, seed: u64, flights: usize) -> Seeded {
+    let mut rng = Rng::new(seed);
     let mut r = rig(config, params, &mut rng);
+    seeded(&mut r, &mut rng, flights)
+}
+
+/// `flights` seeded flights on the rig.
+fn seeded(r: &mut Rig, rng: &mut Rng, flights: usize) -> Seeded {
+    let params = r.params;
     let mut acc = [Acc::default(), Acc::default(), Acc::default()];
     let bins = (AFTER_S / BIN_S).ceil() as usize;
     // Per bin: phi2^2, v2^2, phi1 hits, n, sigma^2, |dw|^2, estimates
@@ -344,17 +403,11 @@ pub fn run(config: &Config, physics: Physics, seed: u64, flights: usize, repeats
             .unwrap_or(f64::NAN)
     };
     let within = reacq.iter().filter(|s| **s <= 0.5).count() as f64 / reacq.len().max(1) as f64;
-    let flight = [acc[0].score(), acc[1].score(), acc[2].score()];
-    let (cold, cold45) = cold(&mut r, &mut rng, repeats);
-    BlindReport {
-        physics,
-        seed,
+    Seeded {
         flights,
-        flight,
+        flight: [acc[0].score(), acc[1].score(), acc[2].score()],
         since_loss,
         reacquire_s: [q(0.5), q(0.9), within],
-        cold,
-        cold45,
         track2_us: track_ns.iter().sum::<u64>() as f64 / track_ns.len().max(1) as f64 / 1000.0,
         track2_p99_us: {
             track_ns.sort_unstable();
@@ -417,10 +470,15 @@ fn cold(r: &mut Rig, rng: &mut Rng, repeats: usize) -> ([Score; 3], [Score; 3]) 
     )
 }
 
-/// The report as text tables.
-pub fn text(r: &BlindReport) -> String {
-    let mut s = String::new();
-    let row = |s: &mut String, name: &str, x: &Score| {
+/// The names of the seeded flight's rows, as [`Seeded::flight`] holds them.
+pub(crate) const FLIGHT_ROWS: [&str; 3] = ["fit1, told flow 1 (ceiling)", "fit2, window by window", "track2"];
+
+/// A table of scores, one row per estimator: `names[i]`'s is `scores[i]`.
+pub(crate) fn score_table(names: &[&str], scores: &[Score]) -> String {
+    let mut s = String::from(
+        "| estimator | both headings within 10 deg | median phi2 err, deg | RMSE phi2, deg | two flows chosen | median v2 err, m/s |\n|---|---|---|---|---|---|\n",
+    );
+    for (name, x) in names.iter().zip(scores) {
         s.push_str(&format!(
             "| {name} | {:.0} % | {:.1} | {:.1} | {:.0} % | {:.2} |\n",
             x.both_within_10 * 100.0,
@@ -428,9 +486,24 @@ pub fn text(r: &BlindReport) -> String {
             x.rmse_phi2_deg,
             x.two_flows * 100.0,
             x.median_v2_mps
-        ))
-    };
-    let head = "| estimator | both headings within 10 deg | median phi2 err, deg | RMSE phi2, deg | two flows chosen | median v2 err, m/s |\n|---|---|---|---|---|---|\n";
+        ));
+    }
+    s
+}
+
+/// The re-acquisition line of the seeded flights.
+pub(crate) fn reacquire_line(reacquire_s: &[f64; 3]) -> String {
+    format!(
+        "track2 finds flow 1 again after a change: median {:.2} s, p90 {:.2} s; within 0.5 s in {:.0} % of changes\n",
+        reacquire_s[0],
+        reacquire_s[1],
+        reacquire_s[2] * 100.0
+    )
+}
+
+/// The report as text tables.
+pub fn text(r: &BlindReport) -> String {
+    let mut s = String::new();
     s.push_str(&format!(
         "physics {}, seed {}; {} flights of {TOLD_S} s told + {AFTER_S} s blind, flow 1 new every {LEG_S} s\n\n",
         r.physics.name(),
@@ -438,19 +511,9 @@ pub fn text(r: &BlindReport) -> String {
         r.flights
     ));
     s.push_str("Seeded flight, after the loss:\n\n");
-    s.push_str(head);
-    for (name, x) in ["fit1, told flow 1 (ceiling)", "fit2, window by window", "track2"]
-        .iter()
-        .zip(&r.flight)
-    {
-        row(&mut s, name, x);
-    }
-    s.push_str(&format!(
-        "\ntrack2 finds flow 1 again after a change: median {:.2} s, p90 {:.2} s; within 0.5 s in {:.0} % of changes\n",
-        r.reacquire_s[0],
-        r.reacquire_s[1],
-        r.reacquire_s[2] * 100.0
-    ));
+    s.push_str(&score_table(&FLIGHT_ROWS, &r.flight));
+    s.push('\n');
+    s.push_str(&reacquire_line(&r.reacquire_s));
     s.push_str("\ntrack2 against the time since the loss:\n\n| since loss, s | RMSE phi2, deg | RMSE v2, m/s | wind vector RMS error, m/s | reported 1 sigma, m/s | flow 1 within 10 deg |\n|---|---|---|---|---|---|\n");
     for b in &r.since_loss {
         s.push_str(&format!(
@@ -472,10 +535,7 @@ pub fn text(r: &BlindReport) -> String {
         ("Table I cold, |alpha| = 45:", &r.cold45),
     ] {
         s.push_str(&format!("\n{title}\n\n"));
-        s.push_str(head);
-        for (name, x) in ["Method 2", "fit2", "track2"].iter().zip(sc.iter()) {
-            row(&mut s, name, x);
-        }
+        s.push_str(&score_table(&["Method 2", "fit2", "track2"], sc));
     }
     s.push_str(&format!(
         "\ntrack2, seeded flights: {:.0} us per window on this machine (mean), p99 {:.0} us\n",

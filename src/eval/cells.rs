@@ -1,14 +1,17 @@
 //! The two-flow trials that Table I and the geometry comparison share:
-//! every estimator (Methods 1 and 2, fit1, fit2) on the same settled trials
-//! of one cell, errors against the set point and against the flows as they
-//! blew, coverage, cost and the Cramer-Rao bounds.
+//! every estimator (Methods 1 and 2, fit1, fit2, and in Table I track2) on
+//! the same settled trials of one cell, errors against the set point and
+//! against the flows as they blew, coverage, cost and the Cramer-Rao
+//! bounds.
 
+use super::blind;
 use super::SAMPLES;
 use crate::core::angle::{diff_deg, heading_deg};
 use crate::core::calibration::Calibration;
 use crate::core::estimator::fit::fisher;
 use crate::core::estimator::{
-    Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, ModelParams, Reading,
+    ArrayModel, Estimate, Estimator, Fit, FitKind, Flow1, ForwardModel, Method1, Method2, ModelParams,
+    Reading, Track2,
 };
 use crate::core::pipeline::{Frame, Front};
 use crate::io::config::Config;
@@ -23,6 +26,11 @@ pub(super) struct Engines {
     pub(super) fit2: Fit,
     /// Opt-in temporal fit2 (`[fit] average`), Table I only.
     pub(super) fit2_avg: Option<Fit>,
+    /// The tracker, Table I only: reset at the start of every trial, so
+    /// each trial starts cold as the others do.
+    pub(super) track2: Option<Track2>,
+    /// The model the estimators share (the turntable once set).
+    pub(super) model: ArrayModel,
     pub(super) forward: ForwardModel,
     pub(super) fits: bool,
     /// The turntable correction the fits' readings get, for the report.
@@ -41,6 +49,8 @@ impl Engines {
             fit1: Fit::with_forward(FitKind::One, forward.clone(), model.fit),
             fit2: Fit::with_forward(FitKind::Two, forward.clone(), model.fit),
             fit2_avg: None,
+            track2: None,
+            model,
             forward,
             fits: true,
             turntable: None,
@@ -54,7 +64,14 @@ impl Engines {
         if let Some(f) = self.fit2_avg.as_mut() {
             f.set_turntable(Some(t.clone()));
         }
+        self.model.turntable = Some(t.clone());
         self.turntable = Some(t);
+    }
+
+    /// A tracker on the same model as the fits (their forward model and
+    /// turntable correction).
+    pub(super) fn tracker(&self) -> Track2 {
+        Track2::new(self.model.clone())
     }
 }
 
@@ -82,16 +99,19 @@ pub(super) struct Acc {
     pub(super) told: [Vec<f64>; 5],
     /// Per cell: CRB variances of fit1 phi2 (deg^2), fit1 v2, fit2 phi1, fit2 phi2.
     pub(super) crb: Vec<[f64; 4]>,
+    /// Scored as `flowshadow blind` scores: Method 2, fit2, track2.
+    pub(super) blind: [blind::Acc; 3],
     /// Coverage hits and counts: fit1 phi2, v2, fit2 phi1, phi2, v1, v2.
     pub(super) hits: [usize; 6],
     pub(super) counted: [usize; 6],
 }
 
-/// Time spent per estimator, ns, and calls.
+/// Time spent per estimator (Method 1, Method 2, fit1, fit2, track2), ns,
+/// and calls.
 #[derive(Debug, Default, Clone, Copy)]
 pub(super) struct CostAcc {
-    ns: [u128; 4],
-    calls: [u64; 4],
+    ns: [u128; 5],
+    calls: [u64; 5],
 }
 
 impl CostAcc {
@@ -197,10 +217,15 @@ pub(super) fn run_cell(
     let mut frame = Frame::new(n);
     let mut obs: Vec<Vec<f64>> = vec![];
     let mut blew: Vec<Vec<Flow>> = Vec::with_capacity(window - 1 + SAMPLES);
+    let truth = [cell.phi1, cell.phi2, cell.v1, cell.v2];
+    let frame_us = (1e6 / sim.params().rate_hz) as u64;
     for _ in 0..trials.max(1) {
         sim.settle(&flows);
         if let Some(f) = eng.fit2_avg.as_mut() {
             f.reset();
+        }
+        if let Some(t) = eng.track2.as_mut() {
+            t.reset();
         }
         let mut front = Front::new(cal.clone(), window);
         blew.clear();
@@ -224,7 +249,9 @@ pub(super) fn run_cell(
                     p.push(("method1 phi2", cell.phi2, p2));
                 }
             }
-            if let Ok(e) = cost.time(1, || eng.m2.estimate(&rs, None)) {
+            let e2 = cost.time(1, || eng.m2.estimate(&rs, None));
+            acc.blind[0].add(e2.as_ref().ok(), truth);
+            if let Ok(e) = e2 {
                 let (p1, p2) = (e.phi1_deg.expect("phi1"), e.phi2_deg.expect("phi2"));
                 acc.m2_phi1.push(diff_deg(p1, cell.phi1));
                 acc.m2_phi2.push(diff_deg(p2, cell.phi2));
@@ -267,7 +294,9 @@ pub(super) fn run_cell(
                     p.push(("fit1 phi2", cell.phi2, e.phi2_deg.unwrap_or(f64::NAN)));
                 }
             }
-            if let Ok(e) = cost.time(3, || eng.fit2.estimate(&rs, None)) {
+            let e2 = cost.time(3, || eng.fit2.estimate(&rs, None));
+            acc.blind[1].add(e2.as_ref().ok(), truth);
+            if let Ok(e) = e2 {
                 let (p1, p2) = score_fit2(acc, &e, cell);
                 if let Some(p) = points.as_deref_mut() {
                     p.push(("fit2 phi1", cell.phi1, p1));
@@ -281,6 +310,11 @@ pub(super) fn run_cell(
                 acc.f2a[1].extend(a.f2_phi2);
                 acc.f2a[2].extend(a.f2_v2);
                 acc.f2a_two += a.f2_two;
+            }
+            if let Some(t) = eng.track2.as_mut() {
+                let t_us = (k as u64 + 1) * frame_us;
+                let e = cost.time(4, || t.estimate_at(t_us, &rs, None));
+                acc.blind[2].add(e.as_ref().ok(), truth);
             }
         }
     }

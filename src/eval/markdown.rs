@@ -12,6 +12,7 @@
 //! prints its figures. The `timing` section is wall-clock time, the one
 //! part that differs from run to run.
 
+use super::blind::{self, Score, AFTER_S, LEG_S, TOLD_S};
 use super::geometry::RESOLVED_DEG;
 use super::occlusion::PAPER_SLOPE;
 use super::{EvalReport, GeometryCell, Table1Row, SAMPLES};
@@ -22,7 +23,7 @@ pub const BEGIN: &str = "<!-- eval:begin ";
 pub const END: &str = "<!-- eval:end -->";
 
 /// The sections `fill` writes, and what each needs of the run.
-const SECTIONS: [(&str, Needs); 11] = [
+const SECTIONS: [(&str, Needs); 13] = [
     ("experiments", Needs::Nothing),
     ("table1", Needs::Nothing),
     ("fits", Needs::Fits),
@@ -32,6 +33,8 @@ const SECTIONS: [(&str, Needs); 11] = [
     ("coverage", Needs::Fits),
     ("cells", Needs::Fits),
     ("fit2-average", Needs::Fit2Average),
+    ("blind-table1", Needs::Fits),
+    ("blind-flight", Needs::Fits),
     ("geometry", Needs::Geometry),
     ("timing", Needs::Nothing),
 ];
@@ -233,6 +236,8 @@ fn section(name: &str, r: &EvalReport, c: &Commands) -> String {
         "coverage" => coverage(r, c),
         "cells" => cells(r, c),
         "fit2-average" => fit2_average(r, c),
+        "blind-table1" => blind_table1(r, c),
+        "blind-flight" => blind_flight(r, c),
         "geometry" => geometry(r, c),
         "timing" => timing(r, c),
         _ => unreachable!("spans() knows only SECTIONS"),
@@ -465,6 +470,51 @@ fn fit2_average(r: &EvalReport, c: &Commands) -> String {
         })
 }
 
+fn blind_table1(r: &EvalReport, c: &Commands) -> String {
+    let what = "Method 2 / fit2 / track2 in each cell, scored as `flowshadow blind` scores them; track2 \
+                carries its state from window to window within a trial and is reset at the start of \
+                each, so every trial is cold, as Method 2's and fit2's are; n = estimates scored; \
+                both = share with both headings within 10 deg (one flow chosen: a miss); the heading \
+                errors over the two-flow answers, deg; two-flow = share that chose two flows";
+    let head = "n | both within 10 | median phi2 | RMSE phi1 | RMSE phi2 | two-flow";
+    caption(&c.eval, "section 6b", what, r)
+        + &groups(r, head, |row| {
+            let b = row.blind.scores();
+            let three = |get: fn(&Score) -> f64, share: bool| {
+                let v: Vec<String> = b
+                    .iter()
+                    .map(|x| match share {
+                        true => format!("{:.0}", 100.0 * get(x)),
+                        false => f(get(x), 1),
+                    })
+                    .collect();
+                v.join(" / ") + if share { " %" } else { "" }
+            };
+            vec![
+                row.blind.n(),
+                three(|x| x.both_within_10, true),
+                three(|x| x.median_phi2_deg, false),
+                three(|x| x.rmse_phi1_deg, false),
+                three(|x| x.rmse_phi2_deg, false),
+                three(|x| x.two_flows, true),
+            ]
+        })
+}
+
+fn blind_flight(r: &EvalReport, c: &Commands) -> String {
+    let Some(fl) = &r.flight else {
+        return "(not flown: `EvalOptions::flights` is 0)\n".into();
+    };
+    format!(
+        "`{}`, section 10 (seed {}; the seeded flight of `flowshadow blind --seed {} --flights {}`: \
+         {} flight(s) of {TOLD_S} s with flow 1 told, then {AFTER_S} s blind, flow 1 new every \
+         {LEG_S} s; the config's wake model), scored after the loss.\n\n",
+        c.eval, r.seed, r.seed, fl.flights, fl.flights
+    ) + &blind::score_table(&blind::FLIGHT_ROWS, &fl.flight)
+        + "\n"
+        + &blind::reacquire_line(&fl.reacquire_s)
+}
+
 /// Each array's smallest |alpha| from which on `ok` holds for it and every
 /// larger one: `2x2 15 deg, 3x3 none, ...`.
 fn smallest(r: &EvalReport, ok: impl Fn(&GeometryCell) -> bool) -> String {
@@ -533,8 +583,8 @@ fn timing(r: &EvalReport, c: &Commands) -> String {
     if r.fits {
         s += &format!(
             "Per estimate inside it (Table I): Method 1 {:.2} us, Method 2 {:.2} us, fit1 {:.1} us, \
-             fit2 {:.1} us.\n",
-            k.method1_us, k.method2_us, k.fit1_us, k.fit2_us
+             fit2 {:.1} us, track2 {:.1} us.\n",
+            k.method1_us, k.method2_us, k.fit1_us, k.fit2_us, k.track2_us
         );
     }
     s
@@ -610,14 +660,16 @@ mod tests {
             fit2_average: Some(5),
             ..Default::default()
         });
-        let doc = "# Title\n\nprose 1.0\n<!-- eval:begin table1 -->\nold\n<!-- eval:end -->\n\
+        let doc = "# Title\n\nprose 1.0\n<!-- eval:begin table1 -->\nthe old line\n<!-- eval:end -->\n\
                    between\n  <!-- eval:begin coverage -->\n<!-- eval:end -->\n\
-                   <!-- eval:begin fit2-average -->\n<!-- eval:end -->\nend\n";
+                   <!-- eval:begin fit2-average -->\n<!-- eval:end -->\n\
+                   <!-- eval:begin blind-table1 -->\n<!-- eval:end -->\n\
+                   <!-- eval:begin blind-flight -->\n<!-- eval:end -->\nend\n";
         let out = fill(doc, &r, &cmds()).unwrap();
         let head = "# Title\n\nprose 1.0\n<!-- eval:begin table1 -->\n\
                     `flowshadow eval`, section 4 (seed 3, 1 trials of 50 samples per cell)";
         assert!(out.starts_with(head), "{out}");
-        assert!(!out.contains("old"));
+        assert!(!out.contains("the old line"));
         assert!(out.contains("\n<!-- eval:end -->\nbetween\n  <!-- eval:begin coverage -->\n"));
         assert!(out.ends_with("<!-- eval:end -->\nend\n"), "{out}");
         assert!(out.contains("| 90 | 0.6 | "), "{out}");
@@ -626,6 +678,27 @@ mod tests {
             out.contains("`flowshadow eval --fit2-average 5`, section 6's opt-in block"),
             "{out}"
         );
+        // Table I's blind columns, three estimators a cell, and the
+        // seeded flight's table.
+        let head = "| alpha | v1/v2 | n | both within 10 | median phi2 | RMSE phi1 | RMSE phi2 | two-flow |";
+        assert!(out.contains(head), "{out}");
+        assert!(
+            out.contains("section 6b") && out.contains("Method 2 / fit2 / track2"),
+            "{out}"
+        );
+        let row = out
+            .lines()
+            .find(|l| l.starts_with("| 135 | 0.6 | 200 | "))
+            .unwrap();
+        assert_eq!(row.matches(" / ").count(), 10, "{row}");
+        assert!(
+            out.contains("`flowshadow eval`, section 10 (seed 3; the seeded flight"),
+            "{out}"
+        );
+        for name in crate::eval::blind::FLIGHT_ROWS {
+            assert!(out.contains(&format!("| {name} | ")), "{out}");
+        }
+        assert!(out.contains("track2 finds flow 1 again after a change"), "{out}");
         assert_eq!(fill(&out, &r, &cmds()).unwrap(), out);
         let stale = out.replacen("| 90 | 0.6 | ", "| 90 | 0.6 | 1", 1);
         assert_ne!(stale, out);
@@ -634,6 +707,7 @@ mod tests {
         let plain = run(&EvalOptions {
             trials: 1,
             seed: 3,
+            flights: 0,
             ..Default::default()
         });
         assert!(matches!(

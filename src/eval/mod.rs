@@ -17,6 +17,10 @@
 //!    to the paper's ratios 0.6, 0.7, 0.9 by nearest (6.5/8.3 = 0.78 falls in
 //!    0.7).
 //!
+//! 5. On: the fits, the blind estimators on Table I's trials (track2 cold
+//!    at each trial), and the seeded flight of `flowshadow blind`
+//!    ([`FLIGHTS`] flights).
+//!
 //! Every trial starts settled and fills the moving-average window (4
 //! frames) before its 50 scored samples. Each experiment has its own
 //! simulated array (its own whiskers), calibrated as the paper does.
@@ -40,7 +44,9 @@ pub use geometry::{compared_geometries, GeometryCell, GeometryResult, GEOMETRY_A
 pub use occlusion::{OcclusionResult, PAPER_SLOPE};
 pub use sensor::{SensorResult, PAPER_SENSOR_RMSE};
 pub use spacing::SpacingPoint;
-pub use table1::{paper_table1, ratio_group, AsBlown, CellRow, Cost, Coverage, FitRow, Table1Row, Told};
+pub use table1::{
+    paper_table1, ratio_group, AsBlown, BlindRow, CellRow, Cost, Coverage, FitRow, Table1Row, Told,
+};
 pub use text::text;
 pub use wake::{wake_points, WakeFit, BENCH_SPEED, SWEEP_SPEEDS};
 
@@ -62,6 +68,10 @@ pub type WhiskerVector = ((f64, f64), (f64, f64));
 
 /// Samples scored per trial (the paper's 50).
 pub const SAMPLES: usize = 50;
+
+/// Seeded flights of `flowshadow blind` that `eval` flies (section 10):
+/// one, 80 s, about 3 s of a release build's wall time.
+pub const FLIGHTS: usize = 1;
 
 /// Options.
 #[derive(Debug, Clone, PartialEq)]
@@ -88,6 +98,9 @@ pub struct EvalOptions {
     pub fit2_average: Option<usize>,
     /// Print Table I cell by cell too (`--per-cell`).
     pub per_cell: bool,
+    /// Seeded flights of `flowshadow blind`'s flight case (section 10,
+    /// with the fits); 0 leaves it out.
+    pub flights: usize,
 }
 
 impl Default for EvalOptions {
@@ -102,6 +115,7 @@ impl Default for EvalOptions {
             fits: true,
             fit2_average: None,
             per_cell: false,
+            flights: FLIGHTS,
         }
     }
 }
@@ -144,6 +158,10 @@ pub struct EvalReport {
     pub turntable_rms_deg: Vec<f64>,
     /// The geometry comparison (`--geometry`).
     pub geometry: Vec<GeometryResult>,
+    /// `flowshadow blind`'s seeded flights, as `blind --seed SEED
+    /// --flights N` flies them (section 10; with the fits and
+    /// [`EvalOptions::flights`] > 0).
+    pub flight: Option<blind::Seeded>,
     /// (true, estimated) headings of Table I, for plots: (method, truth, est).
     #[serde(skip)]
     pub table1_points: Vec<(&'static str, f64, f64)>,
@@ -237,6 +255,8 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
         Some(t) => geometry::run(opts, &mut rng.fork(6), wake.used, t),
         None => vec![],
     };
+    let flight = (opts.fits && opts.flights > 0)
+        .then(|| blind::seeded_flights(&opts.config, opts.sim, opts.seed, opts.flights));
     EvalReport {
         fits: opts.fits,
         fit2_average: opts.fit2_average.filter(|_| opts.fits),
@@ -254,6 +274,7 @@ pub fn run(opts: &EvalOptions) -> EvalReport {
         cost: t1.cost,
         turntable_rms_deg: t1.turntable_rms_deg,
         geometry,
+        flight,
         table1_points: t1.points,
         vectors,
         wall_s: start.elapsed().as_secs_f64(),
@@ -285,6 +306,7 @@ mod tests {
         let base = EvalOptions {
             trials: 1,
             seed: 3,
+            flights: 0,
             ..Default::default()
         };
         let plain = run(&base);
@@ -301,5 +323,64 @@ mod tests {
             assert_eq!(p.fit.fit2_phi2, a.fit.fit2_phi2);
             assert_eq!(p.m2_phi1, a.m2_phi1);
         }
+    }
+
+    /// track2 is scored on Table I's own trials: in every row the three
+    /// blind scores count as many estimates as fit2's columns (its cells'
+    /// counts), fit2 chose two flows as often in both, and the columns are
+    /// printed and in the JSON.
+    #[test]
+    fn track2_is_scored_on_the_same_trials() {
+        let r = run(&EvalOptions {
+            trials: 1,
+            seed: 3,
+            flights: 0,
+            ..Default::default()
+        });
+        assert_eq!(r.table1.len(), 9);
+        for row in &r.table1 {
+            let fit2_n: usize = r
+                .cells
+                .iter()
+                .filter(|c| {
+                    c.alpha_deg.abs() == row.alpha_deg && ratio_group(c.v1_mps, c.v2_mps) == row.ratio
+                })
+                .map(|c| c.n[3])
+                .sum();
+            let b = &row.blind;
+            assert!(fit2_n > 0, "{row:?}");
+            for s in b.scores() {
+                assert_eq!(s.n, fit2_n, "{row:?}");
+            }
+            assert_eq!(b.n(), fit2_n.to_string());
+            assert!((b.fit2.two_flows - row.fit.fit2_two).abs() < 1e-12, "{row:?}");
+            let t = &b.track2;
+            assert!(t.two_flows > 0.0 && t.rmse_phi1_deg.is_finite() && t.rmse_phi2_deg.is_finite());
+            assert!((0.0..=1.0).contains(&t.both_within_10), "{row:?}");
+        }
+        let t = text(&r);
+        assert!(
+            t.contains("6b. Table I, the blind estimators on the same trials"),
+            "{t}"
+        );
+        assert!(
+            t.contains("Method 2 / fit2 / track2. track2 restarted at every trial"),
+            "{t}"
+        );
+        assert!(!t.contains("10. The seeded flight"), "{t}");
+        let v = serde_json::to_value(&r).unwrap();
+        let tr = &v["table1"][0]["blind"]["track2"];
+        for k in [
+            "n",
+            "both_within_10",
+            "median_phi2_deg",
+            "rmse_phi1_deg",
+            "rmse_phi2_deg",
+            "two_flows",
+        ] {
+            assert!(tr[k].is_number(), "{k}: {tr}");
+        }
+        assert!(v["cost"]["track2_us"].is_number());
+        assert!(v["flight"].is_null());
     }
 }

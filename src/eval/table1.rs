@@ -1,10 +1,12 @@
 //! Experiment 4, Table I: the 2x2 under all combinations of phi1 in
 //! {0, 15}, alpha in {+-45, +-90, +-135}, v1 in {5.2, 6.5}, v2 in
 //! {7.3, 8.3}; N trials of 50 samples each; Method 1 (phi1 and v1 known),
-//! Method 2 (blind, its labels as they come) and the fits. RMSE per |alpha|
-//! and v1/v2, grouped to the paper's ratios 0.6, 0.7, 0.9 by nearest
-//! (6.5/8.3 = 0.78 falls in 0.7), and cell by cell.
+//! Method 2 (blind, its labels as they come), the fits and track2 (each
+//! trial cold). RMSE per |alpha| and v1/v2, grouped to the paper's ratios
+//! 0.6, 0.7, 0.9 by nearest (6.5/8.3 = 0.78 falls in 0.7), and cell by
+//! cell.
 
+use super::blind::Score;
 use super::cells::{run_cell, turntable_sweep, Acc, Cell, CostAcc, Engines};
 use super::{calibrated, rms, EvalOptions, PlotPoint};
 use crate::core::estimator::{Fit, FitKind, ModelParams};
@@ -37,6 +39,26 @@ pub struct Table1Row {
     pub told: Told,
     /// The fits, same trials.
     pub fit: FitRow,
+    /// Method 2, fit2 and track2 scored as `flowshadow blind` scores
+    /// them, same trials (see [`BlindRow`]).
+    pub blind: BlindRow,
+}
+
+/// Method 2, fit2 and track2 on a Table I row's trials, scored as
+/// `flowshadow blind` scores them ([`Score`]: both headings within 10 deg,
+/// the heading figures over the two-flow answers, the one/two-flow
+/// choice). track2 is a tracker: it carries its state from window to
+/// window within a trial (50 windows, 0.5 s) and is reset at the start of
+/// each, so every trial starts cold as Method 2's and fit2's do. With
+/// `--paper-only` only Method 2 is scored (fit2's and track2's `n` 0).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct BlindRow {
+    /// Method 2.
+    pub method2: Score,
+    /// fit2.
+    pub fit2: Score,
+    /// track2, reset at each trial.
+    pub track2: Score,
 }
 
 /// One cell of Table I before grouping (`--per-cell`): one flow 1 heading,
@@ -109,6 +131,24 @@ pub struct Told {
     pub fit1_v2: f64,
 }
 
+impl BlindRow {
+    /// Method 2, fit2, track2, in that order.
+    pub fn scores(&self) -> [Score; 3] {
+        [self.method2, self.fit2, self.track2]
+    }
+
+    /// The estimates each scored: one count when the three agree (the same
+    /// trials), else all three.
+    pub fn n(&self) -> String {
+        let [a, b, c] = self.scores().map(|s| s.n);
+        if a == b && b == c {
+            a.to_string()
+        } else {
+            format!("{a} / {b} / {c}")
+        }
+    }
+}
+
 /// The fit columns of a Table I row (RMSE in deg and m/s).
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct FitRow {
@@ -175,6 +215,8 @@ pub struct Cost {
     pub fit1_us: f64,
     /// fit2 (both models and the selection).
     pub fit2_us: f64,
+    /// track2 (one window, cold within a trial).
+    pub track2_us: f64,
 }
 
 /// The paper's Table I: (alpha, v1/v2) -> [M1 phi2, M2 phi1, M2 phi2].
@@ -232,6 +274,9 @@ pub(super) fn run(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams) -> Table
         let mut f = Fit::with_forward(FitKind::Two, eng.forward.clone(), avg);
         f.set_turntable(eng.turntable.clone());
         eng.fit2_avg = Some(f);
+    }
+    if opts.fits {
+        eng.track2 = Some(eng.tracker());
     }
     let mut groups: Vec<((f64, f64), Acc)> = vec![];
     let mut points = vec![];
@@ -354,6 +399,11 @@ pub(super) fn run(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams) -> Table
                     crb2_phi1: crb(2),
                     crb2_phi2: crb(3),
                 },
+                blind: BlindRow {
+                    method2: e.blind[0].score(),
+                    fit2: e.blind[1].score(),
+                    track2: e.blind[2].score(),
+                },
             }
         })
         .collect();
@@ -362,6 +412,7 @@ pub(super) fn run(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams) -> Table
         method2_us: cost.us(1),
         fit1_us: cost.us(2),
         fit2_us: cost.us(3),
+        track2_us: cost.us(4),
     };
     let tt = eng.turntable.as_ref().map(|t| t.rms_deg()).unwrap_or_default();
     Table1Out {

@@ -1,6 +1,7 @@
 //! The report as text (what `flowshadow eval` prints), each figure beside
 //! the paper's.
 
+use super::blind::{self, Score, AFTER_S, LEG_S, TOLD_S};
 use super::geometry::RESOLVED_DEG;
 use super::occlusion::PAPER_SLOPE;
 use super::{EvalReport, SAMPLES};
@@ -129,6 +130,7 @@ fn fit_text(r: &EvalReport) -> String {
         }
     }
     s += "\n";
+    s += &blind_text(r);
     s += "7. Speeds, RMSE m/s (true v1 5.2 or 6.5, v2 7.3 or 8.3)\n";
     s += "   alpha  v1/v2 | fit1 v2   CRB | fit2 v1 fit2 v2\n";
     for row in &r.table1 {
@@ -177,8 +179,8 @@ fn fit_text(r: &EvalReport) -> String {
     );
     let k = &r.cost;
     s += &format!(
-        "   cost per estimate inside eval: Method 1 {:.2} us, Method 2 {:.2} us, fit1 {:.1} us, fit2 {:.1} us\n\n",
-        k.method1_us, k.method2_us, k.fit1_us, k.fit2_us
+        "   cost per estimate inside eval: Method 1 {:.2} us, Method 2 {:.2} us, fit1 {:.1} us, fit2 {:.1} us, track2 {:.1} us\n\n",
+        k.method1_us, k.method2_us, k.fit1_us, k.fit2_us, k.track2_us
     );
     if !r.geometry.is_empty() {
         s += &format!(
@@ -215,7 +217,49 @@ fn fit_text(r: &EvalReport) -> String {
         }
         s += "\n\n";
     }
+    if let Some(f) = &r.flight {
+        s += &format!(
+            "10. The seeded flight of `flowshadow blind --seed {} --flights {}` ({} flight(s) of {TOLD_S} s told + {AFTER_S} s\n    blind, flow 1 new every {LEG_S} s; the config's wake model), after the loss:\n\n",
+            r.seed, f.flights, f.flights
+        );
+        s += &blind::score_table(&blind::FLIGHT_ROWS, &f.flight);
+        s += &format!("\n   {}\n", blind::reacquire_line(&f.reacquire_s));
+    }
     s
+}
+
+/// Section 6b: Method 2, fit2 and track2 on Table I's trials, as
+/// `flowshadow blind` scores them.
+fn blind_text(r: &EvalReport) -> String {
+    let mut s = String::from(
+        "6b. Table I, the blind estimators on the same trials, scored as `flowshadow blind` scores them; each cell\n    Method 2 / fit2 / track2. track2 restarted at every trial (cold, as the others). both = both headings\n    within 10 deg (one flow chosen: a miss); heading errors over the two-flow answers, deg; two = chose two flows\n",
+    );
+    s += "   alpha  v1/v2 |     n | both within 10, % | median phi2           | RMSE phi1             | RMSE phi2             | two flows, %\n";
+    for row in &r.table1 {
+        let b = row.blind.scores();
+        let three = |get: fn(&Score) -> f64, pc: bool| {
+            let v: Vec<String> = b
+                .iter()
+                .map(|x| match pc {
+                    true => format!("{:3.0}", 100.0 * get(x)),
+                    false => format!("{:5.1}", get(x)),
+                })
+                .collect();
+            v.join(" / ")
+        };
+        s += &format!(
+            "   {:5.0}  {:5.1} | {:>5} | {:17} | {:21} | {:21} | {:21} | {}\n",
+            row.alpha_deg,
+            row.ratio,
+            row.blind.n(),
+            three(|x| x.both_within_10, true),
+            three(|x| x.median_phi2_deg, false),
+            three(|x| x.rmse_phi1_deg, false),
+            three(|x| x.rmse_phi2_deg, false),
+            three(|x| x.two_flows, true),
+        );
+    }
+    s + "\n"
 }
 
 /// The report as text, each figure beside the paper's.
