@@ -133,7 +133,7 @@ impl Default for TrackOptions {
             min_motion_mps: 1.0,
             meas_floor_mps: 0.15,
             reseed_s: 0.5,
-            lost_f: 100.0,
+            lost_f: 1000.0,
             meas_inflation: 20.0,
             trust_s: None,
         }
