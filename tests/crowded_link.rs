@@ -148,6 +148,12 @@ async fn fly_script(
                         ..Default::default()
                     }));
                 }
+                // The GPS word, a 3D fix (with none, a GNSS loss would go
+                // unseen and the service would say so).
+                out.push(Msg::GPS_RAW_INT(dialect::GPS_RAW_INT_DATA {
+                    fix_type: dialect::GpsFixType::GPS_FIX_TYPE_3D_FIX,
+                    ..Default::default()
+                }));
                 if !within(p.no_velocity) {
                     out.push(Msg::LOCAL_POSITION_NED(dialect::LOCAL_POSITION_NED_DATA {
                         time_boot_ms: ms,

@@ -952,6 +952,7 @@ async fn an_ardupilot_gnss_loss_starts_the_fallback_and_the_aid() {
         "GNSS fix lost said at {lost:.1} s: {texts:?}"
     );
     assert!(at("wind held").is_some_and(|t| t >= lost), "{texts:?}");
+    assert!(at("GNSS loss unseen").is_none(), "{texts:?}");
     assert_eq!(in_use, Some(InUse::Held));
     // The aid (VISION_SPEED_ESTIMATE) after the turn has settled, against
     // the true velocity; the dead-reckoned one is 5.7 m/s off.
@@ -974,4 +975,53 @@ async fn an_ardupilot_gnss_loss_starts_the_fallback_and_the_aid() {
         .filter(|(t, _, _, raw)| *t < lost && raw.message_id() == 103)
         .count();
     assert_eq!(early, 0);
+}
+
+/// An autopilot whose link carries no GPS_RAW_INT (its stream not set up,
+/// a router filtering it): a GNSS loss could not be seen, so the service
+/// asks for it again every 5 s and, 10 s after first asking, says once
+/// that the loss would go unseen. The wind goes on meanwhile.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_gps_word_is_asked_again_and_said() {
+    use flowshadow::link::codec::AutopilotKind;
+    use flowshadow::link::{dialect::MavCmd, Msg};
+    let mut s = start(
+        [0.0, 5.0],
+        VehicleConfig {
+            autopilot: AutopilotKind::ArduPilot,
+            gps_word: false,
+            ..Default::default()
+        },
+    )
+    .await;
+    let t0 = tokio::time::Instant::now();
+    let (mut texts, mut gps_asks, mut winds) = (vec![], 0, 0);
+    while t0.elapsed() < Duration::from_secs(13) {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        while let Ok((_, raw)) = s.vehicle.received.try_recv() {
+            match codec::decode(&raw) {
+                Incoming::StatusText(x) => texts.push((t0.elapsed().as_secs_f64(), x)),
+                Incoming::WindCov(w) if w.wind_x.is_finite() => winds += 1,
+                _ => {}
+            }
+            if let Ok(Msg::COMMAND_LONG(c)) =
+                <Msg as mavlink::Message>::parse(raw.version(), raw.message_id(), raw.payload())
+            {
+                if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && c.param1 == 24.0 {
+                    gps_asks += 1;
+                }
+            }
+        }
+    }
+    s.shutdown.cancel();
+    s.running.join().await;
+    let unseen: Vec<_> = texts
+        .iter()
+        .filter(|(_, x)| x.contains("GNSS loss unseen"))
+        .collect();
+    eprintln!("GPS_RAW_INT asked {gps_asks} times in 13 s; said {unseen:?}; {winds} winds");
+    assert_eq!(unseen.len(), 1, "{texts:?}");
+    assert!((9.5..=12.5).contains(&unseen[0].0), "{texts:?}");
+    assert!((2..=4).contains(&gps_asks), "GPS_RAW_INT asked {gps_asks} times");
+    assert!(winds >= 40, "{winds} winds in 13 s");
 }

@@ -1,10 +1,10 @@
 //! The engine task: the core, the identity, and the schedule of what we send.
 
 use super::core::{Core, CoreEvent, InUse, WindEstimate};
-use super::texts::Limited;
 pub use super::texts::{
     faulty_text, gnss_text, method_text, telemetry_text, METHOD_TEXT_BURST, METHOD_TEXT_EVERY_US,
 };
+use super::texts::{Limited, GNSS_UNSEEN_TEXT};
 use super::whiskers::{Level, LiveWatch};
 use super::{CancellationToken, Clock};
 use crate::core::pipeline::Frame;
@@ -99,6 +99,12 @@ fn impossible(msg: &Incoming) -> Option<&'static str> {
     }
 }
 
+/// GPS_RAW_INT not come: asked for again this often, us.
+const GNSS_ASK_AGAIN_US: u64 = 5_000_000;
+/// GPS_RAW_INT not come this long after it was first asked for, with
+/// velocities arriving: [`GNSS_UNSEEN_TEXT`] is said, us.
+const GNSS_UNSEEN_AFTER_US: u64 = 10_000_000;
+
 /// The engine.
 pub struct Engine {
     core: Core,
@@ -113,6 +119,13 @@ pub struct Engine {
     target: (u8, u8),
     /// The velocity-validity streams have been asked for.
     nav_status_requested: bool,
+    /// GPS_RAW_INT first and last asked for in this boot, while no GPS
+    /// word has come ([`Telemetry::gnss_unwatched`]).
+    ///
+    /// [`Telemetry::gnss_unwatched`]: super::telemetry::Telemetry::gnss_unwatched
+    gnss_asked: Option<(u64, u64)>,
+    /// [`GNSS_UNSEEN_TEXT`] has been said in this boot.
+    gnss_unseen_said: bool,
     /// The autopilot refused SET_MESSAGE_INTERVAL: no more requests.
     intervals_refused: bool,
     /// The simulated array follows the autopilot simulator's truth
@@ -216,6 +229,8 @@ impl Engine {
             autopilot: None,
             target: (l.target_system, l.target_component),
             nav_status_requested: false,
+            gnss_asked: None,
+            gnss_unseen_said: false,
             intervals_refused: false,
             follow_sim_state: config.file.source.kind == crate::io::config::SourceKind::Sim
                 && config.file.sim.follow_sim_state,
@@ -429,6 +444,8 @@ impl Engine {
                 self.core.reset_telemetry();
                 // A rebooted autopilot forgets the message intervals asked.
                 self.nav_status_requested = false;
+                self.gnss_asked = None;
+                self.gnss_unseen_said = false;
                 self.snapshot.send_modify(|s| s.autopilot_reboots += 1);
             }
             self.last_boot_ms = Some(ms);
@@ -699,6 +716,9 @@ impl Engine {
                     requests.push(s.id);
                 }
             }
+            // From the autopilot's first second: the GPS word's silence is
+            // counted (asked for below unless requests are refused).
+            self.gnss_asked.get_or_insert((now, now));
             // Once: the messages that say whether GLOBAL_POSITION_INT's
             // velocity is valid (2 Hz), the EKF's on ArduPilot.
             if !self.nav_status_requested && !self.intervals_refused {
@@ -713,6 +733,9 @@ impl Engine {
                     }
                 }
             }
+            if let Some(id) = self.gnss_unwatched(now) {
+                requests.push(id);
+            }
             for id in requests {
                 let interval = match id {
                     codec::ids::GPS_RAW_INT | codec::ids::EKF_STATUS_REPORT => 500_000.0,
@@ -725,6 +748,29 @@ impl Engine {
                 self.external(now, sys, comp);
             }
         }
+    }
+
+    /// Velocities come but no GPS word has (GPS_RAW_INT asked for, the
+    /// fix needed): ask again every [`GNSS_ASK_AGAIN_US`] (the id returned),
+    /// and [`GNSS_UNSEEN_AFTER_US`] after the first ask say, once per boot,
+    /// that a GNSS loss would go unseen.
+    fn gnss_unwatched(&mut self, now: u64) -> Option<u32> {
+        let (first, last) = self.gnss_asked?;
+        if !self.core.telemetry().gnss_unwatched() {
+            return None;
+        }
+        if !self.gnss_unseen_said && now.saturating_sub(first) >= GNSS_UNSEEN_AFTER_US {
+            self.gnss_unseen_said = true;
+            tracing::warn!(
+                "no GPS_RAW_INT from the autopilot {} s after asking: a GNSS loss would go unseen and its dead-reckoned velocity be taken as measured; stream GPS_RAW_INT to the companion (ArduPilot SRn_EXT_STAT, PX4 mavlink stream), or set [service] velocity_needs_gnss = false if the velocity does not come from GNSS",
+                GNSS_UNSEEN_AFTER_US / 1_000_000
+            );
+            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, GNSS_UNSEEN_TEXT);
+        }
+        (!self.intervals_refused && now.saturating_sub(last) >= GNSS_ASK_AGAIN_US).then(|| {
+            self.gnss_asked = Some((first, now));
+            codec::ids::GPS_RAW_INT
+        })
     }
 
     /// Log a refusal of the external wind command, once per kind.

@@ -132,6 +132,11 @@ impl Gnss {
     pub fn lost(&self) -> bool {
         self.lost
     }
+
+    /// Whether any receiver's word has come.
+    pub fn heard(&self) -> bool {
+        self.words.iter().any(Option::is_some)
+    }
 }
 
 /// Samples this far apart (arrival) give a rate.
@@ -224,6 +229,13 @@ impl Telemetry {
     /// Whether the GNSS fix is lost, and velocities dropped for it.
     pub fn gnss_lost(&self) -> bool {
         self.velocity_needs_gnss && self.gnss.lost()
+    }
+
+    /// Whether a GNSS loss would go unseen: velocities need the fix, they
+    /// arrive, and no receiver's word (GPS_RAW_INT, GPS2_RAW) ever has. A
+    /// dead-reckoned velocity would then be taken as a measured one.
+    pub fn gnss_unwatched(&self) -> bool {
+        self.velocity_needs_gnss && !self.gnss.heard() && !self.vel.is_empty()
     }
 
     /// An ATTITUDE arrived at `t_us`.
@@ -450,6 +462,22 @@ mod tests {
             10,
             "clear() keeps the option"
         );
+    }
+
+    #[test]
+    fn velocities_with_no_gps_word_are_unwatched() {
+        let mut t = Telemetry::new();
+        assert!(!t.gnss_unwatched(), "no velocity yet");
+        t.push_velocity(1_000, Vector3::new(1.0, 0.0, 0.0), VelocitySource::Local);
+        assert!(t.gnss_unwatched());
+        t.push_nav_status(2_000, NavSource::Gnss(1), true);
+        assert!(!t.gnss_unwatched(), "the second receiver's word counts");
+        let mut off = Telemetry::new().velocity_needs_gnss(false);
+        off.push_velocity(1_000, Vector3::new(1.0, 0.0, 0.0), VelocitySource::Local);
+        assert!(!off.gnss_unwatched(), "no fix needed: nothing to watch");
+        t.clear();
+        t.push_velocity(3_000, Vector3::new(1.0, 0.0, 0.0), VelocitySource::Local);
+        assert!(t.gnss_unwatched(), "a reboot forgets the receivers");
     }
 
     #[test]

@@ -80,6 +80,11 @@ pub fn gnss_text(lost: bool) -> (MavSeverity, &'static str) {
     }
 }
 
+/// The STATUSTEXT, once per boot, when velocities come but no GPS word
+/// (GPS_RAW_INT, GPS2_RAW) ever has though it was asked for: a GNSS loss
+/// would go unseen, its dead-reckoned velocity taken as measured.
+pub const GNSS_UNSEEN_TEXT: &str = "flowshadow: no GPS_RAW_INT, GNSS loss unseen";
+
 /// One kind of STATUSTEXT under a rate limit ([`METHOD_TEXT_BURST`]): the
 /// text last sent, the newest one held back, and the limit's tokens (with
 /// when they were counted).
@@ -183,6 +188,7 @@ mod tests {
         for (_, t) in all.into_iter().chain([true, false].map(gnss_text)) {
             assert!(t.len() <= 50, "{t} ({} characters)", t.len());
         }
+        assert!(GNSS_UNSEEN_TEXT.len() <= 50);
     }
 
     /// A rate-limited kind: three at once, then one per 10 s; the newest

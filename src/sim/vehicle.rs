@@ -63,6 +63,8 @@ pub struct VehicleConfig {
     /// Also send SIM_STATE, the true attitude and velocity, as ArduPilot
     /// SITL does (with the attitude's stream).
     pub sim_state: bool,
+    /// Send GPS_RAW_INT (2 Hz); off: a stream not set up or filtered.
+    pub gps_word: bool,
 }
 
 impl Default for VehicleConfig {
@@ -76,6 +78,7 @@ impl Default for VehicleConfig {
             default_rate_hz: 4.0,
             drag: 0.03,
             sim_state: false,
+            gps_word: true,
         }
     }
 }
@@ -307,7 +310,7 @@ async fn run(
                     (true, Some(held)) => held,
                     (true, None) => *dead_reckoned.insert(v),
                 };
-                if t >= next_gps {
+                if cfg.gps_word && t >= next_gps {
                     next_gps = t + 0.5;
                     out.push(Msg::GPS_RAW_INT(dialect::GPS_RAW_INT_DATA {
                         fix_type: if gnss_lost {
