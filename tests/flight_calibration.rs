@@ -46,6 +46,16 @@ fn perturbed_array() -> (
     perturbed_array_with(SimParams::default())
 }
 
+/// The simulated array's seed: 11, or `FLOWSHADOW_FLIGHT_CAL_SEED`.
+fn seed() -> u64 {
+    let s = std::env::var("FLOWSHADOW_FLIGHT_CAL_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(SEED);
+    eprintln!("array seed {s} (FLOWSHADOW_FLIGHT_CAL_SEED)");
+    s
+}
+
 /// [`perturbed_array`] with other physics.
 fn perturbed_array_with(
     p: SimParams,
@@ -54,8 +64,20 @@ fn perturbed_array_with(
     flowshadow::core::calibration::CalibrationFile,
     Vec<(Matrix2<f64>, f64)>,
 ) {
+    perturbed_array_seeded(p, seed())
+}
+
+/// [`perturbed_array_with`] on the array of `seed`.
+fn perturbed_array_seeded(
+    p: SimParams,
+    seed: u64,
+) -> (
+    ArraySim,
+    flowshadow::core::calibration::CalibrationFile,
+    Vec<(Matrix2<f64>, f64)>,
+) {
     let g = flowshadow::core::geometry::Geometry::default_2x2();
-    let mut sim = ArraySim::new(g, p, SEED);
+    let mut sim = ArraySim::new(g, p, seed);
     let bench = sim.calibrate(400);
     let mut truth = vec![];
     for (i, &(gain, deg, off, k)) in PERTURB.iter().enumerate() {
@@ -372,27 +394,73 @@ fn on_the_ardupilot_fixture() {
     );
 }
 
-/// Where the recovery's error comes from: the same flight with the air
-/// calm (no gusts, wobble, jitter or shedding), with whiskers that point
-/// along their flow (no drag harmonics), and with both.
-/// `cargo test --test flight_calibration error_budget -- --ignored --nocapture`
+/// `calibrate --from-flight` over the calibration flight with physics `p`
+/// on the array of `seed`: per whisker the matrix error (Frobenius,
+/// relative) and the speed scale's (relative).
+fn recovery(p: SimParams, seed: u64, name: &str) -> Vec<(f64, f64)> {
+    let (mut sim, _, truth) = perturbed_array_seeded(p, seed);
+    let dir = tmp(&format!("budget-{seed}-{}", name.replace([' ', ','], "")));
+    let states = flight::fly(&flight::calibration_flight(), WIND, 0.03, 100.0);
+    let (tlog, array) = (dir.join("flight.tlog"), dir.join("rec.csv"));
+    write_tlog(&tlog, &states);
+    write_array(&array, &mut sim, &states);
+    let opts = FlightCalOptions {
+        tlog,
+        array,
+        start: None,
+        config: Config::default_config(),
+        solve: Default::default(),
+    };
+    let report = calibrate_flight::run(&opts).unwrap();
+    let g = flowshadow::core::geometry::Geometry::default_2x2();
+    let cal = Calibration::from_file(&report.file, &g).unwrap();
+    truth
+        .iter()
+        .zip(&cal.whiskers)
+        .map(|((m, k), w)| ((w.matrix - m).norm() / m.norm(), (w.speed_scale - k) / k))
+        .collect()
+}
+
+fn cells(errs: &[(f64, f64)]) -> String {
+    errs.iter()
+        .map(|(m, k)| format!("{:.2} % / {:+.1} %", 100.0 * m, 100.0 * k))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn calm(p: &mut SimParams) {
+    p.gust_intensity = 0.0;
+    p.heading_wobble_deg = 0.0;
+    p.jitter = 0.0;
+    p.wake_jitter = 0.0;
+    p.shedding = 0.0;
+    p.wake_shedding = 0.0;
+}
+
+/// Where the recovery's error comes from: the same flight with each kind
+/// of unsteady air taken away, with all of it (calm), with whiskers that
+/// point along their flow (no drag harmonics), and with both.
+/// `cargo test --release --test flight_calibration error_budget -- --ignored --nocapture`
+/// (`FLOWSHADOW_FLIGHT_CAL_SEED` for another array).
 #[test]
 #[ignore = "a diagnostic: prints the error budget"]
 fn error_budget() {
-    fn calm(p: &mut SimParams) {
-        p.gust_intensity = 0.0;
-        p.heading_wobble_deg = 0.0;
-        p.jitter = 0.0;
-        p.wake_jitter = 0.0;
-        p.shedding = 0.0;
-        p.wake_shedding = 0.0;
-    }
     fn straight(p: &mut SimParams) {
         p.drag_harmonic_deg = 0.0;
     }
     type Change = fn(&mut SimParams);
-    let variants: [(&str, Change); 4] = [
+    let variants: [(&str, Change); 8] = [
         ("as simulated", |_| {}),
+        ("no gusts", |p| p.gust_intensity = 0.0),
+        ("no wobble", |p| p.heading_wobble_deg = 0.0),
+        ("no jitter", |p| {
+            p.jitter = 0.0;
+            p.wake_jitter = 0.0;
+        }),
+        ("no shedding", |p| {
+            p.shedding = 0.0;
+            p.wake_shedding = 0.0;
+        }),
         ("calm air", calm),
         ("no drag harmonics", straight),
         ("calm, no harmonics", |p| {
@@ -400,39 +468,51 @@ fn error_budget() {
             straight(p);
         }),
     ];
+    let seed = seed();
     for (name, change) in variants {
         let mut p = SimParams::default();
         change(&mut p);
-        let (mut sim, _, truth) = perturbed_array_with(p);
-        let dir = tmp(&format!("budget-{}", name.replace([' ', ','], "")));
-        let states = flight::fly(&flight::calibration_flight(), WIND, 0.03, 100.0);
-        let (tlog, array) = (dir.join("flight.tlog"), dir.join("rec.csv"));
-        write_tlog(&tlog, &states);
-        write_array(&array, &mut sim, &states);
-        let opts = FlightCalOptions {
-            tlog,
-            array,
-            start: None,
-            config: Config::default_config(),
-            solve: Default::default(),
-        };
-        let report = calibrate_flight::run(&opts).unwrap();
-        let g = flowshadow::core::geometry::Geometry::default_2x2();
-        let cal = Calibration::from_file(&report.file, &g).unwrap();
-        let cells: Vec<String> = truth
-            .iter()
-            .zip(&cal.whiskers)
-            .map(|((m, k), w)| {
-                format!(
-                    "{:.2} % / {:+.1} %",
-                    100.0 * (w.matrix - m).norm() / m.norm(),
-                    100.0 * (w.speed_scale - k) / k
-                )
-            })
-            .collect();
         eprintln!(
             "{name:<20} matrix / speed scale error per whisker: {}",
-            cells.join(", ")
+            cells(&recovery(p, seed, name))
         );
     }
+}
+
+/// The recovery on other arrays (seeds 1-8 and the tests' 11), as
+/// simulated and in calm air. In calm air the model is the physics, and
+/// every whisker comes back within 0.5 % (matrix and scale): that is
+/// asserted; the rest is printed.
+/// `cargo test --release --test flight_calibration across_array_seeds -- --ignored --nocapture`
+#[test]
+#[ignore = "a diagnostic: prints the recovery on nine arrays (about 1 min in release)"]
+fn across_array_seeds() {
+    let (mut worst_m, mut worst_k) = (0.0f64, 0.0f64);
+    for seed in (1..=8).chain([SEED]) {
+        let as_sim = recovery(SimParams::default(), seed, "as simulated");
+        let mut p = SimParams::default();
+        calm(&mut p);
+        let still = recovery(p, seed, "calm");
+        eprintln!(
+            "seed {seed:>2}: as simulated {}; calm {}",
+            cells(&as_sim),
+            cells(&still)
+        );
+        for (m, k) in &as_sim {
+            worst_m = worst_m.max(*m);
+            worst_k = worst_k.max(k.abs());
+        }
+        for (m, k) in &still {
+            assert!(
+                *m < 0.005 && k.abs() < 0.005,
+                "seed {seed}, calm: {}",
+                cells(&still)
+            );
+        }
+    }
+    eprintln!(
+        "as simulated, worst over the nine arrays: matrix {:.2} %, speed scale {:.1} %",
+        100.0 * worst_m,
+        100.0 * worst_k
+    );
 }
