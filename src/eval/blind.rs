@@ -26,7 +26,7 @@
 //! were not made on: `wide` wakes (width x1.6, deficit 0.8) or `gusty`
 //! air (gusts 15 %, heading wobble 8 deg, jitter x2).
 
-use super::cells::turntable_sweep;
+use super::turntable::turntable_sweep;
 use super::{calibrated, median};
 use crate::core::angle::{diff_deg, wrap_deg};
 use crate::core::calibration::Calibration;

@@ -2,7 +2,8 @@
 //! 7-whisker hexagon on the same two-flow cells, each with its own
 //! calibration and turntable correction.
 
-use super::cells::{run_cell, turntable_sweep, Acc, Cell, CostAcc, Engines};
+use super::cells::{run_cell, Acc, Cell, CostAcc, Engines};
+use super::turntable::turntable_sweep;
 use super::{calibrated, rms, EvalOptions};
 use crate::core::estimator::ModelParams;
 use crate::core::geometry::Geometry;

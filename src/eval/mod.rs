@@ -37,6 +37,7 @@ mod sensor;
 mod spacing;
 mod table1;
 mod text;
+mod turntable;
 mod vectors;
 mod wake;
 

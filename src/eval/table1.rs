@@ -7,7 +7,8 @@
 //! cell.
 
 use super::blind::Score;
-use super::cells::{run_cell, turntable_sweep, Acc, Cell, CostAcc, Engines};
+use super::cells::{run_cell, Acc, Cell, CostAcc, Engines};
+use super::turntable::turntable_sweep;
 use super::{calibrated, rms, EvalOptions, PlotPoint};
 use crate::core::estimator::{Fit, FitKind, ModelParams};
 use crate::sim::rng::Rng;
