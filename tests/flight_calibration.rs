@@ -449,8 +449,18 @@ fn error_budget() {
         p.drag_harmonic_deg = 0.0;
     }
     type Change = fn(&mut SimParams);
-    let variants: [(&str, Change); 8] = [
+    let variants: [(&str, Change); 10] = [
         ("as simulated", |_| {}),
+        ("no wake turbulence", |p| {
+            p.wake_jitter = 0.0;
+            p.wake_shedding = 0.0;
+        }),
+        ("calm free stream", |p| {
+            p.gust_intensity = 0.0;
+            p.heading_wobble_deg = 0.0;
+            p.jitter = 0.0;
+            p.shedding = 0.0;
+        }),
         ("no gusts", |p| p.gust_intensity = 0.0),
         ("no wobble", |p| p.heading_wobble_deg = 0.0),
         ("no jitter", |p| {
