@@ -1,6 +1,7 @@
 //! The engine task: the core, the identity, and the schedule of what we send.
 
 use super::core::{Core, CoreEvent, InUse, WindEstimate};
+use super::requests::{Requests, GNSS_UNSEEN_AFTER_US};
 pub use super::texts::{
     faulty_text, gnss_text, method_text, telemetry_text, METHOD_TEXT_BURST, METHOD_TEXT_EVERY_US,
 };
@@ -70,13 +71,6 @@ pub struct Snapshot {
     pub latencies_us: Vec<u64>,
 }
 
-#[derive(Debug, Clone, Copy, Default)]
-struct Stream {
-    id: u32,
-    last_seen_us: Option<u64>,
-    last_request_us: Option<u64>,
-}
-
 /// The fastest ground speed taken as real, m/s.
 const MAX_SPEED_MPS: f64 = 150.0;
 
@@ -99,12 +93,6 @@ fn impossible(msg: &Incoming) -> Option<&'static str> {
     }
 }
 
-/// GPS_RAW_INT not come: asked for again this often, us.
-const GNSS_ASK_AGAIN_US: u64 = 5_000_000;
-/// GPS_RAW_INT not come this long after it was first asked for, with
-/// velocities arriving: [`GNSS_UNSEEN_TEXT`] is said, us.
-const GNSS_UNSEEN_AFTER_US: u64 = 10_000_000;
-
 /// The engine.
 pub struct Engine {
     core: Core,
@@ -117,17 +105,8 @@ pub struct Engine {
     autopilot: Option<(u8, u8, AutopilotKind)>,
     /// `[link] target_system`, `target_component` (0 = any).
     target: (u8, u8),
-    /// The velocity-validity streams have been asked for.
-    nav_status_requested: bool,
-    /// GPS_RAW_INT first and last asked for in this boot, while no GPS
-    /// word has come ([`Telemetry::gnss_unwatched`]).
-    ///
-    /// [`Telemetry::gnss_unwatched`]: super::telemetry::Telemetry::gnss_unwatched
-    gnss_asked: Option<(u64, u64)>,
-    /// [`GNSS_UNSEEN_TEXT`] has been said in this boot.
-    gnss_unseen_said: bool,
-    /// The autopilot refused SET_MESSAGE_INTERVAL: no more requests.
-    intervals_refused: bool,
+    /// What to ask the autopilot to stream, and when.
+    requests: Requests,
     /// The simulated array follows the autopilot simulator's truth
     /// (SIM_STATE) while it arrives (source `sim`, `[sim]
     /// follow_sim_state`, ArduPilot SITL): after a GNSS loss the
@@ -137,8 +116,6 @@ pub struct Engine {
     /// When the last SIM_STATE arrived, us.
     last_sim_state_us: Option<u64>,
     seq: u8,
-    streams: [Stream; 3],
-    stream_interval_us: f32,
     wind_period_us: u64,
     last_wind_us: Option<u64>,
     /// `[output] velocity_aid`: its period and when it last went out.
@@ -210,10 +187,8 @@ impl Engine {
         let (state, state_rx) = watch::channel(None);
         let l = &config.file.link;
         let s = &config.file.service;
-        let stream = |id| Stream {
-            id,
-            ..Default::default()
-        };
+        let follow_sim_state =
+            config.file.source.kind == crate::io::config::SourceKind::Sim && config.file.sim.follow_sim_state;
         let refined = core
             .refining()
             .and_then(|_| super::refined::RefinedSaver::new(config));
@@ -228,20 +203,10 @@ impl Engine {
             component_id: l.component_id,
             autopilot: None,
             target: (l.target_system, l.target_component),
-            nav_status_requested: false,
-            gnss_asked: None,
-            gnss_unseen_said: false,
-            intervals_refused: false,
-            follow_sim_state: config.file.source.kind == crate::io::config::SourceKind::Sim
-                && config.file.sim.follow_sim_state,
+            requests: Requests::new((1e6 / l.stream_hz) as f32, follow_sim_state),
+            follow_sim_state,
             last_sim_state_us: None,
             seq: 0,
-            streams: [
-                stream(codec::ids::ATTITUDE),
-                stream(codec::ids::LOCAL_POSITION_NED),
-                stream(codec::ids::GLOBAL_POSITION_INT),
-            ],
-            stream_interval_us: (1e6 / l.stream_hz) as f32,
             wind_period_us: (1e6 / s.wind_cov_hz) as u64,
             last_wind_us: None,
             aid_period_us: config
@@ -416,10 +381,7 @@ impl Engine {
             self.warn_once(&format!("dropping telemetry with {why}"));
             return;
         }
-        let id = raw.message_id();
-        for s in self.streams.iter_mut().filter(|s| s.id == id) {
-            s.last_seen_us = Some(t_us);
-        }
+        self.requests.seen(raw.message_id(), t_us);
         if let Incoming::CommandAck {
             command,
             result,
@@ -443,9 +405,7 @@ impl Engine {
                 );
                 self.core.reset_telemetry();
                 // A rebooted autopilot forgets the message intervals asked.
-                self.nav_status_requested = false;
-                self.gnss_asked = None;
-                self.gnss_unseen_said = false;
+                self.requests.rebooted();
                 self.snapshot.send_modify(|s| s.autopilot_reboots += 1);
             }
             self.last_boot_ms = Some(ms);
@@ -511,8 +471,7 @@ impl Engine {
     fn on_ack(&mut self, command: u16, result: u8, component: u8) {
         match command {
             codec::CMD_SET_MESSAGE_INTERVAL if result != 0 => {
-                // Asking again would only repeat the refusal.
-                self.intervals_refused = true;
+                self.requests.refused();
                 self.warn_once(&format!(
                     "the autopilot refused SET_MESSAGE_INTERVAL ({}): not asking again; set its stream rates (SRn_*, MAV_n_RATE)",
                     codec::result_name(result)
@@ -697,50 +656,18 @@ impl Engine {
                 s.refine_applied = st.applied;
             });
         }
-        if let Some((sys, comp, _)) = self.autopilot {
-            let mut requests = vec![];
-            // After a refusal nothing more is asked.
-            let streams = if self.intervals_refused {
-                &mut [][..]
-            } else {
-                &mut self.streams[..]
-            };
-            for s in streams.iter_mut() {
-                let missing = s.last_seen_us.is_none_or(|t| now.saturating_sub(t) > 1_000_000);
-                let may = s
-                    .last_request_us
-                    .is_none_or(|t| now.saturating_sub(t) >= 2_000_000);
-                // Ask once for every stream, and again while one has stopped.
-                if (s.last_request_us.is_none() || missing) && may {
-                    s.last_request_us = Some(now);
-                    requests.push(s.id);
-                }
+        if let Some((sys, comp, kind)) = self.autopilot {
+            let due = self
+                .requests
+                .due(now, kind, self.core.telemetry().gnss_unwatched());
+            if due.gnss_unseen {
+                tracing::warn!(
+                    "no GPS_RAW_INT from the autopilot {} s after asking: a GNSS loss would go unseen and its dead-reckoned velocity be taken as measured; stream GPS_RAW_INT to the companion (ArduPilot SRn_EXT_STAT, PX4 mavlink stream), or set [service] velocity_needs_gnss = false if the velocity does not come from GNSS",
+                    GNSS_UNSEEN_AFTER_US / 1_000_000
+                );
+                self.statustext(MavSeverity::MAV_SEVERITY_WARNING, GNSS_UNSEEN_TEXT);
             }
-            // From the autopilot's first second: the GPS word's silence is
-            // counted (asked for below unless requests are refused).
-            self.gnss_asked.get_or_insert((now, now));
-            // Once: the messages that say whether GLOBAL_POSITION_INT's
-            // velocity is valid (2 Hz), the EKF's on ArduPilot.
-            if !self.nav_status_requested && !self.intervals_refused {
-                self.nav_status_requested = true;
-                let kind = self.autopilot.map(|a| a.2);
-                requests.push(codec::ids::GPS_RAW_INT);
-                if kind == Some(AutopilotKind::ArduPilot) {
-                    requests.push(codec::ids::EKF_STATUS_REPORT);
-                    // ArduPilot SITL's truth, for the simulated array only.
-                    if self.follow_sim_state {
-                        requests.push(codec::ids::SIM_STATE);
-                    }
-                }
-            }
-            if let Some(id) = self.gnss_unwatched(now) {
-                requests.push(id);
-            }
-            for id in requests {
-                let interval = match id {
-                    codec::ids::GPS_RAW_INT | codec::ids::EKF_STATUS_REPORT => 500_000.0,
-                    _ => self.stream_interval_us,
-                };
+            for (id, interval) in due.asks {
                 self.send(&codec::set_message_interval(sys, comp, id, interval));
                 self.snapshot.send_modify(|s| s.interval_requests += 1);
             }
@@ -748,29 +675,6 @@ impl Engine {
                 self.external(now, sys, comp);
             }
         }
-    }
-
-    /// Velocities come but no GPS word has (GPS_RAW_INT asked for, the
-    /// fix needed): ask again every [`GNSS_ASK_AGAIN_US`] (the id returned),
-    /// and [`GNSS_UNSEEN_AFTER_US`] after the first ask say, once per boot,
-    /// that a GNSS loss would go unseen.
-    fn gnss_unwatched(&mut self, now: u64) -> Option<u32> {
-        let (first, last) = self.gnss_asked?;
-        if !self.core.telemetry().gnss_unwatched() {
-            return None;
-        }
-        if !self.gnss_unseen_said && now.saturating_sub(first) >= GNSS_UNSEEN_AFTER_US {
-            self.gnss_unseen_said = true;
-            tracing::warn!(
-                "no GPS_RAW_INT from the autopilot {} s after asking: a GNSS loss would go unseen and its dead-reckoned velocity be taken as measured; stream GPS_RAW_INT to the companion (ArduPilot SRn_EXT_STAT, PX4 mavlink stream), or set [service] velocity_needs_gnss = false if the velocity does not come from GNSS",
-                GNSS_UNSEEN_AFTER_US / 1_000_000
-            );
-            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, GNSS_UNSEEN_TEXT);
-        }
-        (!self.intervals_refused && now.saturating_sub(last) >= GNSS_ASK_AGAIN_US).then(|| {
-            self.gnss_asked = Some((first, now));
-            codec::ids::GPS_RAW_INT
-        })
     }
 
     /// Log a refusal of the external wind command, once per kind.

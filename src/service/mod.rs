@@ -7,7 +7,8 @@
 //! - **engine**: owns the [`core::Core`], feeds it frames and telemetry in
 //!   arrival order, and schedules HEARTBEAT (1 Hz), WIND_COV (its rate, sent
 //!   as soon as an estimate completes the period), NAMED_VALUE_FLOATs,
-//!   SET_MESSAGE_INTERVAL requests (repeated until the stream arrives),
+//!   SET_MESSAGE_INTERVAL requests (repeated until the stream arrives;
+//!   [`requests`]),
 //!   STATUSTEXT on state changes, and the opt-in
 //!   MAV_CMD_EXTERNAL_WIND_ESTIMATE.
 //!
@@ -24,6 +25,7 @@ pub mod link_task;
 pub mod monitor;
 pub mod recorder;
 pub mod refined;
+pub mod requests;
 pub mod source;
 pub mod telemetry;
 pub mod texts;
