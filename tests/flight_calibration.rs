@@ -428,13 +428,24 @@ fn cells(errs: &[(f64, f64)]) -> String {
         .join(", ")
 }
 
-fn calm(p: &mut SimParams) {
+/// No gusts, heading wobble, jitter or shedding in the free stream.
+fn calm_free_stream(p: &mut SimParams) {
     p.gust_intensity = 0.0;
     p.heading_wobble_deg = 0.0;
     p.jitter = 0.0;
-    p.wake_jitter = 0.0;
     p.shedding = 0.0;
+}
+
+/// No extra jitter or shedding in the wakes.
+fn no_wake_turbulence(p: &mut SimParams) {
+    p.wake_jitter = 0.0;
     p.wake_shedding = 0.0;
+}
+
+/// Calm air: the free stream and the wakes.
+fn calm(p: &mut SimParams) {
+    calm_free_stream(p);
+    no_wake_turbulence(p);
 }
 
 /// Where the recovery's error comes from: the same flight with each kind
@@ -451,16 +462,8 @@ fn error_budget() {
     type Change = fn(&mut SimParams);
     let variants: [(&str, Change); 10] = [
         ("as simulated", |_| {}),
-        ("no wake turbulence", |p| {
-            p.wake_jitter = 0.0;
-            p.wake_shedding = 0.0;
-        }),
-        ("calm free stream", |p| {
-            p.gust_intensity = 0.0;
-            p.heading_wobble_deg = 0.0;
-            p.jitter = 0.0;
-            p.shedding = 0.0;
-        }),
+        ("no wake turbulence", no_wake_turbulence),
+        ("calm free stream", calm_free_stream),
         ("no gusts", |p| p.gust_intensity = 0.0),
         ("no wobble", |p| p.heading_wobble_deg = 0.0),
         ("no jitter", |p| {
@@ -495,7 +498,7 @@ fn error_budget() {
 /// asserted; the rest is printed.
 /// `cargo test --release --test flight_calibration across_array_seeds -- --ignored --nocapture`
 #[test]
-#[ignore = "a diagnostic: prints the recovery on nine arrays (about 1 min in release)"]
+#[ignore = "a diagnostic: prints the recovery on nine arrays (about 10 s in release)"]
 fn across_array_seeds() {
     let (mut worst_m, mut worst_k) = (0.0f64, 0.0f64);
     for seed in (1..=8).chain([SEED]) {

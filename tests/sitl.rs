@@ -466,7 +466,6 @@ fn px4_sih_closed_loop() {
     );
 }
 
-/// A diagnostic, not a test: what ArduCopter sends its companion when its
 /// The legs of the GNSS-loss flights: the loss 8 s into the first.
 const GNSS_LEGS: [Leg; 3] = [
     Leg {
@@ -601,8 +600,8 @@ fn gnss_loss_flight(name: &str, aid: bool) -> Option<GnssLoss> {
     let ours: Vec<_> = log.iter().filter(|r| r.sys == sys && r.comp == 191).collect();
     let said = |want: &str| {
         ours.iter().find_map(|r| match &r.msg {
-            Msg::STATUSTEXT(t) if gcs_text(&t.text).contains(want) && r.t >= t_off => {
-                Some((r.t - t_off, gcs_text(&t.text)))
+            Msg::STATUSTEXT(t) if sitl_support::gcs::text(&t.text).contains(want) && r.t >= t_off => {
+                Some((r.t - t_off, sitl_support::gcs::text(&t.text)))
             }
             _ => None,
         })
@@ -631,21 +630,24 @@ fn gnss_loss_flight(name: &str, aid: bool) -> Option<GnssLoss> {
                 }
             }
             Msg::STATUSTEXT(x) if r.comp != 191 && r.t >= t_off && r.t <= t_off + GNSS_OFF_S => {
-                theirs.push(format!("{:.0} s {}", r.t - t_off, gcs_text(&x.text)));
+                theirs.push(format!(
+                    "{:.0} s {}",
+                    r.t - t_off,
+                    sitl_support::gcs::text(&x.text)
+                ));
             }
             _ => {}
         }
     }
     eprintln!("{name}: aids from {span:?} s after the loss; the autopilot said: {theirs:?}");
     let aids = errs.len();
-    errs.sort_by(f64::total_cmp);
     let m = GnssLoss {
         lost_said,
         fallback_said,
         back_said,
         held,
         aids,
-        aid_err_median: errs.get(aids / 2).copied().unwrap_or(f64::NAN),
+        aid_err_median: score::quantile(&mut errs, 0.5),
         drift_m,
         modes,
     };
@@ -661,10 +663,6 @@ fn gnss_loss_flight(name: &str, aid: bool) -> Option<GnssLoss> {
         eprintln!("{name}: flowshadow:\n{}", fs.tail(30));
     }
     Some(m)
-}
-
-fn gcs_text<const N: usize>(c: &mavlink::types::CharArray<N>) -> String {
-    sitl_support::gcs::text(c)
 }
 
 /// GNSS goes away in flight, twice side by side (two SITLs at once).

@@ -28,12 +28,11 @@ pub(super) struct Engines {
     /// The tracker, Table I only: reset at the start of every trial, so
     /// each trial starts cold as the others do.
     pub(super) track2: Option<Track2>,
-    /// The model the estimators share (the turntable once set).
+    /// The model the estimators share; its turntable correction, once
+    /// set, is the one the fits' readings get.
     pub(super) model: ArrayModel,
     pub(super) forward: ForwardModel,
     pub(super) fits: bool,
-    /// The turntable correction the fits' readings get, for the report.
-    pub(super) turntable: Option<crate::core::turntable::Turntable>,
 }
 
 impl Engines {
@@ -52,7 +51,6 @@ impl Engines {
             model,
             forward,
             fits: true,
-            turntable: None,
         }
     }
 
@@ -63,8 +61,7 @@ impl Engines {
         if let Some(f) = self.fit2_avg.as_mut() {
             f.set_turntable(Some(t.clone()));
         }
-        self.model.turntable = Some(t.clone());
-        self.turntable = Some(t);
+        self.model.turntable = Some(t);
     }
 
     /// A tracker on the same model as the fits (their forward model and

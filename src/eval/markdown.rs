@@ -12,7 +12,7 @@
 //! prints its figures. The `timing` section is wall-clock time, the one
 //! part that differs from run to run.
 
-use super::blind::{self, Score, AFTER_S, LEG_S, TOLD_S};
+use super::blind::{self, AFTER_S, LEG_S, TOLD_S};
 use super::geometry::RESOLVED_DEG;
 use super::occlusion::PAPER_SLOPE;
 use super::{EvalReport, GeometryCell, Table1Row, SAMPLES};
@@ -479,24 +479,15 @@ fn blind_table1(r: &EvalReport, c: &Commands) -> String {
     let head = "n | both within 10 | median phi2 | RMSE phi1 | RMSE phi2 | two-flow";
     caption(&c.eval, "section 6b", what, r)
         + &groups(r, head, |row| {
-            let b = row.blind.scores();
-            let three = |get: fn(&Score) -> f64, share: bool| {
-                let v: Vec<String> = b
-                    .iter()
-                    .map(|x| match share {
-                        true => format!("{:.0}", 100.0 * get(x)),
-                        false => f(get(x), 1),
-                    })
-                    .collect();
-                v.join(" / ") + if share { " %" } else { "" }
-            };
+            let share = |get| row.blind.joined(get, |x| format!("{:.0}", 100.0 * x)) + " %";
+            let deg = |get| row.blind.joined(get, |x| f(x, 1));
             vec![
                 row.blind.n(),
-                three(|x| x.both_within_10, true),
-                three(|x| x.median_phi2_deg, false),
-                three(|x| x.rmse_phi1_deg, false),
-                three(|x| x.rmse_phi2_deg, false),
-                three(|x| x.two_flows, true),
+                share(|x| x.both_within_10),
+                deg(|x| x.median_phi2_deg),
+                deg(|x| x.rmse_phi1_deg),
+                deg(|x| x.rmse_phi2_deg),
+                share(|x| x.two_flows),
             ]
         })
 }

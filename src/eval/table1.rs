@@ -138,6 +138,16 @@ impl BlindRow {
         [self.method2, self.fit2, self.track2]
     }
 
+    /// `get` of Method 2, fit2 and track2, each put by `fmt`, joined as
+    /// `a / b / c`.
+    pub fn joined(&self, get: fn(&Score) -> f64, fmt: impl Fn(f64) -> String) -> String {
+        self.scores()
+            .iter()
+            .map(|x| fmt(get(x)))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    }
+
     /// The estimates each scored: one count when the three agree (the same
     /// trials), else all three.
     pub fn n(&self) -> String {
@@ -273,7 +283,7 @@ pub(super) fn run(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams) -> Table
         let mut avg = eng.fit2.options().to_owned();
         avg.average = n;
         let mut f = Fit::with_forward(FitKind::Two, eng.forward.clone(), avg);
-        f.set_turntable(eng.turntable.clone());
+        f.set_turntable(eng.model.turntable.clone());
         eng.fit2_avg = Some(f);
     }
     if opts.fits {
@@ -415,7 +425,12 @@ pub(super) fn run(opts: &EvalOptions, rng: &mut Rng, wake: ModelParams) -> Table
         fit2_us: cost.us(3),
         track2_us: cost.us(4),
     };
-    let tt = eng.turntable.as_ref().map(|t| t.rms_deg()).unwrap_or_default();
+    let tt = eng
+        .model
+        .turntable
+        .as_ref()
+        .map(|t| t.rms_deg())
+        .unwrap_or_default();
     Table1Out {
         rows,
         points,

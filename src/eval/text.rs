@@ -1,7 +1,7 @@
 //! The report as text (what `flowshadow eval` prints), each figure beside
 //! the paper's.
 
-use super::blind::{self, Score, AFTER_S, LEG_S, TOLD_S};
+use super::blind::{self, AFTER_S, LEG_S, TOLD_S};
 use super::geometry::RESOLVED_DEG;
 use super::occlusion::PAPER_SLOPE;
 use super::{EvalReport, SAMPLES};
@@ -236,27 +236,18 @@ fn blind_text(r: &EvalReport) -> String {
     );
     s += "   alpha  v1/v2 |     n | both within 10, % | median phi2           | RMSE phi1             | RMSE phi2             | two flows, %\n";
     for row in &r.table1 {
-        let b = row.blind.scores();
-        let three = |get: fn(&Score) -> f64, pc: bool| {
-            let v: Vec<String> = b
-                .iter()
-                .map(|x| match pc {
-                    true => format!("{:3.0}", 100.0 * get(x)),
-                    false => format!("{:5.1}", get(x)),
-                })
-                .collect();
-            v.join(" / ")
-        };
+        let share = |get| row.blind.joined(get, |x| format!("{:3.0}", 100.0 * x));
+        let deg = |get| row.blind.joined(get, |x| format!("{x:5.1}"));
         s += &format!(
             "   {:5.0}  {:5.1} | {:>5} | {:17} | {:21} | {:21} | {:21} | {}\n",
             row.alpha_deg,
             row.ratio,
             row.blind.n(),
-            three(|x| x.both_within_10, true),
-            three(|x| x.median_phi2_deg, false),
-            three(|x| x.rmse_phi1_deg, false),
-            three(|x| x.rmse_phi2_deg, false),
-            three(|x| x.two_flows, true),
+            share(|x| x.both_within_10),
+            deg(|x| x.median_phi2_deg),
+            deg(|x| x.rmse_phi1_deg),
+            deg(|x| x.rmse_phi2_deg),
+            share(|x| x.two_flows),
         );
     }
     s + "\n"

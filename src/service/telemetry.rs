@@ -57,8 +57,6 @@ pub struct Telemetry {
     alt: Option<(u64, f64)>,
     /// The estimator's newest word on the velocity: (arrival, valid).
     estimator_ok: Option<(u64, bool)>,
-    /// The GPS receiver's: (arrival, 3D fix or better).
-    gps_ok: Option<(u64, bool)>,
     /// Measured rates, (arrival, value): horizontal acceleration (m/s^2)
     /// and yaw rate (rad/s), each between samples at least
     /// [`RATE_SPAN_US`] apart (a burst's samples arrive too close together
@@ -131,6 +129,11 @@ impl Gnss {
     /// Whether the fix is lost (see [`Gnss`]).
     pub fn lost(&self) -> bool {
         self.lost
+    }
+
+    /// Receiver `index`'s newest word: (arrival, 3D fix or better).
+    pub fn word(&self, index: usize) -> Option<(u64, bool)> {
+        self.words.get(index).copied().flatten().map(|w| (w.0, w.1))
     }
 
     /// Whether any receiver's word has come.
@@ -286,14 +289,7 @@ impl Telemetry {
     pub fn push_nav_status(&mut self, t_us: u64, source: NavSource, velocity_valid: bool) {
         match source {
             NavSource::Estimator => self.estimator_ok = Some((t_us, velocity_valid)),
-            NavSource::Gnss(i) => {
-                // GLOBAL_POSITION_INT's validity without an estimator's
-                // word: the first receiver's (GPS_RAW_INT).
-                if i == 0 {
-                    self.gps_ok = Some((t_us, velocity_valid));
-                }
-                self.gnss.push(t_us, i, velocity_valid);
-            }
+            NavSource::Gnss(i) => self.gnss.push(t_us, i, velocity_valid),
         }
     }
 
@@ -304,7 +300,8 @@ impl Telemetry {
     /// an estimator in the last 2 s, while the GPS has a 3D fix.
     pub fn global_velocity_valid(&self, t_us: u64) -> bool {
         let recent = |s: Option<(u64, bool)>| s.filter(|(t, _)| t_us.saturating_sub(*t) <= NAV_STATUS_US);
-        match (recent(self.estimator_ok), recent(self.gps_ok)) {
+        // Without an estimator's word, the first receiver's (GPS_RAW_INT).
+        match (recent(self.estimator_ok), recent(self.gnss.word(0))) {
             (Some((_, ok)), _) => ok,
             (None, Some((_, ok))) => ok,
             (None, None) => false,

@@ -30,7 +30,8 @@ pub struct Score {
     pub speed_p90: f64,
 }
 
-fn quantile(v: &mut [f64], q: f64) -> f64 {
+/// The `q` quantile of `v` (sorted in place; NaN when empty).
+pub fn quantile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }
