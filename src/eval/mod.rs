@@ -71,7 +71,8 @@ pub type WhiskerVector = ((f64, f64), (f64, f64));
 pub const SAMPLES: usize = 50;
 
 /// Seeded flights of `flowshadow blind` that `eval` flies (section 10):
-/// one, 80 s, about 3 s of a release build's wall time.
+/// one, 80 s (`flowshadow blind --flights 1 --repeats 0`, which flies it
+/// with its rig, takes 5.0 s as a release build here).
 pub const FLIGHTS: usize = 1;
 
 /// Options.
