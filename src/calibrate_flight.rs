@@ -265,7 +265,7 @@ pub fn whisker_lines(sol: &Solution) -> Vec<String> {
         .collect()
 }
 
-/// The wind lines of a report.
+/// The wind lines of a report, and the gusts'.
 pub fn wind_lines(sol: &Solution) -> Vec<String> {
     sol.winds
         .iter()
@@ -282,6 +282,14 @@ pub fn wind_lines(sol: &Solution) -> Vec<String> {
                 w.samples
             )
         })
+        .chain(std::iter::once(if sol.gust_share > 0.0 {
+            format!(
+                "gusts: {:.1} % of the airflow (RMS over the 0.1 s stretches), solved per stretch",
+                100.0 * sol.gust_share
+            )
+        } else {
+            "gusts: left to the whiskers' noise (--gust-share 0)".to_string()
+        }))
         .collect()
 }
 

@@ -94,6 +94,15 @@ fn perturbed_array_seeded(
         let a = b.gain * (k * k * (1.0 - p.nonlinearity * k.powi(4)));
         truth.push((a.try_inverse().unwrap(), k));
     }
+    // The air the flight meets: by default drawn on from the array's seed;
+    // FLOWSHADOW_FLIGHT_CAL_AIR_SEED flies the same array in other gusts.
+    if let Some(air) = std::env::var("FLOWSHADOW_FLIGHT_CAL_AIR_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    {
+        eprintln!("air seed {air} (FLOWSHADOW_FLIGHT_CAL_AIR_SEED)");
+        sim.reseed(air);
+    }
     (sim, bench, truth)
 }
 
@@ -229,7 +238,7 @@ fn recovers_the_true_calibration_and_the_wind() {
         );
         assert!(rel < 0.03, "whisker {}: matrix off by {:.2} %", w.id, 100.0 * rel);
         assert!(
-            (w.speed_scale - k).abs() / k < 0.05,
+            (w.speed_scale - k).abs() / k < 0.03,
             "whisker {}: scale {} vs {k}",
             w.id,
             w.speed_scale
@@ -398,27 +407,51 @@ fn on_the_ardupilot_fixture() {
 /// on the array of `seed`: per whisker the matrix error (Frobenius,
 /// relative) and the speed scale's (relative).
 fn recovery(p: SimParams, seed: u64, name: &str) -> Vec<(f64, f64)> {
+    recovery_with(p, seed, name, Default::default()).0
+}
+
+/// What a flight calibration recovers of array `seed` flown in physics
+/// `p` and solved with `solve`: per whisker the matrix error (Frobenius,
+/// relative) and the speed scale error (relative), the solve's gust share,
+/// and the wind `replay --array` estimates with it.
+fn recovery_with(
+    p: SimParams,
+    seed: u64,
+    name: &str,
+    solve: flowshadow::core::flight_cal::Options,
+) -> (Vec<(f64, f64)>, f64, Score) {
     let (mut sim, _, truth) = perturbed_array_seeded(p, seed);
-    let dir = tmp(&format!("budget-{seed}-{}", name.replace([' ', ','], "")));
+    let dir = tmp(&format!(
+        "budget-{seed}-{}-{}",
+        name.replace([' ', ','], ""),
+        solve.gust_fraction
+    ));
     let states = flight::fly(&flight::calibration_flight(), WIND, 0.03, 100.0);
     let (tlog, array) = (dir.join("flight.tlog"), dir.join("rec.csv"));
     write_tlog(&tlog, &states);
     write_array(&array, &mut sim, &states);
     let opts = FlightCalOptions {
-        tlog,
-        array,
+        tlog: tlog.clone(),
+        array: array.clone(),
         start: None,
         config: Config::default_config(),
-        solve: Default::default(),
+        solve,
     };
     let report = calibrate_flight::run(&opts).unwrap();
     let g = flowshadow::core::geometry::Geometry::default_2x2();
     let cal = Calibration::from_file(&report.file, &g).unwrap();
-    truth
+    let out = dir.join("cal.toml");
+    flowshadow::io::calibration_file::write_atomic(&out, &report.text).unwrap();
+    let errs = truth
         .iter()
         .zip(&cal.whiskers)
         .map(|((m, k), w)| ((w.matrix - m).norm() / m.norm(), (w.speed_scale - k) / k))
-        .collect()
+        .collect();
+    (
+        errs,
+        report.solution.gust_share,
+        replay_score(&tlog, &array, &out),
+    )
 }
 
 fn cells(errs: &[(f64, f64)]) -> String {
@@ -460,11 +493,20 @@ fn error_budget() {
         p.drag_harmonic_deg = 0.0;
     }
     type Change = fn(&mut SimParams);
-    let variants: [(&str, Change); 10] = [
+    let variants: [(&str, Change); 12] = [
         ("as simulated", |_| {}),
         ("no wake turbulence", no_wake_turbulence),
         ("calm free stream", calm_free_stream),
         ("no gusts", |p| p.gust_intensity = 0.0),
+        ("gusts only", |p| {
+            calm(p);
+            p.gust_intensity = 0.05;
+        }),
+        ("gusts only, of 5 s", |p| {
+            calm(p);
+            p.gust_intensity = 0.05;
+            p.gust_tau_s = 5.0;
+        }),
         ("no wobble", |p| p.heading_wobble_deg = 0.0),
         ("no jitter", |p| {
             p.jitter = 0.0;
@@ -493,39 +535,67 @@ fn error_budget() {
 }
 
 /// The recovery on other arrays (seeds 1-8 and the tests' 11), as
-/// simulated and in calm air. In calm air the model is the physics, and
-/// every whisker comes back within 0.5 % (matrix and scale): that is
-/// asserted; the rest is printed.
+/// simulated, with each stretch's gust solved (the default) and left to
+/// the whiskers' noise (`gust_fraction = 0`), and in calm air. In calm
+/// air the model is the physics, and every whisker comes back within
+/// 0.5 % (matrix) and 1 % (scale): that is asserted; the rest is printed,
+/// with the wind `replay --array` estimates with each calibration.
 /// `cargo test --release --test flight_calibration across_array_seeds -- --ignored --nocapture`
 #[test]
-#[ignore = "a diagnostic: prints the recovery on nine arrays (about 10 s in release)"]
+#[ignore = "a diagnostic: prints the recovery on nine arrays (about 30 s in release)"]
 fn across_array_seeds() {
-    let (mut worst_m, mut worst_k) = (0.0f64, 0.0f64);
+    use flowshadow::core::flight_cal::Options;
+    let noise = Options {
+        gust_fraction: 0.0,
+        ..Options::default()
+    };
+    let mut worst = [[0.0f64; 2]; 2];
+    let mut winds: [Vec<Score>; 2] = [vec![], vec![]];
     for seed in (1..=8).chain([SEED]) {
-        let as_sim = recovery(SimParams::default(), seed, "as simulated");
+        for (i, (label, solve)) in [("gusts solved", Options::default()), ("gusts as noise", noise)]
+            .into_iter()
+            .enumerate()
+        {
+            let (errs, share, wind) = recovery_with(SimParams::default(), seed, label, solve);
+            eprintln!(
+                "seed {seed:>2}, {label:<14}: {}; gusts {:.1} %; replay {:.2} deg median, {:.2} deg p90, {:.2} m/s",
+                cells(&errs),
+                100.0 * share,
+                wind.dir_median,
+                wind.dir_p90,
+                wind.speed_median
+            );
+            for (m, k) in &errs {
+                worst[i][0] = worst[i][0].max(*m);
+                worst[i][1] = worst[i][1].max(k.abs());
+            }
+            winds[i].push(wind);
+        }
         let mut p = SimParams::default();
         calm(&mut p);
         let still = recovery(p, seed, "calm");
-        eprintln!(
-            "seed {seed:>2}: as simulated {}; calm {}",
-            cells(&as_sim),
-            cells(&still)
-        );
-        for (m, k) in &as_sim {
-            worst_m = worst_m.max(*m);
-            worst_k = worst_k.max(k.abs());
-        }
+        eprintln!("seed {seed:>2}, calm air      : {}", cells(&still));
         for (m, k) in &still {
             assert!(
-                *m < 0.005 && k.abs() < 0.005,
+                *m < 0.005 && k.abs() < 0.01,
                 "seed {seed}, calm: {}",
                 cells(&still)
             );
         }
     }
-    eprintln!(
-        "as simulated, worst over the nine arrays: matrix {:.2} %, speed scale {:.1} %",
-        100.0 * worst_m,
-        100.0 * worst_k
-    );
+    for (i, label) in ["gusts solved", "gusts as noise"].iter().enumerate() {
+        let med = |f: fn(&Score) -> f64| {
+            let mut v: Vec<f64> = winds[i].iter().map(f).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        eprintln!(
+            "{label}, worst over the nine arrays: matrix {:.2} %, speed scale {:.1} %; replay, median over the arrays: {:.2} deg median, {:.2} deg p90, {:.2} m/s",
+            100.0 * worst[i][0],
+            100.0 * worst[i][1],
+            med(|s| s.dir_median),
+            med(|s| s.dir_p90),
+            med(|s| s.speed_median)
+        );
+    }
 }

@@ -15,6 +15,12 @@ pub fn calibrate_from_flight(a: CalibrateArgs) -> Result<(), CliError> {
             "--wind-window must be 0 or a positive number of seconds".into(),
         ));
     }
+    if !(a.gust_share.is_finite() && (0.0..=0.5).contains(&a.gust_share)) {
+        return Err(CliError::Usage(
+            "--gust-share must be a share of the airflow in 0..0.5 (0: gusts left to the whiskers' noise)"
+                .into(),
+        ));
+    }
     let opts = FlightCalOptions {
         tlog,
         array,
@@ -22,6 +28,7 @@ pub fn calibrate_from_flight(a: CalibrateArgs) -> Result<(), CliError> {
         config,
         solve: crate::core::flight_cal::Options {
             wind_window_us: (a.wind_window * 1e6).round() as u64,
+            gust_fraction: a.gust_share,
             ..Default::default()
         },
     };

@@ -171,6 +171,11 @@ pub struct CalibrateArgs {
     /// for the whole flight).
     #[arg(long, default_value_t = 0.0)]
     pub wind_window: f64,
+    /// With --from-flight: the gusts' prior, a share of the airflow (1
+    /// sigma). Each 0.1 s stretch's own airflow error, common to the whole
+    /// array, is solved with it; 0 leaves the gusts to the whiskers' noise.
+    #[arg(long, default_value_t = 0.1)]
+    pub gust_share: f64,
     /// The calibration file to write.
     #[arg(long, value_name = "cal.toml")]
     pub out: PathBuf,

@@ -27,19 +27,25 @@
 //!    `o` (2), `A` (4) and `k` (1); per wind window `w` (2). The residuals
 //!    are raw (bx, by) per whisker per sample, weighted by each whisker's
 //!    own residual spread (re-estimated between rounds); samples beyond 4
-//!    sigma (a gust, a bump) are dropped between rounds. A start
-//!    calibration's offsets enter as a weak prior (`offset_prior_mt`).
-//! 3. **Only well-posed stretches**: samples whose relative airflow (at the
+//!    sigma (a bump) are dropped between rounds. A start calibration's
+//!    offsets enter as a weak prior (`offset_prior_mt`).
+//! 3. **Gusts, common to the array**: then each stretch's own airflow
+//!    error (a gust, the telemetry's error) is solved beside it, with a
+//!    prior of `gust_fraction` of the airflow, and eliminated
+//!    ([`solver`]); the rounds are run again with it.
+//! 4. **Only well-posed stretches**: samples whose relative airflow (at the
 //!    current wind) lies in `min_airflow..max_airflow`, unsaturated; the
 //!    set is re-selected every round.
-//! 4. **The answer's quality**: the covariance `(J^T W J)^-1`, its
+//! 5. **The answer's quality**: the covariance `(J^T W J)^-1` (the gusts
+//!    eliminated), its
 //!    condition number after scaling to unit diagonal, and each
 //!    parameter's 1-sigma; [`coverage`] says what the flight did and did
 //!    not show, and what to fly when it cannot determine the calibration.
-//! 5. **Bz**: after the in-plane solve, each whisker's `bz = bz0 + gz z`
+//! 6. **Bz**: after the in-plane solve, each whisker's `bz = bz0 + gz z`
 //!    is a linear fit on the model's z ([`ForwardModel::z_of`]).
 
 pub mod coverage;
+pub mod solver;
 pub mod stretch;
 #[cfg(test)]
 pub(crate) mod tests;
@@ -159,6 +165,9 @@ impl WhiskerFit {
     }
 }
 
+/// Turns of (gusts, noise) before the solve with gusts.
+const GUST_NOISE_TURNS: usize = 4;
+
 /// What the solve starts from, per whisker.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Start {
@@ -186,6 +195,11 @@ pub struct Options {
     pub iterations: usize,
     /// Rounds (re-weighting, outliers, re-selection).
     pub rounds: usize,
+    /// The gusts' prior to start from, as a share of the airflow (1
+    /// sigma): each stretch's own airflow error is solved with it, then
+    /// with the share the solved gusts show ([`solver`]); 0 leaves gusts
+    /// to the whiskers' noise.
+    pub gust_fraction: f64,
 }
 
 impl Default for Options {
@@ -197,6 +211,7 @@ impl Default for Options {
             offset_prior_mt: 0.5,
             iterations: 40,
             rounds: 4,
+            gust_fraction: 0.1,
         }
     }
 }
@@ -248,6 +263,9 @@ pub struct Solution {
     pub samples_used: usize,
     /// What the flight covered, at the fitted wind.
     pub coverage: coverage::Coverage,
+    /// The stretches' gusts, RMS, as a share of their airflow (0 when
+    /// gusts were not solved).
+    pub gust_share: f64,
 }
 
 /// Why the flight cannot determine the calibration.
@@ -440,15 +458,46 @@ pub fn solve(
             active: vec![true; n],
         })
         .collect();
+    let mut gusts = vec![Vector2::zeros(); used.len()];
+    // First with the gusts left to the whiskers' noise: a start near the
+    // answer, and the noise that includes them.
+    let still = Options {
+        gust_fraction: 0.0,
+        ..*opts
+    };
     for round in 0..opts.rounds {
-        select(fm, &p, &mut used, &sigma, opts, round > 0);
-        p = levenberg_marquardt(fm, &p, &used, &sigma, prior.as_deref(), opts);
-        sigma = spread(fm, &p, &used);
+        select(fm, &p, &mut used, &gusts, &sigma, &still, round > 0);
+        let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &still);
+        (p, gusts) = solver::levenberg_marquardt(&pb, &p, &gusts);
+        sigma = spread(fm, &p, &used, &gusts);
+    }
+    // The gusts' prior: from the options, then the gusts' own size.
+    let mut air = *opts;
+    if opts.gust_fraction > 0.0 {
+        // The whiskers' noise with the gusts taken out: solved at the
+        // noise that had them in, the gusts explain more of the readings
+        // and the noise shrinks; a few turns settle it.
+        for _ in 0..GUST_NOISE_TURNS {
+            let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &air);
+            solver::solve_gusts(&pb, &p, &mut gusts);
+            sigma = spread(fm, &p, &used, &gusts);
+            air.gust_fraction = solver::prior_share(&p, &used, &gusts);
+        }
+        for _ in 0..opts.rounds {
+            select(fm, &p, &mut used, &gusts, &sigma, &air, true);
+            let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &air);
+            solver::solve_gusts(&pb, &p, &mut gusts);
+            (p, gusts) = solver::levenberg_marquardt(&pb, &p, &gusts);
+            sigma = spread(fm, &p, &used, &gusts);
+            air.gust_fraction = solver::prior_share(&p, &used, &gusts);
+        }
     }
     // The covariance on the final set (a non-finite one is refused).
-    select(fm, &p, &mut used, &sigma, opts, true);
-    let (_, h) = normal_equations(fm, &p, &used, &sigma, prior.as_deref(), opts);
-    finish(fm, &p, &used, &sigma, &h, samples, opts)
+    select(fm, &p, &mut used, &gusts, &sigma, &air, true);
+    let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &air);
+    solver::solve_gusts(&pb, &p, &mut gusts);
+    let (_, h) = solver::normal_equations(&pb, &p, &gusts);
+    finish(fm, &p, &used, &gusts, &sigma, &h, samples, &air)
 }
 
 /// The wind window of every sample: consecutive spans of `window_us`
@@ -621,8 +670,16 @@ fn linear_fits(
 /// This round's samples: in range at the current wind, not beyond 4 sigma
 /// (after the first round).
 #[allow(clippy::needless_range_loop)] // j indexes the sample's readings, its flags and sigma alike
-fn select(fm: &ForwardModel, p: &Params, used: &mut [Used], sigma: &[f64], opts: &Options, outliers: bool) {
-    for u in used.iter_mut() {
+fn select(
+    fm: &ForwardModel,
+    p: &Params,
+    used: &mut [Used],
+    gusts: &[Vector2<f64>],
+    sigma: &[f64],
+    opts: &Options,
+    outliers: bool,
+) {
+    for (u, d) in used.iter_mut().zip(gusts) {
         let r = u.sample.airflow(&p.wind(u.window));
         let ok = in_range(&r, opts);
         for j in 0..p.whiskers {
@@ -631,7 +688,7 @@ fn select(fm: &ForwardModel, p: &Params, used: &mut [Used], sigma: &[f64], opts:
                     None => false,
                     Some(raw) => {
                         !outliers || {
-                            let e = residual(fm, p, j, &raw, &r);
+                            let e = residual(fm, p, j, &raw, &(r + d));
                             e.norm() <= 4.0 * sigma[j] * std::f64::consts::SQRT_2
                         }
                     }
@@ -657,6 +714,9 @@ pub const WAKE_TRUST: f64 = 0.5;
 /// `sigma` (mT) and the wake model's doubt about a shadowed prediction.
 fn weight(fm: &ForwardModel, j: usize, r: &Vector2<f64>, pred: &Vector2<f64>, sigma: f64) -> f64 {
     let doubt = wake_doubt(fm, j, r, pred);
+    if std::env::var("DEBUG_FREE").is_ok() && r.norm() > 1e-9 && fm.factor(j, r.y.atan2(r.x)).0 < 0.95 {
+        return 1e-9;
+    }
     1.0 / (sigma * sigma + doubt * doubt)
 }
 
@@ -674,16 +734,16 @@ pub fn wake_doubt(fm: &ForwardModel, j: usize, r: &Vector2<f64>, pred: &Vector2<
 
 /// Each whisker's RMS residual per axis, mT, over its active samples that
 /// are (nearly) unshadowed: the sensor's and the air's own spread.
-fn spread(fm: &ForwardModel, p: &Params, used: &[Used]) -> Vec<f64> {
+fn spread(fm: &ForwardModel, p: &Params, used: &[Used], gusts: &[Vector2<f64>]) -> Vec<f64> {
     (0..p.whiskers)
         .map(|j| {
             let (mut c, mut k) = (0.0, 0usize);
-            for u in used {
+            for (u, d) in used.iter().zip(gusts) {
                 if !u.active[j] {
                     continue;
                 }
                 let raw = u.sample.raw[j].expect("active has a reading");
-                let r = u.sample.airflow(&p.wind(u.window));
+                let r = u.sample.airflow(&p.wind(u.window)) + d;
                 if r.norm() > 1e-9 && fm.factor(j, r.y.atan2(r.x)).0 < 0.95 {
                     continue;
                 }
@@ -699,160 +759,14 @@ fn spread(fm: &ForwardModel, p: &Params, used: &[Used]) -> Vec<f64> {
         .collect()
 }
 
-/// The weighted cost, `J^T W J` and `J^T W e` (e = residual) at `p`.
-#[allow(clippy::needless_range_loop)] // j indexes the sample's readings, its flags and sigma alike
-fn normal_equations(
-    fm: &ForwardModel,
-    p: &Params,
-    used: &[Used],
-    sigma: &[f64],
-    prior: Option<&[Vector2<f64>]>,
-    opts: &Options,
-) -> ((f64, DVector<f64>), DMatrix<f64>) {
-    let np = p.theta.len();
-    let mut h = DMatrix::<f64>::zeros(np, np);
-    let mut g = DVector::<f64>::zeros(np);
-    let mut cost = 0.0;
-    let s0 = 1e-3;
-    for u in used {
-        let w = p.wind(u.window);
-        let r = u.sample.airflow(&w);
-        // dr/dw: the NED->array rotation's (x, y) rows, (N, E) columns.
-        let rt = &u.sample.r_an;
-        let dr_dw = Matrix2::new(rt[(0, 0)], rt[(0, 1)], rt[(1, 0)], rt[(1, 1)]);
-        let wi = p.wind_index(u.window);
-        for j in 0..p.whiskers {
-            if !u.active[j] {
-                continue;
-            }
-            let raw = u.sample.raw[j].expect("active has a reading");
-            let k = p.scale(j);
-            let a = p.response(j);
-            let hd = p.heading(j);
-            let b = reading(fm, j, &r, k, &hd);
-            let e = Vector2::new(raw[0], raw[1]) - p.offset(j) - a * b;
-            let wt = weight(fm, j, &r, &(a * b), sigma[j]);
-            cost += wt * e.norm_squared();
-            // Jacobian of the prediction (2 x 13): offset, A, k, heading
-            // terms, wind.
-            let bx = reading(fm, j, &(r + Vector2::new(s0, 0.0)), k, &hd);
-            let bxm = reading(fm, j, &(r - Vector2::new(s0, 0.0)), k, &hd);
-            let by = reading(fm, j, &(r + Vector2::new(0.0, s0)), k, &hd);
-            let bym = reading(fm, j, &(r - Vector2::new(0.0, s0)), k, &hd);
-            let db_dr = Matrix2::from_columns(&[(bx - bxm) / (2.0 * s0), (by - bym) / (2.0 * s0)]);
-            let kh = 1e-4;
-            let db_dk = (reading(fm, j, &r, k + kh, &hd) - reading(fm, j, &r, k - kh, &hd)) / (2.0 * kh);
-            let dw = a * db_dr * dr_dw;
-            let dk = a * db_dk;
-            // Turning b by de: d(A b) = A (J b) de, J the quarter turn.
-            let turned = a * Vector2::new(-b.y, b.x);
-            let basis = if r.norm() > 1e-9 {
-                heading_basis(r.y.atan2(r.x))
-            } else {
-                [0.0; HEADING_TERMS]
-            };
-            let base = j * PER_WHISKER;
-            let mut cols: [(usize, Vector2<f64>); 13] = [(0, Vector2::zeros()); 13];
-            cols[0] = (base, Vector2::new(1.0, 0.0));
-            cols[1] = (base + 1, Vector2::new(0.0, 1.0));
-            cols[2] = (base + 2, Vector2::new(b.x, 0.0));
-            cols[3] = (base + 3, Vector2::new(0.0, b.x));
-            cols[4] = (base + 4, Vector2::new(b.y, 0.0));
-            cols[5] = (base + 5, Vector2::new(0.0, b.y));
-            cols[6] = (base + 6, dk);
-            for (m, f) in basis.iter().enumerate() {
-                cols[7 + m] = (base + CAL_PARAMS + m, turned * *f);
-            }
-            cols[11] = (wi, dw.column(0).into());
-            cols[12] = (wi + 1, dw.column(1).into());
-            for &(ia, ja) in &cols {
-                g[ia] += wt * ja.dot(&e);
-                for &(ib, jb) in &cols {
-                    h[(ia, ib)] += wt * ja.dot(&jb);
-                }
-            }
-        }
-    }
-    if let Some(prior) = prior {
-        let wt = 1.0 / (opts.offset_prior_mt * opts.offset_prior_mt);
-        for (j, o) in prior.iter().enumerate() {
-            let e = o - p.offset(j);
-            cost += wt * e.norm_squared();
-            for a in 0..2 {
-                let i = j * PER_WHISKER + a;
-                h[(i, i)] += wt;
-                g[i] += wt * e[a];
-            }
-        }
-    }
-    ((cost, g), h)
-}
-
-/// Levenberg-Marquardt from `p`: the new point.
-fn levenberg_marquardt(
-    fm: &ForwardModel,
-    p: &Params,
-    used: &[Used],
-    sigma: &[f64],
-    prior: Option<&[Vector2<f64>]>,
-    opts: &Options,
-) -> Params {
-    let mut p = p.clone();
-    let ((mut cost, mut g), mut h) = normal_equations(fm, &p, used, sigma, prior, opts);
-    let mut lambda = 1e-3;
-    for _ in 0..opts.iterations {
-        let mut a = h.clone();
-        for i in 0..a.nrows() {
-            a[(i, i)] += lambda * h[(i, i)].max(1e-9);
-        }
-        let Some(chol) = a.cholesky() else {
-            lambda *= 10.0;
-            continue;
-        };
-        let step = chol.solve(&g);
-        let mut trial = p.clone();
-        trial.theta += &step;
-        for j in 0..trial.whiskers {
-            let k = &mut trial.theta[j * PER_WHISKER + 6];
-            *k = k.clamp(0.5, 2.0);
-            // Each harmonic at most MAX_HEADING_RAD: the correction must
-            // stay a whisker's bias (the turntable's slope limit).
-            for h in 0..2 {
-                let i = j * PER_WHISKER + CAL_PARAMS + 2 * h;
-                let m = trial.theta[i].hypot(trial.theta[i + 1]);
-                if m > MAX_HEADING_RAD {
-                    trial.theta[i] *= MAX_HEADING_RAD / m;
-                    trial.theta[i + 1] *= MAX_HEADING_RAD / m;
-                }
-            }
-        }
-        let ((c, tg), th) = normal_equations(fm, &trial, used, sigma, prior, opts);
-        if c.is_finite() && c < cost {
-            let done = (cost - c) < 1e-9 * cost.max(1e-12);
-            p = trial;
-            cost = c;
-            g = tg;
-            h = th;
-            lambda = (lambda / 3.0).max(1e-9);
-            if done {
-                break;
-            }
-        } else {
-            lambda *= 4.0;
-            if lambda > 1e8 {
-                break;
-            }
-        }
-    }
-    p
-}
-
 /// The answer, its covariance and its Bz fits.
 #[allow(clippy::needless_range_loop)] // j indexes the parameters and sigma alike
+#[allow(clippy::too_many_arguments)] // the solve's whole state, once
 fn finish(
     fm: &ForwardModel,
     p: &Params,
     used: &[Used],
+    gusts: &[Vector2<f64>],
     sigma: &[f64],
     h: &DMatrix<f64>,
     samples: &[Sample],
@@ -882,7 +796,7 @@ fn finish(
         let size = a.norm();
         let var_a: f64 = (2..6).map(|i| cov[(b + i, b + i)]).sum();
         let samples_j = used.iter().filter(|u| u.active[j]).count();
-        let (bz0, z_gain) = fit_bz(fm, p, used, j);
+        let (bz0, z_gain) = fit_bz(fm, p, used, gusts, j);
         whiskers.push(WhiskerReport {
             id: fm.geometry().id(j),
             fit: WhiskerFit {
@@ -923,6 +837,7 @@ fn finish(
         winds,
         condition,
         coverage,
+        gust_share: solver::gust_share(p, used, gusts),
     };
     sol.coverage.check()?;
     coverage::check_solution(&sol)?;
@@ -932,9 +847,15 @@ fn finish(
 /// `bz = bz0 + gz * z_of(local speed)` by least squares over the active
 /// samples with a finite Bz; `gz` kept when it moves Bz by at least
 /// [`crate::core::calibration::MIN_Z_MT`] at the calibration speed.
-fn fit_bz(fm: &ForwardModel, p: &Params, used: &[Used], j: usize) -> (f64, Option<f64>) {
+fn fit_bz(
+    fm: &ForwardModel,
+    p: &Params,
+    used: &[Used],
+    gusts: &[Vector2<f64>],
+    j: usize,
+) -> (f64, Option<f64>) {
     let (mut sxx, mut sx, mut sy, mut sxy, mut k) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for u in used {
+    for (u, d) in used.iter().zip(gusts) {
         if !u.active[j] {
             continue;
         }
@@ -942,7 +863,7 @@ fn fit_bz(fm: &ForwardModel, p: &Params, used: &[Used], j: usize) -> (f64, Optio
         if !raw[2].is_finite() {
             continue;
         }
-        let r = u.sample.airflow(&p.wind(u.window));
+        let r = u.sample.airflow(&p.wind(u.window)) + d;
         let z = fm.z_of(local_speed(fm, j, &r));
         sxx += z * z;
         sx += z;

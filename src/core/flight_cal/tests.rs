@@ -50,6 +50,18 @@ pub(crate) fn flight(
     legs: &[(f64, f64)],
     turn: bool,
 ) -> Vec<Sample> {
+    flight_in(truth, wind, legs, turn, |r| r)
+}
+
+/// As [`flight`], the readings made in the airflow `air(r)` instead of
+/// the mean airflow `r` the telemetry gives (a gust).
+pub(crate) fn flight_in(
+    truth: &[WhiskerFit],
+    wind: Vector2<f64>,
+    legs: &[(f64, f64)],
+    turn: bool,
+    mut air: impl FnMut(Vector2<f64>) -> Vector2<f64>,
+) -> Vec<Sample> {
     let fm = model();
     let mut out = vec![];
     let mut t = 0.0;
@@ -66,7 +78,7 @@ pub(crate) fn flight(
             r_an,
             v_ned: v,
         };
-        let r = s.airflow(&wind);
+        let r = air(s.airflow(&wind));
         let raw = truth
             .iter()
             .enumerate()
@@ -206,4 +218,77 @@ fn recovers_the_heading_harmonics_and_writes_them_as_the_turntables() {
     };
     let cal = crate::core::calibration::Calibration::from_file(&file, model().geometry()).unwrap();
     assert!(cal.turntable.is_some());
+}
+
+/// Gusts: slow (0.5 s) speed changes of `speed` (1 sigma, a share) and
+/// heading changes of `heading_deg`, common to the whole array, as the
+/// air `flight_in` flies in; seeded.
+pub(crate) fn gusts(speed: f64, heading_deg: f64, seed: u64) -> impl FnMut(Vector2<f64>) -> Vector2<f64> {
+    let mut state = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    let mut normal = move || {
+        // Sum of 12 uniforms, less 6: near enough a unit normal.
+        (0..12)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (state >> 11) as f64 / (1u64 << 53) as f64
+            })
+            .sum::<f64>()
+            - 6.0
+    };
+    let a = (-0.1f64 / 0.5).exp();
+    let b = (1.0 - a * a).sqrt();
+    let (mut g, mut h) = (normal(), normal());
+    move |r| {
+        g = a * g + b * normal();
+        h = a * h + b * normal();
+        nalgebra::Rotation2::new((heading_deg * h).to_radians()) * r * (1.0 + speed * g)
+    }
+}
+
+/// Gusts common to the array (5 % of the speed, 3 deg of heading, 0.5 s)
+/// over a flight flown three times, readings from the model itself: each
+/// stretch's gust solved, the calibration comes back within 2.5 % (matrix)
+/// and 1.5 % (scale), and the gusts' share is the one flown (7.2 % RMS).
+/// Left to the whiskers' noise, the same flight misses the scales by far
+/// more (`cargo test --lib gusts_common -- --nocapture`: solved 0.6 % and
+/// 0.3 %, as noise 2.7 % and 31 %).
+#[test]
+fn gusts_common_to_the_array_are_solved() {
+    let t = truth();
+    let wind = Vector2::new(-1.0, 5.0);
+    let legs: Vec<(f64, f64)> = LEGS.iter().cycle().take(3 * LEGS.len()).copied().collect();
+    let s = flight_in(&t, wind, &legs, true, gusts(0.05, 3.0, 2));
+    let worst = |sol: &Solution| {
+        sol.whiskers
+            .iter()
+            .zip(&t)
+            .fold((0.0f64, 0.0f64), |(m, k), (got, want)| {
+                let rel = (got.fit.response - want.response).norm() / want.response.norm();
+                let dk = (got.fit.speed_scale / want.speed_scale - 1.0).abs();
+                (m.max(rel), k.max(dk))
+            })
+    };
+    let sol = solve(&model(), &s, &Start::Nothing, &Options::default()).unwrap();
+    let (m, k) = worst(&sol);
+    assert!(m < 0.025 && k < 0.015, "gusts solved: matrix {m}, scale {k}");
+    assert!((sol.winds[0].wind_ne - wind).norm() < 0.1, "{:?}", sol.winds[0]);
+    assert!((0.06..0.085).contains(&sol.gust_share), "{}", sol.gust_share);
+    let noise = Options {
+        gust_fraction: 0.0,
+        ..Options::default()
+    };
+    let (m0, k0) = solve(&model(), &s, &Start::Nothing, &noise).map_or((1.0, 1.0), |s| worst(&s));
+    eprintln!(
+        "gusts solved: matrix {:.2} %, scale {:.2} %, gusts {:.2} %; as noise: matrix {:.2} %, scale {:.2} %",
+        100.0 * m,
+        100.0 * k,
+        100.0 * sol.gust_share,
+        100.0 * m0,
+        100.0 * k0
+    );
+    assert!(k0 > 2.0 * k, "gusts as noise: scale {k0}, solved {k}");
 }
