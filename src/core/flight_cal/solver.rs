@@ -17,8 +17,9 @@
 //! So each stretch carries its own `d_t` (array frame, 2 values) with a
 //! prior `N(0, s_t^2 I)`, `s_t = share |r_t|`, at least
 //! [`GUST_FLOOR_MPS`]; the share starts at the options' `gust_fraction`
-//! and is then the one the solved gusts show ([`prior_share`]). The array measures `d_t` (two readings per whisker,
-//! two unknowns), and the calibration is pinned by the telemetry's mean
+//! and is then the one the solved gusts show (`prior_share`). The array
+//! measures `d_t` (two readings per whisker, two unknowns), and the
+//! calibration is pinned by the telemetry's mean
 //! airflow through the prior: a calibration that is off needs gusts that
 //! follow the airflow, which the prior charges for, while the true one
 //! needs only the gusts that were there. The `d_t` are solved per stretch

@@ -1,0 +1,153 @@
+//! Where the solve starts: a grid of winds, at each the whiskers' offsets
+//! and responses fitted in closed form (or a start calibration taken as
+//! it is), the wind with the least residual kept.
+
+use super::{model_reading, reading, Options, Sample, Start, WhiskerFit};
+use crate::core::angle::unit;
+use crate::core::estimator::forward::ForwardModel;
+use nalgebra::{Matrix2, Vector2, Vector3};
+
+/// The grid of starting winds and the whiskers to start from.
+pub(super) fn start_point(
+    fm: &ForwardModel,
+    samples: &[Sample],
+    start: &Start,
+    opts: &Options,
+) -> (Vector2<f64>, Vec<WhiskerFit>) {
+    let n = fm.geometry().len();
+    // Every 4th sample is plenty for a start.
+    let sub: Vec<&Sample> = samples.iter().step_by(4).collect();
+    let mut best = (f64::INFINITY, Vector2::zeros(), vec![WhiskerFit::nominal(); n]);
+    let mut winds = vec![Vector2::zeros()];
+    for speed in 1..=20 {
+        for h in 0..24 {
+            winds.push(unit((h as f64 * 15.0).to_radians()) * speed as f64);
+        }
+    }
+    for w in winds {
+        let (cost, fits) = match start {
+            Start::Calibration(c) => (cost_with(fm, &sub, &w, c, opts), c.clone()),
+            _ => linear_fits(fm, &sub, &w, start, opts),
+        };
+        if cost < best.0 {
+            best = (cost, w, fits);
+        }
+    }
+    let mut fits = best.2;
+    for (j, f) in fits.iter_mut().enumerate() {
+        if let Start::Offsets(o) = start {
+            f.bz0 = o[j][2];
+        }
+    }
+    (best.1, fits)
+}
+
+/// Whether a sample counts in the starting grid: every airflow up to
+/// the range's top, slow ones too (leaving them out would favour a wind
+/// that leaves out the samples it fits badly).
+fn in_grid(r: &Vector2<f64>, opts: &Options) -> bool {
+    r.norm() <= opts.max_airflow
+}
+
+/// Mean squared residual (per sample in the grid) of fixed whiskers in wind `w`.
+fn cost_with(
+    fm: &ForwardModel,
+    sub: &[&Sample],
+    w: &Vector2<f64>,
+    fits: &[WhiskerFit],
+    opts: &Options,
+) -> f64 {
+    let (mut c, mut k) = (0.0, 0usize);
+    for s in sub {
+        let r = s.airflow(w);
+        if !in_grid(&r, opts) {
+            continue;
+        }
+        for (j, f) in fits.iter().enumerate() {
+            if let Some(raw) = s.raw[j] {
+                let pred = f.offset + f.response * reading(fm, j, &r, f.speed_scale, &f.heading);
+                c += (Vector2::new(raw[0], raw[1]) - pred).norm_squared();
+                k += 1;
+            }
+        }
+    }
+    // A wind that leaves most of the flight out of range is no answer.
+    if k < sub.len() * fits.len() / 4 {
+        return f64::INFINITY;
+    }
+    c / k as f64
+}
+
+/// Per whisker, `raw = o + A b` fitted linearly at wind `w` (with a start's
+/// offsets held when given); the cost: each whisker's mean squared
+/// residual, mT^2, summed.
+fn linear_fits(
+    fm: &ForwardModel,
+    sub: &[&Sample],
+    w: &Vector2<f64>,
+    start: &Start,
+    opts: &Options,
+) -> (f64, Vec<WhiskerFit>) {
+    let n = fm.geometry().len();
+    let mut fits = vec![WhiskerFit::nominal(); n];
+    let mut total = 0.0;
+    for (j, fit) in fits.iter_mut().enumerate() {
+        let held = match start {
+            Start::Offsets(o) => Some(Vector2::new(o[j][0], o[j][1])),
+            _ => None,
+        };
+        // Normal equations of [bx by 1] -> raw (each raw axis alike).
+        let mut m = nalgebra::Matrix3::<f64>::zeros();
+        let mut rhs = nalgebra::Matrix3x2::<f64>::zeros();
+        let mut k = 0usize;
+        for s in sub {
+            let Some(raw) = s.raw[j] else { continue };
+            let r = s.airflow(w);
+            if !in_grid(&r, opts) {
+                continue;
+            }
+            let b = model_reading(fm, j, &r, 1.0);
+            let mut y = Vector2::new(raw[0], raw[1]);
+            if let Some(o) = held {
+                y -= o;
+            }
+            let x = Vector3::new(b.x, b.y, 1.0);
+            m += x * x.transpose();
+            rhs += x * y.transpose();
+            k += 1;
+        }
+        if k < 20 {
+            return (f64::INFINITY, fits);
+        }
+        if held.is_some() {
+            m[(2, 2)] += 1e12; // hold the constant at zero
+        }
+        let Some(inv) = m.try_inverse() else {
+            return (f64::INFINITY, fits);
+        };
+        let coef = inv * rhs; // rows: bx, by, 1; columns: raw x, raw y
+        let response = Matrix2::new(coef[(0, 0)], coef[(1, 0)], coef[(0, 1)], coef[(1, 1)]);
+        let offset = held.unwrap_or(Vector2::new(coef[(2, 0)], coef[(2, 1)]));
+        *fit = WhiskerFit {
+            offset,
+            response,
+            ..WhiskerFit::nominal()
+        };
+        // Residual.
+        let mut c = 0.0;
+        for s in sub {
+            let Some(raw) = s.raw[j] else { continue };
+            let r = s.airflow(w);
+            if !in_grid(&r, opts) {
+                continue;
+            }
+            let pred = offset + response * model_reading(fm, j, &r, 1.0);
+            c += (Vector2::new(raw[0], raw[1]) - pred).norm_squared();
+        }
+        total += c / k as f64;
+        if k < sub.len() / 4 {
+            return (f64::INFINITY, fits);
+        }
+    }
+    (total, fits)
+}
