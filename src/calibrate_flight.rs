@@ -284,11 +284,11 @@ pub fn wind_lines(sol: &Solution) -> Vec<String> {
         })
         .chain(std::iter::once(if sol.gust_share > 0.0 {
             format!(
-                "gusts: {:.1} % of the airflow (RMS over the 0.1 s stretches), solved per stretch",
+                "gusts: {:.1} % of the airflow (their size, RMS over the 0.1 s stretches), solved per stretch",
                 100.0 * sol.gust_share
             )
         } else {
-            "gusts: left to the whiskers' noise (--gust-share 0)".to_string()
+            "gusts: left to the whiskers' noise (not solved)".to_string()
         }))
         .collect()
 }

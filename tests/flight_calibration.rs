@@ -542,7 +542,7 @@ fn error_budget() {
 /// with the wind `replay --array` estimates with each calibration.
 /// `cargo test --release --test flight_calibration across_array_seeds -- --ignored --nocapture`
 #[test]
-#[ignore = "a diagnostic: prints the recovery on nine arrays (about 30 s in release)"]
+#[ignore = "a diagnostic: prints the recovery on nine arrays (about 60 s in release)"]
 fn across_array_seeds() {
     use flowshadow::core::flight_cal::Options;
     let noise = Options {

@@ -15,11 +15,11 @@ pub fn calibrate_from_flight(a: CalibrateArgs) -> Result<(), CliError> {
             "--wind-window must be 0 or a positive number of seconds".into(),
         ));
     }
-    if !(a.gust_share.is_finite() && (0.0..=0.5).contains(&a.gust_share)) {
-        return Err(CliError::Usage(
-            "--gust-share must be a share of the airflow in 0..0.5 (0: gusts left to the whiskers' noise)"
-                .into(),
-        ));
+    let (lo, hi) = crate::core::flight_cal::solver::GUST_SHARE_RANGE;
+    if !(a.gust_share == 0.0 || (a.gust_share.is_finite() && (lo..=hi).contains(&a.gust_share))) {
+        return Err(CliError::Usage(format!(
+            "--gust-share must be 0 (gusts left to the whiskers' noise) or a share of the airflow in {lo}..{hi}"
+        )));
     }
     let opts = FlightCalOptions {
         tlog,

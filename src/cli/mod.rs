@@ -171,9 +171,11 @@ pub struct CalibrateArgs {
     /// for the whole flight).
     #[arg(long, default_value_t = 0.0)]
     pub wind_window: f64,
-    /// With --from-flight: the gusts' prior, a share of the airflow (1
-    /// sigma). Each 0.1 s stretch's own airflow error, common to the whole
-    /// array, is solved with it; 0 leaves the gusts to the whiskers' noise.
+    /// With --from-flight: the gusts' prior to start from, a share of the
+    /// airflow (1 sigma per axis, 0.01..0.15). Each 0.1 s stretch's own
+    /// airflow error, common to the whole array, is solved with it, then
+    /// with the share the solved gusts show; 0 leaves the gusts to the
+    /// whiskers' noise.
     #[arg(long, default_value_t = 0.1)]
     pub gust_share: f64,
     /// The calibration file to write.

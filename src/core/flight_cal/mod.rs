@@ -31,8 +31,9 @@
 //!    offsets enter as a weak prior (`offset_prior_mt`).
 //! 3. **Gusts, common to the array**: then each stretch's own airflow
 //!    error (a gust, the telemetry's error) is solved beside it, with a
-//!    prior of `gust_fraction` of the airflow, and eliminated
-//!    ([`solver`]); the rounds are run again with it.
+//!    prior starting at `gust_fraction` of the airflow and then as wide as
+//!    the solved gusts show, and eliminated ([`solver`]); the rounds are
+//!    run again with it.
 //! 4. **Only well-posed stretches**: samples whose relative airflow (at the
 //!    current wind) lies in `min_airflow..max_airflow`, unsaturated; the
 //!    set is re-selected every round.
@@ -468,9 +469,9 @@ pub fn solve(
     };
     for round in 0..opts.rounds {
         select(fm, &p, &mut used, &gusts, &sigma, &still, round > 0);
-        let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &still);
+        let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &still, &p);
         (p, gusts) = solver::levenberg_marquardt(&pb, &p, &gusts);
-        sigma = spread(fm, &p, &used, &gusts);
+        sigma = spread(fm, &p, &used, &gusts, false);
     }
     // The gusts' prior: from the options, then the gusts' own size.
     let mut air = *opts;
@@ -479,23 +480,26 @@ pub fn solve(
         // noise that had them in, the gusts explain more of the readings
         // and the noise shrinks; a few turns settle it.
         for _ in 0..GUST_NOISE_TURNS {
-            let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &air);
+            let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &air, &p);
             solver::solve_gusts(&pb, &p, &mut gusts);
-            sigma = spread(fm, &p, &used, &gusts);
+            sigma = spread(fm, &p, &used, &gusts, true);
             air.gust_fraction = solver::prior_share(&p, &used, &gusts);
         }
-        for _ in 0..opts.rounds {
+        for round in 0..opts.rounds {
+            if round > 0 {
+                air.gust_fraction = solver::prior_share(&p, &used, &gusts);
+            }
             select(fm, &p, &mut used, &gusts, &sigma, &air, true);
-            let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &air);
+            let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &air, &p);
             solver::solve_gusts(&pb, &p, &mut gusts);
             (p, gusts) = solver::levenberg_marquardt(&pb, &p, &gusts);
-            sigma = spread(fm, &p, &used, &gusts);
-            air.gust_fraction = solver::prior_share(&p, &used, &gusts);
+            sigma = spread(fm, &p, &used, &gusts, true);
         }
     }
-    // The covariance on the final set (a non-finite one is refused).
+    // The covariance on the final set (a non-finite one is refused), at
+    // the last round's gust prior.
     select(fm, &p, &mut used, &gusts, &sigma, &air, true);
-    let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &air);
+    let pb = solver::Problem::new(fm, &used, &sigma, prior.as_deref(), &air, &p);
     solver::solve_gusts(&pb, &p, &mut gusts);
     let (_, h) = solver::normal_equations(&pb, &p, &gusts);
     finish(fm, &p, &used, &gusts, &sigma, &h, samples, &air)
@@ -570,9 +574,6 @@ pub const WAKE_TRUST: f64 = 0.5;
 /// `sigma` (mT) and the wake model's doubt about a shadowed prediction.
 fn weight(fm: &ForwardModel, j: usize, r: &Vector2<f64>, pred: &Vector2<f64>, sigma: f64) -> f64 {
     let doubt = wake_doubt(fm, j, r, pred);
-    if std::env::var("DEBUG_FREE").is_ok() && r.norm() > 1e-9 && fm.factor(j, r.y.atan2(r.x)).0 < 0.95 {
-        return 1e-9;
-    }
     1.0 / (sigma * sigma + doubt * doubt)
 }
 
@@ -589,11 +590,13 @@ pub fn wake_doubt(fm: &ForwardModel, j: usize, r: &Vector2<f64>, pred: &Vector2<
 }
 
 /// Each whisker's RMS residual per axis, mT, over its active samples that
-/// are (nearly) unshadowed: the sensor's and the air's own spread.
-fn spread(fm: &ForwardModel, p: &Params, used: &[Used], gusts: &[Vector2<f64>]) -> Vec<f64> {
+/// are (nearly) unshadowed: the sensor's and the air's own spread. With
+/// the gusts `solved`, each stretch's two gust values took two of its
+/// `m` readings' freedom: a reading counts `(m - 2) / m` of one.
+fn spread(fm: &ForwardModel, p: &Params, used: &[Used], gusts: &[Vector2<f64>], solved: bool) -> Vec<f64> {
     (0..p.whiskers)
         .map(|j| {
-            let (mut c, mut k) = (0.0, 0usize);
+            let (mut c, mut k) = (0.0, 0.0f64);
             for (u, d) in used.iter().zip(gusts) {
                 if !u.active[j] {
                     continue;
@@ -603,13 +606,19 @@ fn spread(fm: &ForwardModel, p: &Params, used: &[Used], gusts: &[Vector2<f64>]) 
                 if r.norm() > 1e-9 && fm.factor(j, r.y.atan2(r.x)).0 < 0.95 {
                     continue;
                 }
+                let freedom = if solved {
+                    let m = 2.0 * u.active.iter().filter(|&&a| a).count() as f64;
+                    (m - 2.0) / m
+                } else {
+                    1.0
+                };
                 c += residual(fm, p, j, &raw, &r).norm_squared();
-                k += 2;
+                k += 2.0 * freedom;
             }
-            if k == 0 {
+            if k < 1.0 {
                 1.0
             } else {
-                (c / k as f64).sqrt().max(1e-6)
+                (c / k).sqrt().max(1e-6)
             }
         })
         .collect()

@@ -10,7 +10,7 @@
 //! linear in the airflow (the wakes, the sensor's compression), so fitting
 //! the readings as if `d_t` were each whisker's own noise biases the
 //! answer, the speed scale most: on simulated arrays in 5 % gusts it came
-//! out up to 10 % too large, against 3.8 % with the gusts solved (`cargo
+//! out up to 10 % too large, against 3.9 % with the gusts solved (`cargo
 //! test --release --test flight_calibration across_array_seeds --
 //! --ignored --nocapture`, its "gusts as noise" and "gusts solved" lines).
 //!
@@ -34,8 +34,10 @@ use nalgebra::{DMatrix, DVector, Matrix2, RowVector2, Vector2};
 /// The smallest gust prior, m/s: about a GNSS velocity's noise.
 pub const GUST_FLOOR_MPS: f64 = 0.1;
 
-/// The smallest gust prior as a share of the airflow, and the largest.
-pub const GUST_SHARE_RANGE: (f64, f64) = (0.01, 0.3);
+/// The gust prior's share of the airflow (1 sigma per axis): the smallest
+/// and the largest (15 % per axis is strong turbulence; the cap on a
+/// stretch's gust, half its airflow, is then 3.3 sigma).
+pub const GUST_SHARE_RANGE: (f64, f64) = (0.01, 0.15);
 
 /// The most a stretch's gust may be, as a share of its airflow.
 const MAX_GUST_SHARE: f64 = 0.5;
@@ -43,10 +45,9 @@ const MAX_GUST_SHARE: f64 = 0.5;
 /// Step of the finite differences in the airflow, m/s.
 const DR: f64 = 1e-3;
 
-/// The gust prior's 1-sigma at airflow `r`, m/s; `None` when gusts are
-/// not solved (`gust_fraction = 0`).
-fn gust_sigma(r: &Vector2<f64>, opts: &Options) -> Option<f64> {
-    (opts.gust_fraction > 0.0).then(|| (opts.gust_fraction * r.norm()).max(GUST_FLOOR_MPS))
+/// The gust prior's 1-sigma per axis at airflow `r`, m/s.
+fn gust_sigma(r: &Vector2<f64>, share: f64) -> f64 {
+    (share * r.norm()).max(GUST_FLOOR_MPS)
 }
 
 /// Whisker `j`'s residual (raw minus prediction), its weight and the
@@ -112,16 +113,10 @@ fn stretch_cost(
 /// by Gauss-Newton per stretch. Left at zero when gusts are not solved.
 #[allow(clippy::needless_range_loop)] // j indexes the sample's readings, its flags and sigma alike
 pub(super) fn solve_gusts(pb: &Problem, p: &Params, gusts: &mut [Vector2<f64>]) {
-    let Problem {
-        fm,
-        used,
-        sigma,
-        opts,
-        ..
-    } = *pb;
-    for (u, d) in used.iter().zip(gusts.iter_mut()) {
+    let Problem { fm, used, sigma, .. } = *pb;
+    for (t, (u, d)) in used.iter().zip(gusts.iter_mut()).enumerate() {
         let r0 = u.sample.airflow(&p.wind(u.window));
-        let Some(s) = gust_sigma(&r0, opts) else {
+        let Some(s) = pb.gust_sigma(t) else {
             *d = Vector2::zeros();
             continue;
         };
@@ -172,32 +167,49 @@ pub(super) fn solve_gusts(pb: &Problem, p: &Params, gusts: &mut [Vector2<f64>]) 
 }
 
 /// What a round solves: the model, the round's stretches, the whiskers'
-/// noise, the prior on a start's offsets and the options (the gusts'
-/// prior among them).
+/// noise, the prior on a start's offsets, the options, and each stretch's
+/// gust prior (none when gusts are not solved).
 pub(super) struct Problem<'a> {
     pub fm: &'a ForwardModel,
     pub used: &'a [Used<'a>],
     pub sigma: &'a [f64],
     pub prior: Option<&'a [Vector2<f64>]>,
     pub opts: &'a Options,
+    /// Per stretch, the gust prior's 1-sigma per axis, m/s: set once per
+    /// round at the round's wind, so that the solve's steps and its cost
+    /// are of one function.
+    gust_sigma: Option<Vec<f64>>,
 }
 
 impl<'a> Problem<'a> {
-    /// A round's problem.
+    /// A round's problem, its gust priors at `p`'s winds with the
+    /// options' `gust_fraction` as the share (none when 0).
     pub fn new(
         fm: &'a ForwardModel,
         used: &'a [Used<'a>],
         sigma: &'a [f64],
         prior: Option<&'a [Vector2<f64>]>,
         opts: &'a Options,
+        p: &Params,
     ) -> Self {
+        let gust_sigma = (opts.gust_fraction > 0.0).then(|| {
+            used.iter()
+                .map(|u| gust_sigma(&u.sample.airflow(&p.wind(u.window)), opts.gust_fraction))
+                .collect()
+        });
         Self {
             fm,
             used,
             sigma,
             prior,
             opts,
+            gust_sigma,
         }
+    }
+
+    /// Stretch `t`'s gust prior, 1-sigma per axis (`None`: not solved).
+    fn gust_sigma(&self, t: usize) -> Option<f64> {
+        self.gust_sigma.as_ref().map(|g| g[t])
     }
 }
 
@@ -215,6 +227,7 @@ pub(super) fn normal_equations(
         sigma,
         prior,
         opts,
+        ..
     } = *pb;
     let np = p.theta.len();
     let mut h = DMatrix::<f64>::zeros(np, np);
@@ -222,10 +235,10 @@ pub(super) fn normal_equations(
     let mut cost = 0.0;
     // Per stretch: the calibration's columns against the gust's.
     let mut cross: Vec<(usize, RowVector2<f64>)> = Vec::with_capacity(4 * 13);
-    for (u, d) in used.iter().zip(gusts) {
+    for (t, (u, d)) in used.iter().zip(gusts).enumerate() {
         let w = p.wind(u.window);
         let r0 = u.sample.airflow(&w);
-        let s = gust_sigma(&r0, opts);
+        let s = pb.gust_sigma(t);
         let r = if s.is_some() { r0 + d } else { r0 };
         // dr/dw: the NED->array rotation's (x, y) rows, (N, E) columns.
         let rt = &u.sample.r_an;
@@ -382,8 +395,8 @@ pub(super) fn levenberg_marquardt(
     (p, gusts)
 }
 
-/// The gusts' RMS as a share of their stretches' airflow, over the
-/// stretches with an active whisker (0 when gusts are not solved).
+/// The gusts' size (2D), RMS, as a share of their stretches' airflow, over
+/// the stretches with an active whisker (0 when gusts are not solved).
 pub(super) fn gust_share(p: &Params, used: &[Used], gusts: &[Vector2<f64>]) -> f64 {
     let (mut c, mut k) = (0.0, 0usize);
     for (u, d) in used.iter().zip(gusts) {
@@ -403,10 +416,15 @@ pub(super) fn gust_share(p: &Params, used: &[Used], gusts: &[Vector2<f64>]) -> f
     }
 }
 
-/// The gusts' prior for the next round: the share the solved gusts show,
-/// within [`GUST_SHARE_RANGE`] (the prior's width sets how firmly the
-/// telemetry's mean airflow pins the calibration: as wide as the air's
-/// own gusts, no wider).
+/// The gusts' prior for the next round: the share per axis the solved
+/// gusts show (their size's RMS over sqrt 2), within [`GUST_SHARE_RANGE`]
+/// (the prior's width sets how firmly the telemetry's mean airflow pins
+/// the calibration: as wide as the air's own gusts, no wider).
 pub(super) fn prior_share(p: &Params, used: &[Used], gusts: &[Vector2<f64>]) -> f64 {
-    gust_share(p, used, gusts).clamp(GUST_SHARE_RANGE.0, GUST_SHARE_RANGE.1)
+    let per_axis = gust_share(p, used, gusts) / std::f64::consts::SQRT_2;
+    if per_axis.is_finite() {
+        per_axis.clamp(GUST_SHARE_RANGE.0, GUST_SHARE_RANGE.1)
+    } else {
+        GUST_SHARE_RANGE.0
+    }
 }

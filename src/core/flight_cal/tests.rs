@@ -255,7 +255,7 @@ pub(crate) fn gusts(speed: f64, heading_deg: f64, seed: u64) -> impl FnMut(Vecto
 /// and 1.5 % (scale), and the gusts' share is the one flown (7.2 % RMS).
 /// Left to the whiskers' noise, the same flight misses the scales by far
 /// more (`cargo test --lib gusts_common -- --nocapture`: solved 0.6 % and
-/// 0.3 %, as noise 2.7 % and 31 %).
+/// 0.5 %, as noise 2.7 % and 31 %).
 #[test]
 fn gusts_common_to_the_array_are_solved() {
     let t = truth();
