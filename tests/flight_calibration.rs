@@ -198,23 +198,36 @@ fn replay_score_with(tlog: &Path, array: &Path, cal: &Path, refine: bool, wind: 
     r.scores.unwrap().0
 }
 
-#[test]
-fn recovers_the_true_calibration_and_the_wind() {
-    let dir = tmp("sim");
-    let (mut sim, bench, truth) = perturbed_array();
-    let mut fresh_bench = sim.clone();
+/// `sim` flown through the calibration flight in [`WIND`], recorded in
+/// `dir` as `run --record-tlog --record-array` records it, and
+/// `calibrate --from-flight` on it with `solve`: the log, the recording
+/// and the report.
+fn fly_and_calibrate(
+    sim: &mut ArraySim,
+    dir: &Path,
+    solve: flowshadow::core::flight_cal::Options,
+) -> (PathBuf, PathBuf, calibrate_flight::FlightCalReport) {
     let states = flight::fly(&flight::calibration_flight(), WIND, 0.03, 100.0);
     let (tlog, array) = (dir.join("flight.tlog"), dir.join("rec.csv"));
     write_tlog(&tlog, &states);
-    write_array(&array, &mut sim, &states);
+    write_array(&array, sim, &states);
     let opts = FlightCalOptions {
         tlog: tlog.clone(),
         array: array.clone(),
         start: None,
         config: Config::default_config(),
-        solve: Default::default(),
+        solve,
     };
     let report = calibrate_flight::run(&opts).unwrap();
+    (tlog, array, report)
+}
+
+#[test]
+fn recovers_the_true_calibration_and_the_wind() {
+    let dir = tmp("sim");
+    let (mut sim, bench, truth) = perturbed_array();
+    let mut fresh_bench = sim.clone();
+    let (tlog, array, report) = fly_and_calibrate(&mut sim, &dir, Default::default());
     for l in calibrate_flight::wind_lines(&report.solution)
         .iter()
         .chain(&calibrate_flight::whisker_lines(&report.solution))
@@ -426,18 +439,7 @@ fn recovery_with(
         name.replace([' ', ','], ""),
         solve.gust_fraction
     ));
-    let states = flight::fly(&flight::calibration_flight(), WIND, 0.03, 100.0);
-    let (tlog, array) = (dir.join("flight.tlog"), dir.join("rec.csv"));
-    write_tlog(&tlog, &states);
-    write_array(&array, &mut sim, &states);
-    let opts = FlightCalOptions {
-        tlog: tlog.clone(),
-        array: array.clone(),
-        start: None,
-        config: Config::default_config(),
-        solve,
-    };
-    let report = calibrate_flight::run(&opts).unwrap();
+    let (tlog, array, report) = fly_and_calibrate(&mut sim, &dir, solve);
     let g = flowshadow::core::geometry::Geometry::default_2x2();
     let cal = Calibration::from_file(&report.file, &g).unwrap();
     let out = dir.join("cal.toml");
