@@ -57,12 +57,19 @@ def main():
                 '[service]\nnamed_values = true\n[source]\nkind = "sim"\n[sim]\nwind_ned = [0.0, 5.0]\n')
     proc = subprocess.Popen([exe, "run", "--config", cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     mav = m.mav
+
+    def settled(now):
+        return t_tel is not None and now > t_tel + 2.0
+
     winds, heartbeats, phi1 = [], 0, []
     t0 = time.time()
     next_send = 0.0
     peer_known = False
+    # The telemetry starts when flowshadow is first heard, which on a busy
+    # machine can be seconds after its start: time is counted from then.
+    t_tel = None
     try:
-        while time.time() - t0 < 7.0:
+        while time.time() - t0 < (12.0 if t_tel is None else min(12.0, t_tel + 6.0)):
             msg = m.recv_match(blocking=True, timeout=0.01)
             now = time.time() - t0
             if msg is not None and msg.get_srcComponent() == 191:
@@ -70,15 +77,18 @@ def main():
                 t = msg.get_type()
                 if t == "HEARTBEAT":
                     heartbeats += 1
-                elif t == "WIND_COV" and math.isfinite(msg.wind_x) and now > 2.0:
-                    # From 2 s on: before, the simulated array is still
-                    # turning from its start-up nose north to the telemetry's.
+                elif t == "WIND_COV" and math.isfinite(msg.wind_x) and settled(now):
+                    # From 2 s after the first telemetry on: before, the
+                    # simulated array is still turning from its start-up
+                    # nose north to the telemetry's.
                     winds.append(msg)
-                elif t == "NAMED_VALUE_FLOAT" and msg.name == "FS_PHI1" and now > 2.0:
+                elif t == "NAMED_VALUE_FLOAT" and msg.name == "FS_PHI1" and settled(now):
                     phi1.append(msg.value)
                 elif t == "COMMAND_LONG" and msg.command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
                     mav.command_ack_send(msg.command, mavutil.mavlink.MAV_RESULT_ACCEPTED)
             if peer_known and now >= next_send:
+                if t_tel is None:
+                    t_tel = now
                 next_send = now + 0.05
                 ms = int(now * 1000)
                 if int(now * 20) % 20 == 0:
@@ -103,7 +113,8 @@ def main():
     if s.goodsig_count < 50 or s.badsig_count != 0:
         fail(f"pymavlink: {s.goodsig_count} good signatures, {s.badsig_count} bad, {s.unsigned_count} unsigned")
     if heartbeats < 4 or len(winds) < 10:
-        fail(f"{heartbeats} HEARTBEATs and {len(winds)} WIND_COVs verified in 7 s")
+        fail(f"{heartbeats} HEARTBEATs and {len(winds)} WIND_COVs verified"
+             + (" (flowshadow never heard)" if t_tel is None else f" in the {time.time() - t0 - t_tel - 2.0:.1f} s after the first 2 s of telemetry"))
     for w in winds:
         toward = math.degrees(math.atan2(w.wind_y, w.wind_x))
         if abs(toward - 90.0) > 10.0:
