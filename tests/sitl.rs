@@ -502,6 +502,9 @@ struct GnssLoss {
     /// median error against SIM_STATE's velocity, m/s.
     aids: usize,
     aid_err_median: f64,
+    /// The longest gap between two aids in the first 45 s of the outage,
+    /// s (`velocity_aid_max_s` ends it at 60).
+    aid_gap_s: f64,
     /// The EKF's horizontal position error (GLOBAL_POSITION_INT against
     /// SIMSTATE) at the loss and GNSS_OFF_S after, m.
     drift_m: [f64; 2],
@@ -619,12 +622,46 @@ fn gnss_loss_flight(name: &str, aid: bool) -> Option<GnssLoss> {
     let mut errs = vec![];
     let mut span: Option<(f64, f64)> = None;
     let mut theirs = vec![];
+    // The autopilot's side of the outage, to tell its trouble from ours:
+    // its EKF's velocity error against SIM_STATE (LOCAL_POSITION_NED), and
+    // its velocity innovations' test ratio (EKF_STATUS_REPORT), at their
+    // largest (value, s since the loss).
+    let outage = |t: f64| t >= t_off && t <= t_off + GNSS_OFF_S;
+    let mut ekf_v_err: Option<(f64, f64)> = None;
+    // Every 5 s of the outage: the EKF's largest velocity error, the aids.
+    let mut per5 = vec![(0.0f64, 0usize); (GNSS_OFF_S / 5.0) as usize + 1];
+    let mut gap: Option<(f64, f64)> = None;
+    let mut last_aid: Option<f64> = None;
+    let mut vel_ratio: Option<(f64, f64)> = None;
+    let larger = |m: &mut Option<(f64, f64)>, v: f64, t: f64| {
+        if m.is_none_or(|(x, _)| v > x) {
+            *m = Some((v, t));
+        }
+    };
     for r in &log {
         match &r.msg {
             Msg::SIM_STATE(s) if r.sys == sys => sim_v = Some((s.vn as f64, s.ve as f64)),
+            Msg::LOCAL_POSITION_NED(p) if r.sys == sys && r.comp != 191 && outage(r.t) => {
+                if let Some((n, e)) = sim_v {
+                    let err = (p.vx as f64 - n).hypot(p.vy as f64 - e);
+                    larger(&mut ekf_v_err, err, r.t - t_off);
+                    let k = ((r.t - t_off) / 5.0) as usize;
+                    per5[k].0 = per5[k].0.max(err);
+                }
+            }
+            Msg::EKF_STATUS_REPORT(x) if r.sys == sys && outage(r.t) => {
+                larger(&mut vel_ratio, x.velocity_variance as f64, r.t - t_off);
+            }
             Msg::VISION_SPEED_ESTIMATE(v) if r.comp == 191 => {
                 let t = r.t - t_off;
                 span = Some(span.map_or((t, t), |(a, _)| (a, t)));
+                if outage(r.t) {
+                    per5[(t / 5.0) as usize].1 += 1;
+                    if let Some(l) = last_aid.filter(|_| t <= 45.0) {
+                        larger(&mut gap, t - l, l);
+                    }
+                    last_aid = Some(t);
+                }
                 if let Some((n, e)) = sim_v {
                     errs.push((v.x as f64 - n).hypot(v.y as f64 - e));
                 }
@@ -640,6 +677,15 @@ fn gnss_loss_flight(name: &str, aid: bool) -> Option<GnssLoss> {
         }
     }
     eprintln!("{name}: aids from {span:?} s after the loss; the autopilot said: {theirs:?}");
+    eprintln!(
+        "{name}: aid error p90 {:.2} m/s, largest {:.2} m/s; the EKF's velocity error at its largest {ekf_v_err:?} (m/s, s), its velocity test ratio at its largest {vel_ratio:?}; the longest gap between aids {gap:?} (s, from s); per 5 s, the EKF's largest velocity error and the aids: {}",
+        score::quantile(&mut errs.clone(), 0.9),
+        errs.iter().copied().fold(f64::NAN, f64::max),
+        per5.iter()
+            .map(|(e, n)| format!("{e:.1}/{n}"))
+            .collect::<Vec<_>>()
+            .join(" "),
+    );
     let aids = errs.len();
     let m = GnssLoss {
         lost_said,
@@ -648,6 +694,7 @@ fn gnss_loss_flight(name: &str, aid: bool) -> Option<GnssLoss> {
         held,
         aids,
         aid_err_median: score::quantile(&mut errs, 0.5),
+        aid_gap_s: gap.map_or(f64::NAN, |g| g.0),
         drift_m,
         modes,
     };
@@ -717,6 +764,14 @@ fn arducopter_gnss_loss_with_and_without_the_velocity_aid() {
         a.aids as f64 >= 3.0 * GNSS_OFF_S,
         "{} aids in {GNSS_OFF_S} s",
         a.aids
+    );
+    // The aid goes on through the return home ArduCopter flies: at a 1.5
+    // m/s cap on its sigma it went silent for 9 s at the RTL's airflow,
+    // and the EKF's velocity ran 9 m/s off.
+    assert!(
+        a.aid_gap_s <= 2.0,
+        "the aid stopped for {:.1} s in the first 45 s of the outage",
+        a.aid_gap_s
     );
     assert!(
         a.aid_err_median <= 1.5,

@@ -442,7 +442,7 @@ impl Default for OutputConfig {
             wind_messages: WindMessages::default(),
             velocity_aid: false,
             velocity_aid_hz: 10.0,
-            velocity_aid_max_sigma_mps: 1.5,
+            velocity_aid_max_sigma_mps: 2.0,
             velocity_aid_max_s: 60.0,
         }
     }

@@ -1263,7 +1263,10 @@ fn the_velocity_aid_is_the_ground_velocity_from_air_data() {
             match (aid, core.blind_since_s(t)) {
                 (Some(a), Some(s)) if s <= 5.0 => {
                     errs.push((Vector2::new(a.north, a.east) - v.xy()).norm());
-                    assert!(a.sigma_mps >= 0.3 && a.sigma_mps <= 1.5, "{name}: {a:?}");
+                    assert!(
+                        a.sigma_mps >= 0.3 && a.sigma_mps <= config.file.output.velocity_aid_max_sigma_mps,
+                        "{name}: {a:?}"
+                    );
                 }
                 (Some(_), _) => late += 1,
                 _ => {}
@@ -1284,6 +1287,65 @@ fn the_velocity_aid_is_the_ground_velocity_from_air_data() {
         assert!(errs.len() > 300, "{name}: {}", errs.len());
         assert!(median < 1.0, "{name}: {median}");
     }
+}
+
+/// The aid through a return home: once the GNSS is gone ArduCopter flies
+/// RTL, here at 5 m/s into a 5 m/s wind, a 9 m/s airflow. The aid must not
+/// go silent there: at a 1.5 m/s cap it did from the turn on (the airflow's
+/// 0.3 m/s + 10 % beside the held wind's), and in ArduCopter SITL the
+/// EKF's velocity then ran 9 m/s off. With the default cap it goes on
+/// through 45 s of the outage.
+#[test]
+fn the_velocity_aid_goes_on_through_a_return_home() {
+    let wind = Vector3::new(1.71, 4.70, 0.0);
+    // Before the loss: north at 5 m/s, nose north; after: home, 200 deg.
+    let legs = [
+        (Attitude::deg(0.0, 0.0, 0.0), Vector3::new(5.0, 0.0, 0.0)),
+        (Attitude::deg(0.0, 0.0, 200.0), Vector3::new(-4.70, -1.71, 0.0)),
+    ];
+    let mut config = Config::default_config();
+    config.file.output.velocity_aid = true;
+    let mut sim = ArraySim::new(config.geometry.clone(), SimParams::default(), 33);
+    let cal = Calibration::from_file(&sim.calibrate(500), &config.geometry).unwrap();
+    let mut core = Core::new(&config, cal);
+    let flows = |(att, v): &(Attitude, Vector3<f64>)| {
+        [flow_of(crate::core::frames::relative_array(
+            &att.r_na(0.0),
+            &wind,
+            v,
+        ))]
+    };
+    sim.settle(&flows(&legs[0]));
+    let (mut steps, mut errs, mut worst_sigma) = (0, vec![], 0.0f64);
+    // 4 s with the velocity, then 45 s without it.
+    for k in 0..4900u64 {
+        let t = k * 10_000;
+        // Home from 4 s after the loss (ArduCopter's RTL came 10 s after).
+        let leg = &legs[usize::from(k >= 800)];
+        core.on_incoming(t, &Incoming::Attitude(leg.0));
+        if k < 400 {
+            core.on_incoming(t, &Incoming::LocalVelocity(leg.1));
+        }
+        let mut f = sim.step(&flows(leg));
+        f.time_us = t;
+        core.on_frame(&f);
+        // Judged every 0.1 s from 1 s after the loss.
+        if k >= 500 && k % 10 == 0 {
+            steps += 1;
+            if let Some(a) = core.velocity_aid(t) {
+                errs.push((Vector2::new(a.north, a.east) - leg.1.xy()).norm());
+                worst_sigma = worst_sigma.max(a.sigma_mps);
+            }
+        }
+    }
+    errs.sort_by(f64::total_cmp);
+    let median = errs.get(errs.len() / 2).copied().unwrap_or(f64::NAN);
+    eprintln!(
+        "velocity aid through a return home: {} of {steps} steps, error median {median:.2} m/s, sigma up to {worst_sigma:.2} m/s",
+        errs.len()
+    );
+    assert!(errs.len() * 100 >= 95 * steps, "{} of {steps}", errs.len());
+    assert!(median < 1.0, "{median}");
 }
 
 /// ArduPilot's GNSS loss: LOCAL_POSITION_NED goes on (dead-reckoned) but
