@@ -48,6 +48,10 @@ def main():
             msg = m.recv_match(blocking=True, timeout=0.01)
             now = time.time() - t0
             if msg is not None:
+                if not peer_known:
+                    # Time counts from flowshadow's first word: on a busy
+                    # machine it may start seconds late.
+                    t0, now = time.time(), 0.0
                 peer_known = True
                 t = msg.get_type()
                 if t in got and msg.get_srcComponent() == 191:
