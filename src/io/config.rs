@@ -508,10 +508,11 @@ pub struct SimSourceConfig {
     pub seed: u64,
     /// Simulator physics (see `sim::SimParams`).
     pub params: crate::sim::SimParams,
-    /// Follow the autopilot simulator's truth (SIM_STATE, ArduPilot SITL
-    /// only: asked for, and a real autopilot refuses it) instead of its
-    /// telemetry, so that the simulated whiskers feel the true motion
-    /// after a GNSS loss too. Off: the logged or live attitude and velocity.
+    /// Follow the autopilot simulator's truth (SIM_STATE from ArduPilot
+    /// SITL, HIL_STATE_QUATERNION from PX4 SIH: asked for, and a real
+    /// autopilot refuses it) instead of its telemetry, so that the
+    /// simulated whiskers feel the true motion after a GNSS loss too. Off:
+    /// the logged or live attitude and velocity.
     pub follow_sim_state: bool,
 }
 

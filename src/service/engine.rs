@@ -108,12 +108,12 @@ pub struct Engine {
     /// What to ask the autopilot to stream, and when.
     requests: Requests,
     /// The simulated array follows the autopilot simulator's truth
-    /// (SIM_STATE) while it arrives (source `sim`, `[sim]
-    /// follow_sim_state`, ArduPilot SITL): after a GNSS loss the
+    /// (SIM_STATE, HIL_STATE_QUATERNION) while it arrives (source `sim`, `[sim]
+    /// follow_sim_state`; ArduPilot SITL, PX4 SIH): after a GNSS loss the
     /// autopilot's own velocity is dead-reckoned, or not used at all, and
     /// the simulated whiskers must still feel the motion.
     follow_sim_state: bool,
-    /// When the last SIM_STATE arrived, us.
+    /// When the simulator's truth last arrived, us.
     last_sim_state_us: Option<u64>,
     seq: u8,
     wind_period_us: u64,
@@ -432,7 +432,7 @@ impl Engine {
         }
     }
 
-    /// A SIM_STATE arrived in the last half second: the simulated array
+    /// The simulator's truth arrived in the last half second: the simulated array
     /// follows it, not the telemetry.
     fn sim_state_fresh(&self, t_us: u64) -> bool {
         self.last_sim_state_us

@@ -130,6 +130,9 @@ impl Requests {
                 if self.follow_sim_state {
                     due.asks.push((ids::SIM_STATE, self.stream_interval_us));
                 }
+            } else if kind == AutopilotKind::Px4 && self.follow_sim_state {
+                due.asks
+                    .push((ids::HIL_STATE_QUATERNION, self.stream_interval_us));
             }
         } else if gnss_unwatched && !self.refused && now.saturating_sub(last) >= GNSS_ASK_AGAIN_US {
             self.gnss_asked = Some((first, now));
@@ -197,6 +200,12 @@ mod tests {
         assert!(!ids_of(&d).contains(&ids::EKF_STATUS_REPORT));
         assert!(!ids_of(&d).contains(&ids::SIM_STATE));
         assert!(ids_of(&d).contains(&ids::GPS_RAW_INT));
+        // Following the simulator's truth: PX4 SIH's, not ArduPilot's.
+        assert!(ids_of(&d).contains(&ids::HIL_STATE_QUATERNION));
+        let d = Requests::new(20_000.0, false).due(0, AutopilotKind::Px4, false);
+        assert!(!ids_of(&d).contains(&ids::HIL_STATE_QUATERNION));
+        let d = Requests::new(20_000.0, true).due(0, AutopilotKind::ArduPilot, false);
+        assert!(!ids_of(&d).contains(&ids::HIL_STATE_QUATERNION));
     }
 
     #[test]

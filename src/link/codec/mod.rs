@@ -57,6 +57,9 @@ pub mod ids {
     pub const WIND_COV: u32 = 231;
     /// SIM_STATE: a simulator's truth (ArduPilot SITL).
     pub const SIM_STATE: u32 = 108;
+    /// HIL_STATE_QUATERNION: a simulator's truth (PX4 SIH streams it when
+    /// asked; it refuses SIM_STATE).
+    pub const HIL_STATE_QUATERNION: u32 = 115;
 }
 
 mod aid;
@@ -411,8 +414,9 @@ pub enum Incoming {
         /// Whom it is for.
         target_component: u8,
     },
-    /// SIM_STATE: the simulated vehicle's true attitude and NED velocity
-    /// (ArduPilot SITL sends it), which a simulated array follows.
+    /// SIM_STATE (ArduPilot SITL) or HIL_STATE_QUATERNION (PX4 SIH): the
+    /// simulated vehicle's true attitude and NED velocity, which a
+    /// simulated array follows.
     SimState {
         /// True attitude.
         attitude: Attitude,
@@ -479,6 +483,22 @@ pub fn is_vehicle(t: MavType) -> bool {
     )
 }
 
+/// Roll, pitch and yaw (rad) of the body-to-NED rotation `q` = (w, x,
+/// y, z), as MAVLink's quaternions are (either sign, normalised or not).
+fn attitude_of_quaternion(q: [f64; 4]) -> Attitude {
+    let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+    let [w, x, y, z] = if n > 0.0 {
+        q.map(|c| c / n)
+    } else {
+        [1.0, 0.0, 0.0, 0.0]
+    };
+    Attitude {
+        roll: (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y)),
+        pitch: (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin(),
+        yaw: (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)),
+    }
+}
+
 /// Decode a frame.
 pub fn decode(raw: &Raw) -> Incoming {
     let id = raw.message_id();
@@ -543,6 +563,11 @@ pub fn decode(raw: &Raw) -> Incoming {
                 yaw: m.yaw as f64,
             },
             v_ned: Vector3::new(m.vn as f64, m.ve as f64, m.vd as f64),
+        },
+        Msg::HIL_STATE_QUATERNION(m) => Incoming::SimState {
+            attitude: attitude_of_quaternion(m.attitude_quaternion.map(f64::from)),
+            // cm/s.
+            v_ned: Vector3::new(m.vx as f64, m.vy as f64, m.vz as f64) / 100.0,
         },
         Msg::LOCAL_POSITION_NED(l) => {
             Incoming::LocalVelocity(Vector3::new(l.vx as f64, l.vy as f64, l.vz as f64))
@@ -819,6 +844,41 @@ mod tests {
         assert_eq!(v_ned, Vector3::new(4.0, -1.5, 0.25));
         assert!((attitude.roll - 0.1).abs() < 1e-6 && (attitude.pitch + 0.2).abs() < 1e-6);
         assert!((attitude.yaw - 3.0).abs() < 1e-6);
+    }
+
+    /// PX4 SIH's truth: HIL_STATE_QUATERNION, its velocity in cm/s, its
+    /// quaternion of either sign.
+    #[test]
+    fn decodes_px4_sihs_truth() {
+        let want = Attitude {
+            roll: 0.1,
+            pitch: -0.2,
+            yaw: 2.5,
+        };
+        // The quaternion of yaw, then pitch, then roll.
+        let (r, p, y) = (want.roll / 2.0, want.pitch / 2.0, want.yaw / 2.0);
+        let q = [
+            r.cos() * p.cos() * y.cos() + r.sin() * p.sin() * y.sin(),
+            r.sin() * p.cos() * y.cos() - r.cos() * p.sin() * y.sin(),
+            r.cos() * p.sin() * y.cos() + r.sin() * p.cos() * y.sin(),
+            r.cos() * p.cos() * y.sin() - r.sin() * p.sin() * y.cos(),
+        ];
+        for sign in [1.0, -1.0] {
+            let m = Msg::HIL_STATE_QUATERNION(dialect::HIL_STATE_QUATERNION_DATA {
+                attitude_quaternion: q.map(|c| (sign * c) as f32),
+                vx: 400,
+                vy: -150,
+                vz: 25,
+                ..Default::default()
+            });
+            let Incoming::SimState { attitude, v_ned } = decode(&encode(hdr(), &m)) else {
+                panic!()
+            };
+            assert!((v_ned - Vector3::new(4.0, -1.5, 0.25)).norm() < 1e-9, "{v_ned}");
+            let r_want = want.r_na(0.0);
+            assert!((attitude.r_na(0.0) - r_want).norm() < 1e-5, "{attitude:?}");
+            assert!((attitude.yaw - want.yaw).abs() < 1e-5, "{attitude:?}");
+        }
     }
 
     #[test]
