@@ -319,6 +319,34 @@ impl Gcs {
         self.fail(&step, "no PARAM_VALUE: the autopilot may not have this parameter")
     }
 
+    /// Set an integer parameter as PX4 takes it: INT32, its bits in the
+    /// float field (MAVLink's byte-wise encoding).
+    pub fn set_param_int(&self, name: &str, value: i32) -> Step<()> {
+        let step = format!("set {name} = {value}");
+        let bits = f32::from_bits(value as u32);
+        for _ in 0..3 {
+            let since = self.now();
+            self.send(&Msg::PARAM_SET(d::PARAM_SET_DATA {
+                param_value: bits,
+                target_system: self.target.0,
+                target_component: self.target.1,
+                param_id: chars(name),
+                param_type: d::MavParamType::MAV_PARAM_TYPE_INT32,
+            }));
+            let got = self.wait(&step, since, Duration::from_secs(2), |r| match &r.msg {
+                Msg::PARAM_VALUE(p) if text(&p.param_id) == name => Some(p.param_value.to_bits() as i32),
+                _ => None,
+            });
+            if let Ok(v) = got {
+                if v == value {
+                    return Ok(());
+                }
+                return self.fail(&step, &format!("the autopilot kept {v}"));
+            }
+        }
+        self.fail(&step, "no PARAM_VALUE: the autopilot may not have this parameter")
+    }
+
     /// The newest message of a kind from the autopilot, if any.
     pub fn latest<T>(&self, f: impl Fn(&Msg) -> Option<T>) -> Option<T> {
         let l = self.log.0.lock().unwrap();
