@@ -316,8 +316,11 @@ fn served_live_into_run_matches_offline_replay() {
     }
     assert!(stamps.len() > 500, "{} frames", stamps.len());
     let (s0, s1) = (stamps[0], stamps[stamps.len() - 1]);
+    // On one clock: the array starts with the service, the tlog with its
+    // first message in or out (our first HEARTBEAT: up to a second later,
+    // more on a busy machine); another clock would be years off.
     assert!(
-        s0 + 500_000 >= first && s0 < first + 2_000_000,
+        s0 + 2_000_000 >= first && s0 < first + 2_000_000,
         "array from {s0}, tlog from {first}"
     );
     assert!(
