@@ -484,19 +484,15 @@ pub fn is_vehicle(t: MavType) -> bool {
 }
 
 /// Roll, pitch and yaw (rad) of the body-to-NED rotation `q` = (w, x,
-/// y, z), as MAVLink's quaternions are (either sign, normalised or not).
-fn attitude_of_quaternion(q: [f64; 4]) -> Attitude {
-    let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
-    let [w, x, y, z] = if n > 0.0 {
-        q.map(|c| c / n)
-    } else {
-        [1.0, 0.0, 0.0, 0.0]
-    };
-    Attitude {
-        roll: (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y)),
-        pitch: (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin(),
-        yaw: (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)),
+/// y, z), as MAVLink's quaternions are (either sign, normalised or not; a
+/// zero one is level, nose north).
+fn attitude_of_quaternion([w, x, y, z]: [f64; 4]) -> Attitude {
+    let q = nalgebra::Quaternion::new(w, x, y, z);
+    if q.norm() == 0.0 {
+        return Attitude::default();
     }
+    let (roll, pitch, yaw) = nalgebra::UnitQuaternion::from_quaternion(q).euler_angles();
+    Attitude { roll, pitch, yaw }
 }
 
 /// Decode a frame.
