@@ -220,10 +220,11 @@ pub fn gnss_loss_flight(name: &str, aid: bool) -> Option<GnssLoss> {
         }
     }
     eprintln!("{name}: aids from {span:?} s after the loss; the autopilot said: {theirs:?}");
+    let aid_err_median = score::quantile(&mut errs, 0.5);
     eprintln!(
         "{name}: aid error p90 {:.2} m/s, largest {:.2} m/s; the EKF's velocity error at its largest {ekf_v_err:?} (m/s, s), its velocity test ratio at its largest {vel_ratio:?}; the longest gap between aids {gap:?} (s, from s); per 5 s, the EKF's largest velocity error and the aids: {}",
-        score::quantile(&mut errs.clone(), 0.9),
-        errs.iter().copied().fold(f64::NAN, f64::max),
+        score::quantile(&mut errs, 0.9),
+        score::quantile(&mut errs, 1.0),
         per5.iter()
             .map(|(e, n)| format!("{e:.1}/{n}"))
             .collect::<Vec<_>>()
@@ -236,7 +237,7 @@ pub fn gnss_loss_flight(name: &str, aid: bool) -> Option<GnssLoss> {
         back_said,
         held,
         aids,
-        aid_err_median: score::quantile(&mut errs, 0.5),
+        aid_err_median,
         aid_gap_s: gap.map_or(f64::NAN, |g| g.0),
         drift_m,
         modes,

@@ -124,16 +124,6 @@ pub fn px4_gnss_loss_flight(name: &str, aid: bool) -> Option<Px4GnssLoss> {
             _ => {}
         }
     }
-    // What we sent, from our own tlog.
-    let mut sent = 0;
-    if let Ok(mut r) = flowshadow::io::tlog::TlogReader::open(&dir.join("flowshadow.tlog")) {
-        while let Ok(Some(rec)) = r.next_record() {
-            if let (Some(Msg::ODOMETRY(_)), 191) = (&rec.message, rec.header.component_id) {
-                sent += 1;
-            }
-        }
-    }
-    eprintln!("{name}: ODOMETRY sent {sent}");
     let m = Px4GnssLoss {
         lost_said,
         aids: errs.len(),

@@ -295,52 +295,62 @@ impl Gcs {
 
     /// PARAM_SET, waiting for the PARAM_VALUE that echoes it.
     pub fn set_param(&self, name: &str, value: f32) -> Step<()> {
-        let step = format!("set {name} = {value}");
+        self.set_param_as(
+            name,
+            &value.to_string(),
+            value,
+            d::MavParamType::MAV_PARAM_TYPE_REAL32,
+            |v| (v - value).abs() <= 1e-3 * value.abs().max(1.0),
+        )
+    }
+
+    /// Set an integer parameter as PX4 takes it: INT32, its bits in the
+    /// float field (MAVLink's byte-wise encoding).
+    pub fn set_param_int(&self, name: &str, value: i32) -> Step<()> {
+        let bits = f32::from_bits(value as u32);
+        self.set_param_as(
+            name,
+            &value.to_string(),
+            bits,
+            d::MavParamType::MAV_PARAM_TYPE_INT32,
+            |v| v.to_bits() == bits.to_bits(),
+        )
+    }
+
+    /// PARAM_SET of `param_value` as `param_type`, up to three times,
+    /// until a PARAM_VALUE of `name` echoes it (`kept` says whether it
+    /// holds what was set).
+    fn set_param_as(
+        &self,
+        name: &str,
+        shown: &str,
+        param_value: f32,
+        param_type: d::MavParamType,
+        kept: impl Fn(f32) -> bool,
+    ) -> Step<()> {
+        let step = format!("set {name} = {shown}");
         for _ in 0..3 {
             let since = self.now();
             self.send(&Msg::PARAM_SET(d::PARAM_SET_DATA {
-                param_value: value,
+                param_value,
                 target_system: self.target.0,
                 target_component: self.target.1,
                 param_id: chars(name),
-                param_type: d::MavParamType::MAV_PARAM_TYPE_REAL32,
+                param_type,
             }));
             let got = self.wait(&step, since, Duration::from_secs(2), |r| match &r.msg {
                 Msg::PARAM_VALUE(p) if text(&p.param_id) == name => Some(p.param_value),
                 _ => None,
             });
             if let Ok(v) = got {
-                if (v - value).abs() <= 1e-3 * value.abs().max(1.0) {
+                if kept(v) {
                     return Ok(());
                 }
-                return self.fail(&step, &format!("the autopilot kept {v}"));
-            }
-        }
-        self.fail(&step, "no PARAM_VALUE: the autopilot may not have this parameter")
-    }
-
-    /// Set an integer parameter as PX4 takes it: INT32, its bits in the
-    /// float field (MAVLink's byte-wise encoding).
-    pub fn set_param_int(&self, name: &str, value: i32) -> Step<()> {
-        let step = format!("set {name} = {value}");
-        let bits = f32::from_bits(value as u32);
-        for _ in 0..3 {
-            let since = self.now();
-            self.send(&Msg::PARAM_SET(d::PARAM_SET_DATA {
-                param_value: bits,
-                target_system: self.target.0,
-                target_component: self.target.1,
-                param_id: chars(name),
-                param_type: d::MavParamType::MAV_PARAM_TYPE_INT32,
-            }));
-            let got = self.wait(&step, since, Duration::from_secs(2), |r| match &r.msg {
-                Msg::PARAM_VALUE(p) if text(&p.param_id) == name => Some(p.param_value.to_bits() as i32),
-                _ => None,
-            });
-            if let Ok(v) = got {
-                if v == value {
-                    return Ok(());
-                }
+                let v = if param_type == d::MavParamType::MAV_PARAM_TYPE_INT32 {
+                    (v.to_bits() as i32).to_string()
+                } else {
+                    v.to_string()
+                };
                 return self.fail(&step, &format!("the autopilot kept {v}"));
             }
         }
