@@ -91,6 +91,9 @@ pub struct Gnss {
     /// Since when the receivers have said the other way from `lost`.
     turning_since: Option<u64>,
     lost: bool,
+    /// A word has come since the start, or since the autopilot rebooted
+    /// ([`Gnss::rebooted`]).
+    heard: bool,
 }
 
 impl Gnss {
@@ -102,6 +105,7 @@ impl Gnss {
         };
         let had = w.is_some_and(|w| w.2) || fix;
         *w = Some((t_us, fix, had));
+        self.heard = true;
         let mut heard = self
             .words
             .iter()
@@ -136,9 +140,17 @@ impl Gnss {
         self.words.get(index).copied().flatten().map(|w| (w.0, w.1))
     }
 
-    /// Whether any receiver's word has come.
+    /// Whether any receiver's word has come since the start or the last
+    /// reboot.
     pub fn heard(&self) -> bool {
-        self.words.iter().any(Option::is_some)
+        self.heard
+    }
+
+    /// The autopilot rebooted: the verdict and the receivers' words stand
+    /// (the receivers are the same; a reboot brings no fix back), but
+    /// whether the link carries their words is to be seen again.
+    pub fn rebooted(&mut self) {
+        self.heard = false;
     }
 }
 
@@ -374,9 +386,16 @@ impl Telemetry {
             .map(|a| a.1)
     }
 
-    /// Forget everything (e.g. the vehicle rebooted), but the options.
+    /// Forget everything (e.g. the vehicle rebooted), but the options and
+    /// the receivers' words: a reboot does not bring a lost fix back, and
+    /// a receiver that had a 3D fix before it still counts (after a reboot
+    /// in a GNSS outage the autopilot's dead-reckoned velocity stays
+    /// unused until a receiver says a 3D fix again).
     pub fn clear(&mut self) {
+        let mut gnss = self.gnss;
+        gnss.rebooted();
         *self = Self::new().velocity_needs_gnss(self.velocity_needs_gnss);
+        self.gnss = gnss;
     }
 }
 
@@ -443,6 +462,11 @@ mod tests {
         // not taken either.
         t.push_velocity(20_000_000, Vector3::new(1.0, 2.0, 0.0), VelocitySource::Local);
         assert!(t.gnss_lost() && t.last_velocity() != Some(Vector3::new(1.0, 2.0, 0.0)));
+        // An autopilot reboot clears the history, not the loss: its
+        // receiver, no fix still, keeps the velocity unused.
+        t.clear();
+        assert!(t.gnss_lost());
+        assert!(gps_phase(&mut t, (20.2, 21.0), 0, false).is_empty());
         // Back after a second of 3D fix.
         let taken = gps_phase(&mut t, (21.0, 25.0), 0, true);
         assert!(!t.gnss_lost());
@@ -474,7 +498,10 @@ mod tests {
         assert!(!off.gnss_unwatched(), "no fix needed: nothing to watch");
         t.clear();
         t.push_velocity(3_000, Vector3::new(1.0, 0.0, 0.0), VelocitySource::Local);
-        assert!(t.gnss_unwatched(), "a reboot forgets the receivers");
+        assert!(
+            t.gnss_unwatched(),
+            "after a reboot the link's words are to be seen again"
+        );
     }
 
     #[test]

@@ -122,11 +122,16 @@ impl Engine {
             let ms = u32::from_le_bytes([b(0), b(1), b(2), b(3)]);
             if self.last_boot_ms.is_some_and(|l| ms.saturating_add(1000) < l) {
                 // Rebooted: what came before is another flight's.
-                tracing::warn!(
-                    "the autopilot rebooted (ATTITUDE time_boot_ms {} -> {ms}): its telemetry history cleared",
-                    self.last_boot_ms.unwrap_or(0)
-                );
                 self.core.reset_telemetry();
+                tracing::warn!(
+                    "the autopilot rebooted (ATTITUDE time_boot_ms {} -> {ms}): its telemetry history cleared{}",
+                    self.last_boot_ms.unwrap_or(0),
+                    if self.core.telemetry().gnss_lost() {
+                        "; the GNSS fix stays lost until a receiver says a 3D fix"
+                    } else {
+                        ""
+                    }
+                );
                 // A rebooted autopilot forgets the message intervals asked.
                 self.requests.rebooted();
                 self.snapshot.send_modify(|s| s.autopilot_reboots += 1);
