@@ -207,7 +207,17 @@ fn fly_and_calibrate(
     dir: &Path,
     solve: flowshadow::core::flight_cal::Options,
 ) -> (PathBuf, PathBuf, calibrate_flight::FlightCalReport) {
-    let states = flight::fly(&flight::calibration_flight(), WIND, 0.03, 100.0);
+    fly_plan_and_calibrate(sim, dir, solve, &flight::calibration_flight())
+}
+
+/// [`fly_and_calibrate`] through the flight `plan`.
+fn fly_plan_and_calibrate(
+    sim: &mut ArraySim,
+    dir: &Path,
+    solve: flowshadow::core::flight_cal::Options,
+    plan: &[flight::Maneuver],
+) -> (PathBuf, PathBuf, calibrate_flight::FlightCalReport) {
+    let states = flight::fly(plan, WIND, 0.03, 100.0);
     let (tlog, array) = (dir.join("flight.tlog"), dir.join("rec.csv"));
     write_tlog(&tlog, &states);
     write_array(&array, sim, &states);
@@ -283,6 +293,56 @@ fn recovers_the_true_calibration_and_the_wind() {
         fitted.dir_median < old.dir_median && fitted.speed_median < old.speed_median,
         "{fitted:?} vs {old:?}"
     );
+}
+
+/// The calibration flight with its four held legs flown twice (199 s):
+/// hover, turn, the four legs with their hovers; a hover; the four legs
+/// again; the second turn and the legs nose first.
+fn longer_flight() -> Vec<flight::Maneuver> {
+    let once = flight::calibration_flight();
+    let mut plan = once[..9].to_vec();
+    plan.push(once[3]);
+    plan.extend_from_slice(&once[2..]);
+    plan
+}
+
+/// A longer flight, the four held legs flown twice (199 s), is solved
+/// from the right wind, and as well. The start's grid of winds once took
+/// a 15 m/s wind for this flight's 5 m/s: the mean residual over the
+/// samples a wind kept in range favoured a wind that pushed the fast ones
+/// out, and the solve then refused the flight ("2 of 12 sectors").
+#[test]
+fn a_longer_flight_starts_from_the_right_wind() {
+    let dir = tmp("twice");
+    let (mut sim, _, truth) = perturbed_array();
+    let (_, _, report) = fly_plan_and_calibrate(&mut sim, &dir, Default::default(), &longer_flight());
+    let wind = report.solution.winds[0].wind_ne;
+    eprintln!("longer flight: {} samples, wind {wind:?}", report.samples);
+    assert!(
+        (wind - nalgebra::Vector2::new(WIND[0], WIND[1])).norm() < 0.3,
+        "{wind:?}"
+    );
+    let g = flowshadow::core::geometry::Geometry::default_2x2();
+    let errs = errors(&truth, &Calibration::from_file(&report.file, &g).unwrap());
+    eprintln!(
+        "longer flight, matrix / speed scale error per whisker: {}",
+        cells(&errs)
+    );
+    assert!(
+        errs.iter().all(|(m, k)| *m < 0.03 && k.abs() < 0.03),
+        "{}",
+        cells(&errs)
+    );
+}
+
+/// Per whisker of `cal`, the matrix error (Frobenius, relative) and the
+/// speed scale error (relative) against `truth`.
+fn errors(truth: &[(Matrix2<f64>, f64)], cal: &Calibration) -> Vec<(f64, f64)> {
+    truth
+        .iter()
+        .zip(&cal.whiskers)
+        .map(|((m, k), w)| ((w.matrix - m).norm() / m.norm(), (w.speed_scale - k) / k))
+        .collect()
 }
 
 /// A flight that cannot determine the calibration (a hover, one short
@@ -439,16 +499,17 @@ fn recovery_with(
         name.replace([' ', ','], ""),
         solve.gust_fraction
     ));
-    let (tlog, array, report) = fly_and_calibrate(&mut sim, &dir, solve);
+    // `FLOWSHADOW_FLIGHT_CAL_TWICE`: the longer flight, its legs flown twice.
+    let plan = match std::env::var_os("FLOWSHADOW_FLIGHT_CAL_TWICE") {
+        Some(_) => longer_flight(),
+        None => flight::calibration_flight(),
+    };
+    let (tlog, array, report) = fly_plan_and_calibrate(&mut sim, &dir, solve, &plan);
     let g = flowshadow::core::geometry::Geometry::default_2x2();
     let cal = Calibration::from_file(&report.file, &g).unwrap();
     let out = dir.join("cal.toml");
     flowshadow::io::calibration_file::write_atomic(&out, &report.text).unwrap();
-    let errs = truth
-        .iter()
-        .zip(&cal.whiskers)
-        .map(|((m, k), w)| ((w.matrix - m).norm() / m.norm(), (w.speed_scale - k) / k))
-        .collect();
+    let errs = errors(&truth, &cal);
     (
         errs,
         report.solution.gust_share,
