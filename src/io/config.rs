@@ -937,6 +937,33 @@ mod tests {
         assert_eq!(c, Config::default_config());
     }
 
+    /// The README calls config/default.toml the reference: every key the
+    /// defaults have is written out in it.
+    #[test]
+    fn shipped_default_toml_has_every_key() {
+        fn keys(v: &toml::Value, at: &str, out: &mut Vec<String>) {
+            if let toml::Value::Table(t) = v {
+                for (k, v) in t {
+                    let path = if at.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{at}.{k}")
+                    };
+                    out.push(path.clone());
+                    keys(v, &path, out);
+                }
+            }
+        }
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/default.toml");
+        let shipped: toml::Value = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let defaults = toml::Value::try_from(&Config::default_config().file).unwrap();
+        let (mut want, mut have) = (vec![], vec![]);
+        keys(&defaults, "", &mut want);
+        keys(&shipped, "", &mut have);
+        let missing: Vec<&String> = want.iter().filter(|k| !have.contains(k)).collect();
+        assert!(missing.is_empty(), "config/default.toml lacks {missing:?}");
+    }
+
     #[test]
     fn shipped_service_configs_parse() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
