@@ -1,8 +1,8 @@
 //! # flowshadow
 //!
 //! Airflow estimation from a densely packed array of whisker-inspired flow
-//! sensors, after Kent & Bergbreiter, *Flow Shadowing* (see
-//! `../shared/paper/`). Upstream whiskers shadow downstream ones; the
+//! sensors, after Kent & Bergbreiter, *Flow Shadowing* (docs/science.md
+//! says how this code reads it). Upstream whiskers shadow downstream ones; the
 //! asymmetry tells apart two flows from different headings, e.g. the drone's
 //! own motion (flow 1) and the wind (flow 2).
 //!
