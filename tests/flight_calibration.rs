@@ -499,10 +499,10 @@ fn recovery_with(
         name.replace([' ', ','], ""),
         solve.gust_fraction
     ));
-    // `FLOWSHADOW_FLIGHT_CAL_TWICE`: the longer flight, its legs flown twice.
-    let plan = match std::env::var_os("FLOWSHADOW_FLIGHT_CAL_TWICE") {
-        Some(_) => longer_flight(),
-        None => flight::calibration_flight(),
+    // `FLOWSHADOW_FLIGHT_CAL_TWICE=1`: the longer flight, its legs flown twice.
+    let plan = match std::env::var("FLOWSHADOW_FLIGHT_CAL_TWICE").as_deref() {
+        Ok("1") => longer_flight(),
+        _ => flight::calibration_flight(),
     };
     let (tlog, array, report) = fly_plan_and_calibrate(&mut sim, &dir, solve, &plan);
     let g = flowshadow::core::geometry::Geometry::default_2x2();

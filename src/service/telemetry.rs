@@ -66,6 +66,9 @@ pub struct Telemetry {
     /// The GNSS receivers' fix, and whether velocities need it.
     gnss: Gnss,
     velocity_needs_gnss: bool,
+    /// A finite velocity has arrived (taken or dropped) since the start or
+    /// the last reboot.
+    velocity_arrived: bool,
 }
 
 /// GPS_RAW_INT and GPS2_RAW: receivers kept apart by index.
@@ -91,8 +94,7 @@ pub struct Gnss {
     /// Since when the receivers have said the other way from `lost`.
     turning_since: Option<u64>,
     lost: bool,
-    /// A word has come since the start, or since the autopilot rebooted
-    /// ([`Gnss::rebooted`]).
+    /// A word has come since the start or the last reboot.
     heard: bool,
 }
 
@@ -146,11 +148,17 @@ impl Gnss {
         self.heard
     }
 
-    /// The autopilot rebooted: the verdict and the receivers' words stand
-    /// (the receivers are the same; a reboot brings no fix back), but
-    /// whether the link carries their words is to be seen again.
+    /// The autopilot rebooted: a loss stands (a reboot brings no fix
+    /// back: only a 3D fix said for [`GNSS_HOLD_US`] ends it), but the
+    /// receivers start over as at start-up. A receiver powered from the
+    /// autopilot restarts with it and says no fix while it reacquires:
+    /// that is no loss, as it is none at start-up. Whether the link
+    /// carries their words is to be seen again.
     pub fn rebooted(&mut self) {
-        self.heard = false;
+        *self = Self {
+            lost: self.lost,
+            ..Self::default()
+        };
     }
 }
 
@@ -247,10 +255,12 @@ impl Telemetry {
     }
 
     /// Whether a GNSS loss would go unseen: velocities need the fix, they
-    /// arrive, and no receiver's word (GPS_RAW_INT, GPS2_RAW) ever has. A
-    /// dead-reckoned velocity would then be taken as a measured one.
+    /// arrive (taken or, in a loss, dropped), and no receiver's word
+    /// (GPS_RAW_INT, GPS2_RAW) has since the start or the last reboot. A
+    /// dead-reckoned velocity would then be taken as a measured one, or a
+    /// loss kept through a reboot never end.
     pub fn gnss_unwatched(&self) -> bool {
-        self.velocity_needs_gnss && !self.gnss.heard() && !self.vel.is_empty()
+        self.velocity_needs_gnss && !self.gnss.heard() && self.velocity_arrived
     }
 
     /// An ATTITUDE arrived at `t_us`.
@@ -265,7 +275,11 @@ impl Telemetry {
 
     /// A velocity arrived at `t_us`.
     pub fn push_velocity(&mut self, t_us: u64, v: Vector3<f64>, source: VelocitySource) {
-        if !v.iter().all(|x| x.is_finite()) || self.gnss_lost() {
+        if !v.iter().all(|x| x.is_finite()) {
+            return;
+        }
+        self.velocity_arrived = true;
+        if self.gnss_lost() {
             return;
         }
         match source {
@@ -387,10 +401,9 @@ impl Telemetry {
     }
 
     /// Forget everything (e.g. the vehicle rebooted), but the options and
-    /// the receivers' words: a reboot does not bring a lost fix back, and
-    /// a receiver that had a 3D fix before it still counts (after a reboot
-    /// in a GNSS outage the autopilot's dead-reckoned velocity stays
-    /// unused until a receiver says a 3D fix again).
+    /// a GNSS loss ([`Gnss::rebooted`]): after a reboot in a GNSS outage
+    /// the autopilot's dead-reckoned velocity stays unused until a
+    /// receiver says a 3D fix again.
     pub fn clear(&mut self) {
         let mut gnss = self.gnss;
         gnss.rebooted();
@@ -466,7 +479,13 @@ mod tests {
         // receiver, no fix still, keeps the velocity unused.
         t.clear();
         assert!(t.gnss_lost());
+        // Velocities dropped, no receiver heard since the reboot: unwatched
+        // (GPS_RAW_INT is asked for again, and the loss would otherwise
+        // never end unseen).
+        t.push_velocity(20_100_000, Vector3::new(1.0, 2.0, 0.0), VelocitySource::Local);
+        assert!(t.gnss_unwatched() && t.last_velocity().is_none());
         assert!(gps_phase(&mut t, (20.2, 21.0), 0, false).is_empty());
+        assert!(!t.gnss_unwatched());
         // Back after a second of 3D fix.
         let taken = gps_phase(&mut t, (21.0, 25.0), 0, true);
         assert!(!t.gnss_lost());
@@ -483,6 +502,23 @@ mod tests {
             10,
             "clear() keeps the option"
         );
+    }
+
+    /// A receiver that restarts with the autopilot says no fix while it
+    /// reacquires: after a reboot with the fix held that is no loss, as it
+    /// is none at start-up.
+    #[test]
+    fn a_reboot_with_the_fix_held_starts_over() {
+        let mut t = Telemetry::new();
+        gps_phase(&mut t, (0.0, 5.0), 0, true);
+        t.clear();
+        assert!(!t.gnss_lost());
+        assert_eq!(gps_phase(&mut t, (5.0, 10.0), 0, false).len(), 25);
+        assert!(!t.gnss_lost());
+        // Once it has its fix again, its loss counts.
+        gps_phase(&mut t, (10.0, 12.0), 0, true);
+        gps_phase(&mut t, (12.0, 14.0), 0, false);
+        assert!(t.gnss_lost());
     }
 
     #[test]

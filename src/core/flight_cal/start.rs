@@ -49,30 +49,23 @@ fn in_grid(r: &Vector2<f64>, opts: &Options) -> bool {
     r.norm() <= opts.max_airflow
 }
 
-/// Whisker `j`'s readings in `sub`: how many, and their spread (mean
-/// squared distance from their mean, mT^2). A sample a wind leaves out of
-/// the grid costs this: it is explained by nothing. Otherwise a wind that
-/// pushes the flight's hard samples past the range would look best (a
-/// 15 m/s wind was taken for a 5 m/s one on a 260 s flight, and the solve
-/// then refused it).
-fn spread(sub: &[&Sample], j: usize) -> (usize, f64) {
+/// Whisker `j`'s readings in `sub`: how many, and their mean (mT). A
+/// sample a wind leaves out of the grid costs its squared distance from
+/// the mean: it is explained by nothing. Otherwise a wind that pushes the
+/// flight's hard samples past the range would look best (a 15 m/s wind
+/// was taken for a 5 m/s one on a 199 s flight, and the solve then
+/// refused it).
+fn unexplained(sub: &[&Sample], j: usize) -> (usize, Vector2<f64>) {
     let raws: Vec<Vector2<f64>> = sub
         .iter()
         .filter_map(|s| s.raw[j].map(|r| Vector2::new(r[0], r[1])))
         .collect();
-    if raws.is_empty() {
-        return (0, 0.0);
-    }
-    let n = raws.len() as f64;
-    let mean = raws.iter().sum::<Vector2<f64>>() / n;
-    (
-        raws.len(),
-        raws.iter().map(|r| (r - mean).norm_squared()).sum::<f64>() / n,
-    )
+    let n = raws.len().max(1) as f64;
+    (raws.len(), raws.iter().sum::<Vector2<f64>>() / n)
 }
 
-/// Mean squared residual (per sample in the grid) of fixed whiskers in wind `w`,
-/// a sample out of the grid counted at its whisker's [`spread`].
+/// Mean squared residual of fixed whiskers in wind `w`, over every reading
+/// in `sub`: one out of the grid counts as [`unexplained`].
 fn cost_with(
     fm: &ForwardModel,
     sub: &[&Sample],
@@ -81,15 +74,15 @@ fn cost_with(
     opts: &Options,
 ) -> f64 {
     let (mut c, mut k) = (0.0, 0usize);
-    let spreads: Vec<(usize, f64)> = (0..fits.len()).map(|j| spread(sub, j)).collect();
-    let all: usize = spreads.iter().map(|s| s.0).sum();
+    let means: Vec<(usize, Vector2<f64>)> = (0..fits.len()).map(|j| unexplained(sub, j)).collect();
+    let all: usize = means.iter().map(|s| s.0).sum();
     for s in sub {
         let r = s.airflow(w);
         let inside = in_grid(&r, opts);
         for (j, f) in fits.iter().enumerate() {
             if let Some(raw) = s.raw[j] {
                 if !inside {
-                    c += spreads[j].1;
+                    c += (Vector2::new(raw[0], raw[1]) - means[j].1).norm_squared();
                     continue;
                 }
                 let pred = f.offset + f.response * reading(fm, j, &r, f.speed_scale, &f.heading);
@@ -160,14 +153,14 @@ fn linear_fits(
             response,
             ..WhiskerFit::nominal()
         };
-        // Residual, a sample out of the grid counted at the spread.
-        let (all, out_cost) = spread(sub, j);
+        // Residual, a sample out of the grid counted as unexplained.
+        let (all, mean) = unexplained(sub, j);
         let mut c = 0.0;
         for s in sub {
             let Some(raw) = s.raw[j] else { continue };
             let r = s.airflow(w);
             if !in_grid(&r, opts) {
-                c += out_cost;
+                c += (Vector2::new(raw[0], raw[1]) - mean).norm_squared();
                 continue;
             }
             let pred = offset + response * model_reading(fm, j, &r, 1.0);

@@ -329,8 +329,9 @@ impl Core {
         }
     }
 
-    /// Forget the telemetry (the autopilot rebooted): estimates wait for it
-    /// to be fresh again.
+    /// Forget the telemetry (the autopilot rebooted), but a GNSS loss
+    /// ([`crate::service::telemetry::Gnss::rebooted`]): estimates wait for
+    /// it to be fresh again.
     /// Its state starts over as at start-up: nothing is said of it until
     /// it is fresh again.
     pub fn reset_telemetry(&mut self) {
