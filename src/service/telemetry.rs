@@ -94,8 +94,6 @@ pub struct Gnss {
     /// Since when the receivers have said the other way from `lost`.
     turning_since: Option<u64>,
     lost: bool,
-    /// A word has come since the start or the last reboot.
-    heard: bool,
 }
 
 impl Gnss {
@@ -107,7 +105,6 @@ impl Gnss {
         };
         let had = w.is_some_and(|w| w.2) || fix;
         *w = Some((t_us, fix, had));
-        self.heard = true;
         let mut heard = self
             .words
             .iter()
@@ -145,7 +142,7 @@ impl Gnss {
     /// Whether any receiver's word has come since the start or the last
     /// reboot.
     pub fn heard(&self) -> bool {
-        self.heard
+        self.words.iter().any(Option::is_some)
     }
 
     /// The autopilot rebooted: a loss stands (a reboot brings no fix
