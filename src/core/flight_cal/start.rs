@@ -17,6 +17,8 @@ pub(super) fn start_point(
     let n = fm.geometry().len();
     // Every 4th sample is plenty for a start.
     let sub: Vec<&Sample> = samples.iter().step_by(4).collect();
+    // What a sample out of the grid costs does not hang on the wind.
+    let means: Vec<(usize, Vector2<f64>)> = (0..n).map(|j| unexplained(&sub, j)).collect();
     let mut best = (f64::INFINITY, Vector2::zeros(), vec![WhiskerFit::nominal(); n]);
     let mut winds = vec![Vector2::zeros()];
     for speed in 1..=20 {
@@ -26,8 +28,8 @@ pub(super) fn start_point(
     }
     for w in winds {
         let (cost, fits) = match start {
-            Start::Calibration(c) => (cost_with(fm, &sub, &w, c, opts), c.clone()),
-            _ => linear_fits(fm, &sub, &w, start, opts),
+            Start::Calibration(c) => (cost_with(fm, &sub, &means, &w, c, opts), c.clone()),
+            _ => linear_fits(fm, &sub, &means, &w, start, opts),
         };
         if cost < best.0 {
             best = (cost, w, fits);
@@ -65,16 +67,17 @@ fn unexplained(sub: &[&Sample], j: usize) -> (usize, Vector2<f64>) {
 }
 
 /// Mean squared residual of fixed whiskers in wind `w`, over every reading
-/// in `sub`: one out of the grid counts as [`unexplained`].
+/// in `sub`: one out of the grid counts as [`unexplained`] (`means`: each
+/// whisker's).
 fn cost_with(
     fm: &ForwardModel,
     sub: &[&Sample],
+    means: &[(usize, Vector2<f64>)],
     w: &Vector2<f64>,
     fits: &[WhiskerFit],
     opts: &Options,
 ) -> f64 {
     let (mut c, mut k) = (0.0, 0usize);
-    let means: Vec<(usize, Vector2<f64>)> = (0..fits.len()).map(|j| unexplained(sub, j)).collect();
     let all: usize = means.iter().map(|s| s.0).sum();
     for s in sub {
         let r = s.airflow(w);
@@ -100,10 +103,12 @@ fn cost_with(
 
 /// Per whisker, `raw = o + A b` fitted linearly at wind `w` (with a start's
 /// offsets held when given); the cost: each whisker's mean squared
-/// residual, mT^2, summed.
+/// residual, mT^2, summed, a sample out of the grid counted as
+/// [`unexplained`] (`means`).
 fn linear_fits(
     fm: &ForwardModel,
     sub: &[&Sample],
+    means: &[(usize, Vector2<f64>)],
     w: &Vector2<f64>,
     start: &Start,
     opts: &Options,
@@ -154,7 +159,7 @@ fn linear_fits(
             ..WhiskerFit::nominal()
         };
         // Residual, a sample out of the grid counted as unexplained.
-        let (all, mean) = unexplained(sub, j);
+        let (all, mean) = means[j];
         let mut c = 0.0;
         for s in sub {
             let Some(raw) = s.raw[j] else { continue };
