@@ -297,10 +297,10 @@ impl Gcs {
     pub fn set_param(&self, name: &str, value: f32) -> Step<()> {
         self.set_param_as(
             name,
-            &value.to_string(),
             value,
             d::MavParamType::MAV_PARAM_TYPE_REAL32,
             |v| (v - value).abs() <= 1e-3 * value.abs().max(1.0),
+            |v| v.to_string(),
         )
     }
 
@@ -310,25 +310,25 @@ impl Gcs {
         let bits = f32::from_bits(value as u32);
         self.set_param_as(
             name,
-            &value.to_string(),
             bits,
             d::MavParamType::MAV_PARAM_TYPE_INT32,
             |v| v.to_bits() == bits.to_bits(),
+            |v| (v.to_bits() as i32).to_string(),
         )
     }
 
     /// PARAM_SET of `param_value` as `param_type`, up to three times,
     /// until a PARAM_VALUE of `name` echoes it (`kept` says whether it
-    /// holds what was set).
+    /// holds what was set; `show` writes a value as the type reads).
     fn set_param_as(
         &self,
         name: &str,
-        shown: &str,
         param_value: f32,
         param_type: d::MavParamType,
         kept: impl Fn(f32) -> bool,
+        show: impl Fn(f32) -> String,
     ) -> Step<()> {
-        let step = format!("set {name} = {shown}");
+        let step = format!("set {name} = {}", show(param_value));
         for _ in 0..3 {
             let since = self.now();
             self.send(&Msg::PARAM_SET(d::PARAM_SET_DATA {
@@ -346,12 +346,7 @@ impl Gcs {
                 if kept(v) {
                     return Ok(());
                 }
-                let v = if param_type == d::MavParamType::MAV_PARAM_TYPE_INT32 {
-                    (v.to_bits() as i32).to_string()
-                } else {
-                    v.to_string()
-                };
-                return self.fail(&step, &format!("the autopilot kept {v}"));
+                return self.fail(&step, &format!("the autopilot kept {}", show(v)));
             }
         }
         self.fail(&step, "no PARAM_VALUE: the autopilot may not have this parameter")
